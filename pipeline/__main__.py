@@ -1,0 +1,5 @@
+"""Command line: ``python -m pipeline <stage> [options]``."""
+
+from pipeline.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,223 @@
+"""Loading MJCF models and reading their physical parameters back by name.
+
+The MJCF is the single source of truth: every number here comes from the compiled
+``mujoco.MjModel``, never from a copy in Python.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+
+class ModelError(ValueError):
+    """A model that cannot be found, parsed or compiled (one-line message naming the file)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Model:
+    """A compiled MJCF model with its provenance.
+
+    Attributes:
+        name: the project's model name (``joint``, ``finger``, ``hand``) or the file's stem.
+        path: the MJCF file it was loaded from.
+        xml: the compiled model's MJCF text (``MjSpec.to_xml``): loading it gives the same model.
+        sha256: hex digest of ``xml``.
+        mj: the compiled ``mujoco.MjModel``.
+    """
+
+    name: str
+    path: Path
+    xml: str
+    sha256: str
+    mj: mujoco.MjModel
+
+
+DEFAULT_MODELS = ("joint", "finger", "hand")  # simplest first: the order of tables and datasets
+
+
+def model_names() -> list[str]:
+    """Names of the project's own models (the ``models/*.xml`` stems), defaults first."""
+    stems = {p.stem for p in MODELS_DIR.glob("*.xml")}
+    return [n for n in DEFAULT_MODELS if n in stems] + sorted(stems - set(DEFAULT_MODELS))
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def resolve(spec: str | Path) -> Path:
+    """Maps a model name or an MJCF path to an existing file.
+
+    Raises:
+        ModelError: unknown name, or a path that does not exist.
+    """
+    spec_str = str(spec)
+    if not spec_str.endswith(".xml") and "/" not in spec_str and "\\" not in spec_str:
+        path = MODELS_DIR / f"{spec_str}.xml"
+        if not path.is_file():
+            raise ModelError(
+                f"unknown model {spec_str!r}: expected one of {model_names()} or a path to an MJCF file"
+            )
+        return path
+    path = Path(spec).expanduser()
+    if not path.is_file():
+        raise ModelError(f"MJCF file not found: {path}")
+    return path
+
+
+def load(spec: str | Path) -> Model:
+    """Loads and compiles a model by name (``joint``, ``finger``, ``hand``) or MJCF path.
+
+    Args:
+        spec: a project model name or a path to any MJCF file.
+
+    Returns:
+        The compiled model with its MJCF text and sha256.
+
+    Raises:
+        ModelError: unknown name, missing file, malformed XML or a model that does not compile,
+            with a one-line message naming the file.
+    """
+    path = resolve(spec)
+    try:
+        spec_obj = mujoco.MjSpec.from_file(str(path))
+        mj = spec_obj.compile()
+        xml = spec_obj.to_xml()
+    except ValueError as err:
+        raise ModelError(f"cannot load MJCF {path}: {_one_line(err)}") from None
+    if mj.njnt == 0:
+        raise ModelError(f"MJCF {path} has no joints: nothing to simulate or learn")
+    # Energies are part of every recorded sample; models this project did not write may not
+    # enable them, and the flag changes no dynamics.
+    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    name = path.stem
+    return Model(name=name, path=path, xml=xml, sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
+
+
+def names(mj: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
+    """Names of ``count`` objects of one type, in index order (empty string when unnamed)."""
+    return [mujoco.mj_id2name(mj, obj, i) or "" for i in range(count)]
+
+
+def joint_names(mj: mujoco.MjModel) -> list[str]:
+    return names(mj, mujoco.mjtObj.mjOBJ_JOINT, mj.njnt)
+
+
+def actuator_names(mj: mujoco.MjModel) -> list[str]:
+    return names(mj, mujoco.mjtObj.mjOBJ_ACTUATOR, mj.nu)
+
+
+def tendon_names(mj: mujoco.MjModel) -> list[str]:
+    return names(mj, mujoco.mjtObj.mjOBJ_TENDON, mj.ntendon)
+
+
+@dataclasses.dataclass(frozen=True)
+class JointParameters:
+    """One joint's spring-mass-damper parameters (paper eq. 2), read from the compiled model.
+
+    ``inertia`` is the diagonal of MuJoCo's mass matrix at ``qpos0`` (armature plus link inertia);
+    ``armature`` is the reflected inertia alone.
+    """
+
+    name: str
+    armature: float  # kg m^2
+    inertia: float  # kg m^2, M_ii(qpos0)
+    stiffness: float  # N m/rad
+    damping: float  # N m s/rad
+    range: tuple[float, float] | None  # rad, None when unlimited
+
+
+@dataclasses.dataclass(frozen=True)
+class Coupling:
+    """A fixed tendon L = q_j - q_i with a spring and damper: tau_i = k (q_j - q_i) + b (q_j' - q_i')."""
+
+    name: str
+    joint_i: str
+    joint_j: str
+    stiffness: float  # N m/rad
+    damping: float  # N m s/rad
+
+
+@dataclasses.dataclass(frozen=True)
+class EqualityCoupling:
+    """A joint equality q_1 = c0 + c1 q_2 + c2 q_2^2 + ... (``polycoef``)."""
+
+    name: str
+    joint1: str
+    joint2: str
+    polycoef: tuple[float, ...]
+
+
+def joint_parameters(mj: mujoco.MjModel) -> list[JointParameters]:
+    """Per-joint J, B, K of every hinge or slide joint, in joint order."""
+    data = mujoco.MjData(mj)
+    mujoco.mj_forward(mj, data)
+    mass = np.zeros((mj.nv, mj.nv))
+    mujoco.mj_fullM(mj, data, mass)
+    out = []
+    for j, name in enumerate(joint_names(mj)):
+        if int(mj.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            continue
+        dof = mj.jnt_dofadr[j]
+        limited = bool(mj.jnt_limited[j])
+        out.append(
+            JointParameters(
+                name=name,
+                armature=float(mj.dof_armature[dof]),
+                inertia=float(mass[dof, dof]),
+                stiffness=float(mj.jnt_stiffness[j]),
+                damping=float(mj.dof_damping[dof]),
+                range=(float(mj.jnt_range[j, 0]), float(mj.jnt_range[j, 1])) if limited else None,
+            )
+        )
+    return out
+
+
+def couplings(mj: mujoco.MjModel) -> list[Coupling]:
+    """Fixed tendons that couple two joints as in eq. 4 (coefficients -1 on i, +1 on j)."""
+    out = []
+    tnames, jnames = tendon_names(mj), joint_names(mj)
+    for t in range(mj.ntendon):
+        adr, num = mj.tendon_adr[t], mj.tendon_num[t]
+        types = mj.wrap_type[adr : adr + num]
+        if num != 2 or any(int(w) != int(mujoco.mjtWrap.mjWRAP_JOINT) for w in types):
+            continue
+        coefs = mj.wrap_prm[adr : adr + num]
+        if sorted(coefs.tolist()) != [-1.0, 1.0]:
+            continue
+        i, j = (adr, adr + 1) if coefs[0] < 0 else (adr + 1, adr)
+        out.append(
+            Coupling(
+                name=tnames[t],
+                joint_i=jnames[mj.wrap_objid[i]],
+                joint_j=jnames[mj.wrap_objid[j]],
+                stiffness=float(mj.tendon_stiffness[t]),
+                damping=float(mj.tendon_damping[t]),
+            )
+        )
+    return out
+
+
+def equality_couplings(mj: mujoco.MjModel) -> list[EqualityCoupling]:
+    """Active joint equalities (``<equality><joint .../>``)."""
+    out = []
+    eq_names, jnames = names(mj, mujoco.mjtObj.mjOBJ_EQUALITY, mj.neq), joint_names(mj)
+    for e in range(mj.neq):
+        if int(mj.eq_type[e]) != int(mujoco.mjtEq.mjEQ_JOINT):
+            continue
+        out.append(
+            EqualityCoupling(
+                name=eq_names[e],
+                joint1=jnames[mj.eq_obj1id[e]],
+                joint2=jnames[mj.eq_obj2id[e]] if mj.eq_obj2id[e] >= 0 else "",
+                polycoef=tuple(float(c) for c in mj.eq_data[e, :5]),
+            )
+        )
+    return out

@@ -1,0 +1,135 @@
+"""Every model compiles, steps cleanly, is fully named and deterministic; loading errors are clear."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from helpers import random_ctrl
+from pipeline import ModelError, load, model_names
+from pipeline.models import actuator_names, joint_names, tendon_names
+
+
+def test_every_model_file_is_listed(model_name):
+    assert model_name in model_names()
+
+
+def test_loads_by_name_and_by_path(model_name):
+    by_name = load(model_name)
+    by_path = load(by_name.path)
+    assert by_name.sha256 == by_path.sha256
+    assert len(by_name.sha256) == 64
+    # The stored MJCF text compiles back to the same model.
+    again = mujoco.MjModel.from_xml_string(by_name.xml)
+    sizes = lambda m: (m.nq, m.nv, m.nu, m.ntendon, m.neq)  # noqa: E731
+    assert sizes(again) == sizes(by_name.mj)
+    np.testing.assert_array_equal(again.jnt_stiffness, by_name.mj.jnt_stiffness)
+
+
+def test_energy_flag_enabled_in_mjcf(model_name):
+    spec = mujoco.MjSpec.from_file(str(load(model_name).path))
+    assert spec.option.enableflags & mujoco.mjtEnableBit.mjENBL_ENERGY
+
+
+def test_everything_is_named(model_name):
+    mj = load(model_name).mj
+    for kind, got in (("joint", joint_names(mj)), ("tendon", tendon_names(mj)), ("actuator", actuator_names(mj))):
+        assert all(got), f"unnamed {kind} in {model_name}: {got}"
+        assert len(set(got)) == len(got), f"duplicate {kind} names in {model_name}"
+
+
+def _run(mj: mujoco.MjModel, seed: int, seconds: float = 1.0) -> tuple[np.ndarray, mujoco.MjData]:
+    rng = np.random.default_rng(seed)
+    data = mujoco.MjData(mj)
+    steps = round(seconds / mj.opt.timestep)
+    hold = 50  # new random control every 50 steps
+    out = np.empty((steps, mj.nq))
+    for t in range(steps):
+        if t % hold == 0:
+            data.ctrl[:] = random_ctrl(mj, rng)
+        mujoco.mj_step(mj, data)
+        out[t] = data.qpos
+    return out, data
+
+
+def test_steps_one_second_without_warnings(model_name):
+    mj = load(model_name).mj
+    traj, data = _run(mj, seed=0)
+    assert np.all(np.isfinite(traj))
+    warnings = {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(data.warning) if w.number}
+    assert not warnings, f"MuJoCo warnings in {model_name}: {warnings}"
+    assert np.ptp(traj, axis=0).max() > 1e-2, "random controls should move the model"
+
+
+def test_deterministic_under_seed(model_name):
+    mj = load(model_name).mj
+    a, _ = _run(mj, seed=3, seconds=0.3)
+    b, _ = _run(mj, seed=3, seconds=0.3)
+    c, _ = _run(mj, seed=4, seconds=0.3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_missing_path_is_one_line_error(tmp_path):
+    path = tmp_path / "absent.xml"
+    with pytest.raises(ModelError, match="absent.xml") as err:
+        load(path)
+    assert "\n" not in str(err.value)
+
+
+def test_malformed_xml_is_one_line_error(tmp_path):
+    path = tmp_path / "broken.xml"
+    path.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(ModelError, match="broken.xml") as err:
+        load(path)
+    assert "\n" not in str(err.value)
+
+
+def test_model_that_fails_to_compile_is_one_line_error(tmp_path):
+    path = tmp_path / "badjoint.xml"
+    path.write_text('<mujoco><worldbody><body><joint type="elbow"/><geom size="1"/></body></worldbody></mujoco>')
+    with pytest.raises(ModelError, match="badjoint.xml") as err:
+        load(path)
+    assert "\n" not in str(err.value)
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(ModelError, match="unknown model 'thumb'.*finger"):
+        load("thumb")
+
+
+def test_model_without_joints_is_rejected(tmp_path):
+    path = tmp_path / "rigid.xml"
+    path.write_text('<mujoco><worldbody><geom size="1"/></worldbody></mujoco>')
+    with pytest.raises(ModelError, match="no joints"):
+        load(path)
+
+
+def test_foreign_model_loads_and_gets_energy(tmp_path):
+    path = tmp_path / "pendulum.xml"
+    path.write_text(
+        '<mujoco><worldbody><body pos="0 0 1"><joint name="swing" axis="0 1 0"/>'
+        '<geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.05"/></body></worldbody></mujoco>'
+    )
+    model = load(path)
+    assert model.name == "pendulum"
+    assert model.mj.opt.enableflags & mujoco.mjtEnableBit.mjENBL_ENERGY
+
+
+def test_cli_error_is_one_line(capsys, tmp_path):
+    from pipeline.cli import main
+
+    assert main(["models", str(tmp_path / "nothing.xml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "nothing.xml" in err
+
+
+def test_readme_tables_are_the_generated_ones():
+    from pathlib import Path
+
+    from pipeline.tables import parameter_tables
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    for name in model_names():
+        assert parameter_tables(load(name)) in readme, f"README table of {name} is stale: regenerate it"
