@@ -50,7 +50,7 @@
     <light name="key" pos="0 -0.4 0.5" dir="0 1 -1"/>
     <body name="palm">
       <geom name="palm" type="box" pos="0 0 0.035" size="0.044 0.012 0.045"/>
-      <body name="thumb_base" pos="-0.045 -0.012 0.025" euler="0.3 -0.8 0">
+      <body name="thumb_base" pos="-0.045 -0.012 0.025" quat="0.9 0.3 -0.3 0.1">
         <geom name="thumb_base" fromto="0 0 -0.05 0 0 -0.012" size="0.0115"/>
         <site name="thumb_flexor_0" pos="0 -0.012 -0.02"/>
         <site name="thumb_extensor_0" pos="0 0.012 -0.02"/>

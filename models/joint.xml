@@ -19,7 +19,7 @@
     </body>
   </worldbody>
   <actuator>
-    <!-- tau_ext (N m). The range is generous: the paper's joint has no actuator limit. -->
-    <motor name="torque" joint="hinge" ctrlrange="-5 5" ctrllimited="true"/>
+    <!-- tau_ext (N m). The paper gives no actuator limit; 2 N m holds the joint up to 1.55 rad against K. -->
+    <motor name="torque" joint="hinge" ctrlrange="-2 2" ctrllimited="true"/>
   </actuator>
 </mujoco>

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+import numpy as np
 
 from pipeline.files import atomic_write_text
 from pipeline.models import load, model_names
@@ -36,7 +39,64 @@ def _add_models(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_models)
 
 
-STAGES: list[Callable[[argparse._SubParsersAction], None]] = [_add_models]
+def _pairs(text: str) -> tuple[tuple[str, float], ...]:
+    try:
+        return tuple((k.strip(), float(w)) for k, w in (item.split("=") for item in text.split(",")))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected kind=weight,kind=weight,..., got {text!r}") from None
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def _data(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from pipeline import dataset, simulate
+
+    model = load(args.model)
+    base = simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig())
+    overrides = {k: v for k, v in {
+        "trajectories": args.trajectories, "seconds": args.seconds, "seed": args.seed,
+        "record_every": args.record_every, "mix": args.mix, "split_fractions": args.split,
+        "ood_fraction": args.ood_fraction, "threads": args.threads,
+    }.items() if v is not None}
+    cfg = dataclasses.replace(base, **overrides)
+    out = dataset.check_output(args.out, overwrite=args.overwrite)  # fail before any simulation
+    total = sum(simulate.split_sizes(cfg).values())
+    with tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet, leave=False) as bar:
+        splits, plan = simulate.generate(model, cfg, progress=bar.update)
+    table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
+    dataset.write(out, model, cfg, splits, plan, overwrite=args.overwrite, paper_table=table)
+    cover = simulate.coverage(model.mj, np.concatenate([a["q"] for a in splits.values()], axis=0))
+    sizes = ", ".join(f"{s} {a['q'].shape[0]}" for s, a in splits.items())
+    print(f"wrote {out}: {sizes} trajectories x {splits['train']['q'].shape[1]} samples")
+    print("coverage (fraction of range visited): " + ", ".join(f"{k} {v:.2f}" for k, v in cover.items()))
+    return 0
+
+
+def _add_data(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("data", help="simulate MuJoCo ground truth into an HDF5 dataset")
+    p.add_argument("--model", required=True, help="joint, finger, hand or a path to an MJCF file")
+    p.add_argument("--out", required=True, type=Path, help="output .h5 file")
+    p.add_argument("--trajectories", type=int, help="in-distribution trajectories (train+val+test)")
+    p.add_argument("--seconds", type=float, help="length of each trajectory (s)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--record-every", type=int, help="simulation steps per recorded sample")
+    p.add_argument("--mix", type=_pairs, help="excitation weights, e.g. free=0.1,noise=0.5,chirp=0.2,steps=0.2")
+    p.add_argument("--split", type=_floats, help="train,val,test fractions, e.g. 0.7,0.15,0.15")
+    p.add_argument("--ood-fraction", type=float, help="test_ood trajectories as a fraction of --trajectories")
+    p.add_argument("--threads", type=int, help="rollout threads (0: all cores)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_data)
+
+
+STAGES: list[Callable[[argparse._SubParsersAction], None]] = [_add_models, _add_data]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -24,7 +24,10 @@ def test_loads_by_name_and_by_path(model_name):
     again = mujoco.MjModel.from_xml_string(by_name.xml)
     sizes = lambda m: (m.nq, m.nv, m.nu, m.ntendon, m.neq)  # noqa: E731
     assert sizes(again) == sizes(by_name.mj)
-    np.testing.assert_array_equal(again.jnt_stiffness, by_name.mj.jnt_stiffness)
+    for field in ("jnt_stiffness", "dof_damping", "dof_armature", "body_pos", "body_quat", "body_mass",
+                  "body_inertia", "site_pos", "tendon_stiffness", "tendon_damping", "eq_data"):
+        np.testing.assert_allclose(getattr(again, field), getattr(by_name.mj, field), rtol=1e-12, atol=1e-15,
+                                   err_msg=field)
 
 
 def test_energy_flag_enabled_in_mjcf(model_name):

@@ -1,0 +1,279 @@
+"""Versioned, self-describing HDF5 datasets of ground-truth rollouts: writer and lazy reader.
+
+Layout (schema version 1, documented in docs/data.md):
+
+    /model_xml                  the compiled model's MJCF text (string dataset)
+    /paper_table                (750, 4) [q, p, q', p'], single-joint models only
+    /constraint_matrix          (nv, n_ind) constant d q / d q_ind, affine joint equalities only
+    /<split>/time               (T,) s
+    /<split>/<array>            (trajectory, T, dim), or (trajectory, T) for energies
+    /<split>/excitation         (trajectory,) JSON strings: kind and drawn parameters
+    root attributes             schema_version, model_name, model_sha256, mujoco_version, timestep,
+                                record_every, integrator, seed, config (JSON), joint_names,
+                                actuator_names, independent_joints, versions, created_utc
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+import h5py
+import mujoco
+import numpy as np
+
+from pipeline import constraints
+from pipeline.files import atomic_path
+from pipeline.models import Model, actuator_names, joint_names
+from pipeline.simulate import SPLITS, DataConfig, Plan
+
+SCHEMA_VERSION = 1
+SPLIT_ARRAYS = (
+    "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
+    "energy_kinetic", "energy_potential",
+)
+REDUCED_ARRAYS = ("q_ind", "qdot_ind", "p_ind", "pdot_ind")
+
+
+class DatasetError(ValueError):
+    """A dataset file that cannot be read as this schema (one-line message naming the file)."""
+
+
+def check_output(path: Path, *, overwrite: bool) -> Path:
+    """Validates an output path before any work is done.
+
+    Raises:
+        DatasetError: an existing file without ``overwrite``, a missing or unwritable folder.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise DatasetError(f"{path} exists: pass --overwrite to replace it")
+    if path.is_dir():
+        raise DatasetError(f"{path} is a directory, expected a file path")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise DatasetError(f"cannot write {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise DatasetError(f"cannot write {path}: folder {parent} is not writable")
+    return path
+
+
+def _versions() -> dict[str, str]:
+    import pipeline
+
+    return {"pipeline": pipeline.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
+            "h5py": h5py.__version__, "python": sys.version.split()[0]}
+
+
+def write(
+    path: Path,
+    model: Model,
+    cfg: DataConfig,
+    splits: Mapping[str, Mapping[str, np.ndarray]],
+    plan: Plan,
+    *,
+    overwrite: bool = False,
+    paper_table: np.ndarray | None = None,
+) -> Path:
+    """Writes a dataset atomically: an exception leaves no partial file and the old one untouched.
+
+    Args:
+        path: the ``.h5`` file to write.
+        model: the model the data came from (its MJCF text and hash are stored).
+        cfg: the generation config (stored as JSON).
+        splits: {split: arrays} from ``pipeline.simulate.generate``.
+        plan: the plan that produced them (excitation parameters are stored).
+        overwrite: replace an existing file.
+        paper_table: optional (750, 4) table for single-joint models.
+    """
+    path = check_output(path, overwrite=overwrite)
+    mj = model.mj
+    red = constraints.reduction(mj)
+    jnames = joint_names(mj)
+    dt = mj.opt.timestep * cfg.record_every
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(
+            schema_version=SCHEMA_VERSION,
+            model_name=model.name,
+            model_sha256=model.sha256,
+            mujoco_version=mujoco.__version__,
+            timestep=mj.opt.timestep,
+            record_every=cfg.record_every,
+            record_dt=dt,
+            integrator=mujoco.mjtIntegrator(mj.opt.integrator).name.removeprefix("mjINT_"),
+            seed=cfg.seed,
+            config=cfg.to_json(),
+            joint_names=jnames,
+            actuator_names=actuator_names(mj),
+            independent_joints=[jnames[j] for j in red.independent],
+            versions=json.dumps(_versions(), sort_keys=True),
+            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        )
+        f.create_dataset("model_xml", data=model.xml, dtype=h5py.string_dtype())
+        if paper_table is not None:
+            d = f.create_dataset("paper_table", data=paper_table)
+            d.attrs["columns"] = ["q", "p", "qdot", "pdot"]
+            d.attrs["dt"] = dt
+        matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
+        if matrix is not None:
+            f.create_dataset("constraint_matrix", data=matrix)
+        for split, arrays in splits.items():
+            g = f.create_group(split)
+            n_traj, T = arrays["q"].shape[:2]
+            g.create_dataset("time", data=dt * np.arange(T))
+            for key, arr in arrays.items():
+                arr = np.ascontiguousarray(arr, dtype=np.float64)
+                chunks = (1, *arr.shape[1:])  # one trajectory per chunk
+                g.create_dataset(key, data=arr, chunks=chunks, compression="gzip", compression_opts=1, shuffle=True)
+            g.create_dataset("excitation", data=[json.dumps(e, sort_keys=True) for e in plan.excitation[split]],
+                             dtype=h5py.string_dtype())
+            g.attrs["trajectories"] = n_traj
+    return path
+
+
+class Dataset:
+    """A lazily opened dataset file, safe to hand to DataLoader workers.
+
+    The file is validated on construction and closed again; each process opens its own handle on
+    first access, so a handle is never shared across a fork.
+
+    Raises:
+        DatasetError: a missing file, a file that is not HDF5, or another schema version.
+    """
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+        if not self.path.is_file():
+            raise DatasetError(f"dataset not found: {self.path}")
+        try:
+            with h5py.File(self.path, "r") as f:
+                self.attrs = {k: _plain(v) for k, v in f.attrs.items()}
+                self.splits = tuple(s for s in SPLITS if s in f)
+                self.arrays_in = {s: tuple(k for k in f[s].keys() if k not in ("time", "excitation"))
+                                  for s in self.splits}
+        except OSError as err:
+            raise DatasetError(f"cannot read {self.path} as HDF5: {' '.join(str(err).split())}") from None
+        version = self.attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise DatasetError(f"{self.path} has schema_version {version}, this reader reads {SCHEMA_VERSION}")
+
+    def _h5(self) -> h5py.File:
+        if self._file is None or self._pid != os.getpid():
+            self._file, self._pid = h5py.File(self.path, "r"), os.getpid()
+        return self._file
+
+    def close(self) -> None:
+        if self._file is not None and self._pid == os.getpid():
+            self._file.close()
+        self._file = None
+
+    def __enter__(self) -> Dataset:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_file"], state["_pid"] = None, None  # workers reopen
+        return state
+
+    @property
+    def config(self) -> DataConfig:
+        return DataConfig.from_json(self.attrs["config"])
+
+    @property
+    def dt(self) -> float:
+        """Interval between recorded samples (s)."""
+        return float(self.attrs["record_dt"])
+
+    @property
+    def model_xml(self) -> str:
+        return self._h5()["model_xml"][()].decode()
+
+    def has(self, name: str) -> bool:
+        return name in self._h5()
+
+    def root(self, name: str) -> np.ndarray:
+        """A root dataset such as ``paper_table`` or ``constraint_matrix``."""
+        if name not in self._h5():
+            raise DatasetError(f"{self.path} has no {name!r}")
+        return self._h5()[name][()]
+
+    def _split(self, split: str) -> h5py.Group:
+        if split not in self.splits:
+            raise DatasetError(f"{self.path} has no split {split!r}: it has {list(self.splits)}")
+        return self._h5()[split]
+
+    def trajectories(self, split: str) -> int:
+        return int(self._split(split).attrs["trajectories"])
+
+    def time(self, split: str) -> np.ndarray:
+        return self._split(split)["time"][()]
+
+    def excitation(self, split: str) -> list[dict]:
+        return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
+
+    def read(self, split: str, keys: tuple[str, ...] | list[str] | None = None, *,
+             trajectories: slice | np.ndarray | None = None, torch: bool = False, dtype=None) -> dict:
+        """Arrays of one split, as numpy arrays or torch tensors.
+
+        Args:
+            split: ``train``, ``val``, ``test`` or ``test_ood``.
+            keys: which arrays (default: all of them).
+            trajectories: a slice or index array of trajectories (default: all).
+            torch: return ``torch.Tensor`` instead of ``np.ndarray``.
+            dtype: numpy or torch dtype to cast to (default float64 as stored).
+        """
+        g = self._split(split)
+        keys = tuple(keys) if keys is not None else self.arrays_in[split]
+        missing = [k for k in keys if k not in g]
+        if missing:
+            have = list(self.arrays_in[split])
+            raise DatasetError(f"{self.path} split {split!r} has no arrays {missing}: it has {have}")
+        sel = slice(None) if trajectories is None else trajectories
+        if isinstance(sel, np.ndarray):
+            order = np.argsort(sel)  # h5py fancy indexing needs increasing indices
+            out = {k: g[k][np.sort(sel)][np.argsort(order)] for k in keys}
+        else:
+            out = {k: g[k][sel] for k in keys}
+        if torch:
+            import torch as _torch
+
+            return {k: _torch.as_tensor(v if dtype is None else v.astype(_np_dtype(dtype))) for k, v in out.items()}
+        return out if dtype is None else {k: v.astype(dtype) for k, v in out.items()}
+
+
+def _np_dtype(dtype):
+    import torch as _torch
+
+    if isinstance(dtype, _torch.dtype):
+        return _torch.empty((), dtype=dtype).numpy().dtype
+    return dtype
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return [v.decode() if isinstance(v, bytes) else v.item() if hasattr(v, "item") else v for v in value]
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def sha256(path: Path) -> str:
+    """Hex digest of a file's bytes (for provenance in checkpoints)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,434 @@
+"""Ground-truth rollouts: ``mujoco.rollout`` in native threads, then per-sample physics.
+
+The pure core is ``simulate`` (arrays in, arrays out) and ``generate`` (a config and a model in,
+the four splits out); ``pipeline.dataset`` writes them to HDF5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from pipeline import constraints
+from pipeline.excitation import KINDS, Band, controls, initial_state, joint_box
+from pipeline.models import Model, joint_names
+
+SPLITS = ("train", "val", "test", "test_ood")
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+FD_STEP = 1e-6  # s: central-difference step for dM/dt along q' (truncation ~1e-12, roundoff ~1e-10)
+CHUNK_BYTES = 64 * 2**20  # per rollout chunk of full-rate states: bounds memory, sets overlap grain
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """How a ground-truth dataset is generated. Defaults make the default finger dataset."""
+
+    trajectories: int = 200  # in-distribution trajectories, split into train/val/test by fractions
+    seconds: float = 10.0  # per trajectory: several slowest natural periods (~0.5 s) and slow controls
+    record_every: int = 10  # 1 ms steps -> 100 Hz records: ~50 samples per fastest period
+    seed: int = 0
+    # Fraction of trajectories per excitation kind; actuated kinds dominate because free responses
+    # of these damped joints die out within a few periods.
+    mix: tuple[tuple[str, float], ...] = (
+        ("free", 0.1), ("free_velocity", 0.1), ("noise", 0.4), ("chirp", 0.2), ("steps", 0.2),
+    )
+    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)  # train, val, test
+    ood_fraction: float = 0.15  # test_ood trajectories, as a fraction of ``trajectories``
+    # Initial amplitude (fraction of each joint's half range) and control band (Hz) of the
+    # in-distribution splits; test_ood draws from beyond both.
+    train_amplitude: tuple[float, float] = (0.0, 0.6)
+    train_band_hz: tuple[float, float] = (0.2, 2.0)
+    ood_amplitude: tuple[float, float] = (0.6, 0.9)
+    ood_band_hz: tuple[float, float] = (2.0, 4.0)
+    threads: int = 0  # rollout threads; 0 = all cores
+
+    def __post_init__(self) -> None:
+        _positive("trajectories", self.trajectories)
+        _positive("seconds", self.seconds)
+        _positive("record_every", self.record_every)
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0 (0 = all cores), got {self.threads}")
+        if self.ood_fraction < 0:
+            raise ValueError(f"ood_fraction must be >= 0, got {self.ood_fraction}")
+        fr = self.split_fractions
+        if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1) > 1e-9 or fr[0] == 0:
+            raise ValueError(f"split_fractions must be 3 non-negative numbers summing to 1 with train > 0, got {fr}")
+        kinds = [k for k, _ in self.mix]
+        unknown = sorted(set(kinds) - set(KINDS))
+        if unknown:
+            raise ValueError(f"unknown excitation kinds {unknown}: expected some of {KINDS}")
+        if any(w < 0 for _, w in self.mix) or sum(w for _, w in self.mix) <= 0:
+            raise ValueError(f"mix weights must be non-negative with a positive sum, got {self.mix}")
+        for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> DataConfig:
+        raw = json.loads(text)
+        raw["mix"] = tuple((k, w) for k, w in raw["mix"])
+        for key in ("split_fractions", "train_amplitude", "train_band_hz", "ood_amplitude", "ood_band_hz"):
+            raw[key] = tuple(raw[key])
+        return cls(**raw)
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be positive, got {value}")
+
+
+# `make data` sizes: about two minutes for all three on 2 cores. The hand is ~10x costlier per step.
+DEFAULT_CONFIGS = {
+    "joint": DataConfig(trajectories=200),
+    "finger": DataConfig(trajectories=200),
+    "hand": DataConfig(trajectories=60),
+}
+
+
+
+# ----------------------------------------------------------------------------- rollout + physics
+
+@dataclasses.dataclass
+class Samples:
+    """Per-sample arrays, each (trajectory, time, dim) or (trajectory, time) for scalars."""
+
+    arrays: dict[str, np.ndarray]
+
+
+def _state_offsets(mj: mujoco.MjModel) -> tuple[slice, slice, slice]:
+    # mjSTATE_FULLPHYSICS layout: time, qpos, qvel, act, ... (bit order of mjtState)
+    return slice(1, 1 + mj.nq), slice(1 + mj.nq, 1 + mj.nq + mj.nv), slice(1 + mj.nq + mj.nv, 1 + mj.nq + mj.nv + mj.na)
+
+
+def initial_states(mj: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """Full-physics state vectors (B, nstate) for initial (qpos, qvel), everything else at reset."""
+    data = mujoco.MjData(mj)
+    out = np.empty((len(qpos), mujoco.mj_stateSize(mj, STATE_SPEC)))
+    for b in range(len(qpos)):
+        mujoco.mj_resetData(mj, data)
+        data.qpos[:], data.qvel[:] = qpos[b], qvel[b]
+        mujoco.mj_getState(mj, data, out[b], STATE_SPEC)
+    return out
+
+
+def full_rate_controls(ctrl: np.ndarray, record_every: int) -> np.ndarray:
+    """Holds each recorded control for ``record_every`` steps: (B, T, nu) -> (B, (T-1) k, nu)."""
+    return np.repeat(ctrl[:, :-1], record_every, axis=1)
+
+
+def _rollout(mj: mujoco.MjModel, datas: list[mujoco.MjData], state0: np.ndarray, ctrl: np.ndarray,
+             record_every: int) -> np.ndarray:
+    """States at the record instants (B, T, nstate), the initial one included."""
+    full, _ = mj_rollout.rollout(mj, datas, state0, full_rate_controls(ctrl, record_every), persistent_pool=False)
+    return np.concatenate([state0[:, None], full[:, record_every - 1 :: record_every]], axis=1)
+
+
+def _mass_at(mj: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, out: np.ndarray) -> None:
+    """Dense M(qpos) into ``out`` with only the position stages M depends on."""
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(mj, data)
+    mujoco.mj_comPos(mj, data)
+    mujoco.mj_crb(mj, data)
+    mujoco.mj_fullM(mj, data, out)
+
+
+def mass_is_constant(mj: mujoco.MjModel) -> bool:
+    """True when M cannot depend on q: every dof moves its body straight from a static parent.
+
+    Then each dof's body rotates or slides about a fixed axis alone, so its inertia about that
+    axis, and every off-diagonal term (zero), is configuration independent.
+    """
+    return bool(np.all(mj.dof_parentid == -1))
+
+
+def annotate(mj: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, ctrl: np.ndarray,
+             red: constraints.Reduction) -> dict[str, np.ndarray]:
+    """Physics at each recorded state (B, T, nstate) with its control (B, T, nu).
+
+    Every quantity is read after ``mj_forward`` on the recorded state itself. p' is the time
+    derivative of p = M(q) q' along the true motion, p' = M q'' + (dM/dt) q', with dM/dt a central
+    difference of M along q'; it equals -dH/dq plus the non-conservative generalised forces.
+    """
+    B, T = states.shape[:2]
+    n = B * T
+    nq, nv = mj.nq, mj.nv
+    sq, sv, sa = _state_offsets(mj)
+    flat = states.reshape(n, -1)
+    qpos, qvel, act = flat[:, sq], flat[:, sv], flat[:, sa]
+    u = ctrl.reshape(n, mj.nu)
+    fields = ("qacc", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint")
+    rows = np.empty((len(fields), n, nv))
+    sources = [getattr(data, f) for f in fields]  # views into MjData, refreshed by mj_forward
+    energy = np.empty((n, 2))
+    mass = np.empty((n, nv, nv))
+    mass_dot = np.empty((n, nv, nv))
+    m_minus = np.empty((nv, nv))
+    q_shift = np.empty(nq)
+    forward, full_m, integrate = mujoco.mj_forward, mujoco.mj_fullM, mujoco.mj_integratePos
+    has_act, has_ctrl = mj.na > 0, mj.nu > 0
+    constant_mass = mass_is_constant(mj)
+    if constant_mass:
+        mass_dot[:] = 0.0
+    for i in range(n):
+        q, v = qpos[i], qvel[i]
+        if not constant_mass:
+            np.copyto(q_shift, q)
+            integrate(mj, q_shift, v, FD_STEP)
+            _mass_at(mj, data, q_shift, mass_dot[i])
+            np.copyto(q_shift, q)
+            integrate(mj, q_shift, v, -FD_STEP)
+            _mass_at(mj, data, q_shift, m_minus)
+            mass_dot[i] -= m_minus
+        data.qpos[:], data.qvel[:] = q, v
+        if has_act:
+            data.act[:] = act[i]
+        if has_ctrl:
+            data.ctrl[:] = u[i]
+        forward(mj, data)
+        full_m(mj, data, mass[i])
+        for k, src in enumerate(sources):
+            rows[k, i] = src
+        energy[i] = data.energy
+    mass_dot *= 0.5 / FD_STEP
+    qacc = rows[0]
+    out = {f: rows[k].reshape(B, T, nv) for k, f in enumerate(fields)}
+    out["q"], out["qdot"] = qpos.reshape(B, T, nq).copy(), qvel.reshape(B, T, nv).copy()
+    out["p"] = np.einsum("nij,nj->ni", mass, qvel).reshape(B, T, nv)
+    pdot = np.einsum("nij,nj->ni", mass, qacc) + np.einsum("nij,nj->ni", mass_dot, qvel)
+    out["pdot"] = pdot.reshape(B, T, nv)
+    out["energy_potential"], out["energy_kinetic"] = energy[:, 0].reshape(B, T), energy[:, 1].reshape(B, T)
+    out["ctrl"] = ctrl.copy()
+    if not red.is_trivial:
+        reduced = _reduced(mj, red, qpos, qvel, qacc, mass, mass_dot)
+        out.update({k: v.reshape(B, T, -1) for k, v in reduced.items()})
+    return out
+
+
+def _reduced(mj, red, qpos, qvel, qacc, mass, mass_dot) -> dict[str, np.ndarray]:
+    """Independent coordinates and the reduced momentum p_ind = J^T M J q'_ind with its derivative.
+
+    All arguments are flat over samples: qpos (n, nq), qvel and qacc (n, nv), mass (n, nv, nv).
+    """
+    jac, jac_dot = constraints.jacobian(mj, red, qpos, qvel)
+    qadr, dadr = mj.jnt_qposadr[red.independent], mj.jnt_dofadr[red.independent]
+    q_ind, qd_ind, qdd_ind = qpos[:, qadr], qvel[:, dadr], qacc[:, dadr]
+    # p_ind(t) = J^T M J q'_ind; d/dt = J'^T M J q' + J^T M' J q' + J^T M (J' q' + J q'')
+    v = np.einsum("nij,nj->ni", jac, qd_ind)  # manifold velocity of all joints
+    mv = np.einsum("nij,nj->ni", mass, v)
+    p_ind = np.einsum("nji,nj->ni", jac, mv)
+    vdot = np.einsum("nij,nj->ni", jac_dot, qd_ind) + np.einsum("nij,nj->ni", jac, qdd_ind)
+    force = np.einsum("nij,nj->ni", mass_dot, v) + np.einsum("nij,nj->ni", mass, vdot)
+    pdot_ind = np.einsum("nji,nj->ni", jac_dot, mv) + np.einsum("nji,nj->ni", jac, force)
+    return {"q_ind": q_ind.copy(), "qdot_ind": qd_ind.copy(), "p_ind": p_ind, "pdot_ind": pdot_ind}
+
+
+def simulate(
+    model: Model,
+    qpos0: np.ndarray,
+    qvel0: np.ndarray,
+    ctrl: np.ndarray,
+    *,
+    record_every: int,
+    threads: int = 0,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Rolls out trajectories and annotates every recorded sample.
+
+    Args:
+        model: the compiled model.
+        qpos0: initial joint positions, (B, nq).
+        qvel0: initial joint velocities, (B, nv).
+        ctrl: controls at the record instants, (B, T, nu); ``ctrl[:, t]`` acts from record t to t+1
+            (held for ``record_every`` steps); the last one only enters the last sample's qacc.
+        record_every: simulation steps per record.
+        threads: rollout threads (0: all cores).
+        progress: called with the number of trajectories finished, after each chunk.
+
+    Returns:
+        Arrays (B, T, dim) or (B, T): q, qdot, qacc, p, pdot, ctrl, qfrc_passive, qfrc_actuator,
+        qfrc_bias, qfrc_constraint, energy_kinetic, energy_potential, and for models with joint
+        equalities q_ind, qdot_ind, p_ind, pdot_ind.
+
+    Raises:
+        ValueError: shapes that do not match the model.
+    """
+    mj = model.mj
+    _check_shapes(mj, qpos0, qvel0, ctrl, record_every)
+    red = constraints.reduction(mj)
+    nthread = threads or os.cpu_count() or 1
+    B, T = ctrl.shape[:2]
+    state0 = initial_states(mj, qpos0, qvel0)
+    per_traj = max(1, (T - 1) * record_every) * state0.shape[1] * 8
+    # About 8 chunks, so that rollout and annotation overlap well, but never fewer trajectories per
+    # chunk than threads, and never more full-rate state than CHUNK_BYTES.
+    chunk = int(np.clip(-(-B // 8), nthread, max(nthread, CHUNK_BYTES // per_traj)))
+    bounds = [(i, min(B, i + chunk)) for i in range(0, B, chunk)]
+    datas = [mujoco.MjData(mj) for _ in range(nthread)]
+    post = mujoco.MjData(mj)
+    parts: list[dict[str, np.ndarray]] = []
+    # The rollout of chunk i+1 runs in native threads (no GIL) while this thread annotates chunk i.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        run = lambda lo, hi: _rollout(mj, datas, state0[lo:hi], ctrl[lo:hi], record_every)  # noqa: E731
+        future = pool.submit(run, *bounds[0])
+        for k, (lo, hi) in enumerate(bounds):
+            states = future.result()
+            if k + 1 < len(bounds):
+                future = pool.submit(run, *bounds[k + 1])
+            parts.append(annotate(mj, post, states, ctrl[lo:hi], red))
+            if progress is not None:
+                progress(hi - lo)
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def _check_shapes(mj, qpos0, qvel0, ctrl, record_every) -> None:
+    if qpos0.ndim != 2 or qpos0.shape[1] != mj.nq:
+        raise ValueError(f"qpos0 must be (batch, {mj.nq}), got {qpos0.shape}")
+    if qvel0.shape != (len(qpos0), mj.nv):
+        raise ValueError(f"qvel0 must be ({len(qpos0)}, {mj.nv}), got {qvel0.shape}")
+    if ctrl.ndim != 3 or ctrl.shape[0] != len(qpos0) or ctrl.shape[2] != mj.nu or ctrl.shape[1] < 2:
+        raise ValueError(f"ctrl must be ({len(qpos0)}, time >= 2, {mj.nu}), got {ctrl.shape}")
+    _positive("record_every", record_every)
+
+
+# ----------------------------------------------------------------------------- dataset plan
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """What each trajectory of each split starts from and is driven by."""
+
+    qpos0: dict[str, np.ndarray]
+    qvel0: dict[str, np.ndarray]
+    ctrl: dict[str, np.ndarray]
+    excitation: dict[str, list[dict]]
+
+
+def _kinds(mix: tuple[tuple[str, float], ...], n: int, rng: np.random.Generator) -> list[str]:
+    """Exactly proportional kind counts (largest remainder), in random order."""
+    names = [k for k, _ in mix]
+    weights = np.array([w for _, w in mix], dtype=float)
+    exact = weights / weights.sum() * n
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts))[: n - counts.sum()]:
+        counts[i] += 1
+    kinds = [name for name, c in zip(names, counts, strict=True) for _ in range(c)]
+    return [kinds[i] for i in rng.permutation(n)]
+
+
+def split_sizes(cfg: DataConfig) -> dict[str, int]:
+    n = cfg.trajectories
+    n_val = round(cfg.split_fractions[1] * n)
+    n_test = round(cfg.split_fractions[2] * n)
+    return {"train": n - n_val - n_test, "val": n_val, "test": n_test, "test_ood": round(cfg.ood_fraction * n)}
+
+
+def records(cfg: DataConfig, mj: mujoco.MjModel) -> int:
+    """Recorded samples per trajectory, the initial one included."""
+    return int(round(cfg.seconds / (mj.opt.timestep * cfg.record_every))) + 1
+
+
+def plan(model: Model, cfg: DataConfig) -> Plan:
+    """Draws every trajectory's initial state and controls from ``cfg.seed``.
+
+    Each trajectory has its own generator spawned from the seed, so a trajectory's draw does not
+    depend on how many others there are or on the thread count.
+    """
+    mj = model.mj
+    red = constraints.reduction(mj)
+    sizes = split_sizes(cfg)
+    T = records(cfg, mj)
+    dt = mj.opt.timestep * cfg.record_every
+    root = np.random.default_rng(cfg.seed)
+    children = np.random.SeedSequence(cfg.seed).spawn(sum(sizes.values()))
+    project = lambda q, v: constraints.project(mj, red, q, v)  # noqa: E731
+    in_dist = _kinds(cfg.mix, cfg.trajectories, root)
+    ood = _kinds(cfg.mix, sizes["test_ood"], root)
+    kinds = {"train": in_dist[: sizes["train"]], "val": in_dist[sizes["train"] : sizes["train"] + sizes["val"]],
+             "test": in_dist[sizes["train"] + sizes["val"] :], "test_ood": ood}
+    bands = {s: Band(cfg.train_amplitude, cfg.train_band_hz) for s in ("train", "val", "test")}
+    bands["test_ood"] = Band(cfg.ood_amplitude, cfg.ood_band_hz)
+    qpos0, qvel0, ctrl, excitation = {}, {}, {}, {}
+    k = 0
+    for split in SPLITS:
+        qs, vs, us, ex = [], [], [], []
+        for kind in kinds[split]:
+            rng = np.random.default_rng(children[k])
+            k += 1
+            band = bands[split]
+            amplitude = rng.uniform(*band.amplitude)
+            q, v = initial_state(mj, rng, red.independent, amplitude=amplitude,
+                                 with_velocity=kind == "free_velocity", project=project)
+            u, params = controls(mj, rng, kind, T, dt, band)
+            params["amplitude"] = amplitude
+            qs.append(q), vs.append(v), us.append(u), ex.append(params)
+        qpos0[split] = np.array(qs).reshape(len(qs), mj.nq)
+        qvel0[split] = np.array(vs).reshape(len(vs), mj.nv)
+        ctrl[split] = np.array(us).reshape(len(us), T, mj.nu)
+        excitation[split] = ex
+    return Plan(qpos0=qpos0, qvel0=qvel0, ctrl=ctrl, excitation=excitation)
+
+
+def generate(model: Model, cfg: DataConfig, *, progress: Callable[[int], None] | None = None
+             ) -> tuple[dict[str, dict[str, np.ndarray]], Plan]:
+    """Simulates every split of a dataset: {split: arrays} and the plan it followed.
+
+    All splits go through one ``simulate`` call, so every rollout chunk keeps all threads busy.
+    """
+    p = plan(model, cfg)
+    present = [s for s in SPLITS if len(p.qpos0[s])]
+    arrays = simulate(model, np.concatenate([p.qpos0[s] for s in present]),
+                      np.concatenate([p.qvel0[s] for s in present]), np.concatenate([p.ctrl[s] for s in present]),
+                      record_every=cfg.record_every, threads=cfg.threads, progress=progress)
+    out, start = {}, 0
+    for s in present:
+        stop = start + len(p.qpos0[s])
+        out[s] = {k: v[start:stop] for k, v in arrays.items()}
+        start = stop
+    return out, p
+
+
+def coverage(mj: mujoco.MjModel, q: np.ndarray, *, bins: int = 50) -> dict[str, float]:
+    """Fraction of each joint's range visited: occupied bins out of ``bins`` across the range.
+
+    Args:
+        q: joint positions, (..., nq).
+    """
+    mid, half = joint_box(mj)
+    flat = q.reshape(-1, mj.nq)
+    out = {}
+    for j, name in enumerate(joint_names(mj)):
+        if int(mj.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+            continue
+        x = (flat[:, mj.jnt_qposadr[j]] - (mid[j] - half[j])) / (2 * half[j])
+        hist, _ = np.histogram(x, bins=bins, range=(0.0, 1.0))
+        out[name] = float(np.count_nonzero(hist) / bins)
+    return out
+
+
+PAPER_SAMPLES = 750  # paper section IV: 750 rows of [q, p, q', p']
+
+
+def paper_table(model: Model, *, record_every: int = 10, q0: float = 1.0) -> np.ndarray:
+    """The paper's (750, 4) table [q, p, q', p'] of a single joint's free response from (q0, 0).
+
+    Rows are MuJoCo states every ``record_every`` steps (7.5 s at 100 Hz by default).
+
+    Raises:
+        ValueError: a model with more than one degree of freedom.
+    """
+    mj = model.mj
+    if mj.nv != 1 or mj.nq != 1:
+        raise ValueError(f"the paper table needs a single-joint model, got nq={mj.nq}, nv={mj.nv}")
+    ctrl = np.zeros((1, PAPER_SAMPLES, mj.nu))
+    arrays = simulate(model, np.array([[q0]]), np.zeros((1, 1)), ctrl, record_every=record_every, threads=1)
+    return np.concatenate([arrays[k][0] for k in ("q", "p", "qdot", "pdot")], axis=1)
