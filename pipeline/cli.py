@@ -66,12 +66,11 @@ def _data(args: argparse.Namespace) -> int:
         "ood_fraction": args.ood_fraction, "threads": args.threads,
     }.items() if v is not None}
     cfg = dataclasses.replace(base, **overrides)
-    out = dataset.check_output(args.out, overwrite=args.overwrite)  # fail before any simulation
     total = sum(simulate.split_sizes(cfg).values())
     with tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet, leave=False) as bar:
-        splits, plan = simulate.generate(model, cfg, progress=bar.update)
-    table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
-    dataset.write(out, model, cfg, splits, plan, overwrite=args.overwrite, paper_table=table)
+        out = dataset.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update)
+    with dataset.Dataset(out) as ds:
+        splits = {s: ds.read(s, ["q"]) for s in ds.splits}
     cover = simulate.coverage(model.mj, np.concatenate([a["q"] for a in splits.values()], axis=0))
     sizes = ", ".join(f"{s} {a['q'].shape[0]}" for s, a in splits.items())
     print(f"wrote {out}: {sizes} trajectories x {splits['train']['q'].shape[1]} samples")
@@ -96,7 +95,30 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_data)
 
 
-STAGES: list[Callable[[argparse._SubParsersAction], None]] = [_add_models, _add_data]
+BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare rollout each on 2 cores
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from pipeline import bench, simulate
+
+    for spec in args.model or model_names():
+        model = load(spec)
+        n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
+        cfg = dataclasses.replace(simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig()),
+                                  trajectories=n, threads=args.threads)
+        print(bench.data_throughput(model, cfg).line(), flush=True)
+    return 0
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="print speed ratios measured in one run")
+    p.add_argument("model", nargs="*", help="model names or MJCF paths (default: all of models/)")
+    p.add_argument("--trajectories", type=int, help="trajectories per data-generation benchmark")
+    p.add_argument("--threads", type=int, default=0, help="threads for both sides (0: all cores)")
+    p.set_defaults(run=_bench)
+
+
+STAGES: list[Callable[[argparse._SubParsersAction], None]] = [_add_models, _add_data, _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

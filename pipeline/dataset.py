@@ -15,18 +15,19 @@ Layout (schema version 1, documented in docs/data.md):
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import h5py
 import mujoco
 import numpy as np
 
-from pipeline import constraints
+from pipeline import constraints, simulate
 from pipeline.files import atomic_path
 from pipeline.models import Model, actuator_names, joint_names
 from pipeline.simulate import SPLITS, DataConfig, Plan
@@ -69,33 +70,37 @@ def _versions() -> dict[str, str]:
             "h5py": h5py.__version__, "python": sys.version.split()[0]}
 
 
-def write(
-    path: Path,
-    model: Model,
-    cfg: DataConfig,
-    splits: Mapping[str, Mapping[str, np.ndarray]],
-    plan: Plan,
-    *,
-    overwrite: bool = False,
-    paper_table: np.ndarray | None = None,
-) -> Path:
-    """Writes a dataset atomically: an exception leaves no partial file and the old one untouched.
+class Writer:
+    """Streams a dataset into a temporary file beside ``path``, renamed into place on success.
 
-    Args:
-        path: the ``.h5`` file to write.
-        model: the model the data came from (its MJCF text and hash are stored).
-        cfg: the generation config (stored as JSON).
-        splits: {split: arrays} from ``pipeline.simulate.generate``.
-        plan: the plan that produced them (excitation parameters are stored).
-        overwrite: replace an existing file.
-        paper_table: optional (750, 4) table for single-joint models.
+    Use as a context manager and ``put`` pieces of trajectories as they are simulated; an
+    exception inside the block leaves no partial file and any existing ``path`` untouched.
     """
-    path = check_output(path, overwrite=overwrite)
-    mj = model.mj
-    red = constraints.reduction(mj)
-    jnames = joint_names(mj)
-    dt = mj.opt.timestep * cfg.record_every
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+
+    def __init__(self, path: Path, model: Model, cfg: DataConfig, plan: Plan, *, overwrite: bool = False,
+                 paper_table: np.ndarray | None = None):
+        self.path = check_output(path, overwrite=overwrite)
+        self.model, self.cfg, self.plan, self.paper_table = model, cfg, plan, paper_table
+        self._stack = contextlib.ExitStack()
+        self._f: h5py.File | None = None
+
+    def __enter__(self) -> Writer:
+        with contextlib.ExitStack() as stack:
+            tmp = stack.enter_context(atomic_path(self.path))
+            self._f = stack.enter_context(h5py.File(tmp, "w"))
+            self._header()
+            self._stack = stack.pop_all()
+        return self
+
+    def __exit__(self, *exc) -> bool | None:
+        return self._stack.__exit__(*exc)
+
+    def _header(self) -> None:
+        f, model, cfg = self._f, self.model, self.cfg
+        mj = model.mj
+        red = constraints.reduction(mj)
+        jnames = joint_names(mj)
+        dt = mj.opt.timestep * cfg.record_every
         f.attrs.update(
             schema_version=SCHEMA_VERSION,
             model_name=model.name,
@@ -114,25 +119,79 @@ def write(
             created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         )
         f.create_dataset("model_xml", data=model.xml, dtype=h5py.string_dtype())
-        if paper_table is not None:
-            d = f.create_dataset("paper_table", data=paper_table)
+        if self.paper_table is not None:
+            d = f.create_dataset("paper_table", data=self.paper_table)
             d.attrs["columns"] = ["q", "p", "qdot", "pdot"]
             d.attrs["dt"] = dt
         matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
         if matrix is not None:
             f.create_dataset("constraint_matrix", data=matrix)
-        for split, arrays in splits.items():
+        for split in SPLITS:
+            n = len(self.plan.qpos0[split])
+            if n == 0:
+                continue
             g = f.create_group(split)
-            n_traj, T = arrays["q"].shape[:2]
+            T = self.plan.ctrl[split].shape[1]
             g.create_dataset("time", data=dt * np.arange(T))
-            for key, arr in arrays.items():
-                arr = np.ascontiguousarray(arr, dtype=np.float64)
-                chunks = (1, *arr.shape[1:])  # one trajectory per chunk
-                g.create_dataset(key, data=arr, chunks=chunks, compression="gzip", compression_opts=1, shuffle=True)
-            g.create_dataset("excitation", data=[json.dumps(e, sort_keys=True) for e in plan.excitation[split]],
-                             dtype=h5py.string_dtype())
-            g.attrs["trajectories"] = n_traj
-    return path
+            excitation = [json.dumps(e, sort_keys=True) for e in self.plan.excitation[split]]
+            g.create_dataset("excitation", data=excitation, dtype=h5py.string_dtype())
+            g.attrs["trajectories"] = n
+
+    def put(self, split: str, lo: int, hi: int, arrays: Mapping[str, np.ndarray]) -> None:
+        """Writes trajectories lo..hi-1 of ``split``; datasets are created on first use."""
+        g = self._f[split]
+        n = int(g.attrs["trajectories"])
+        for key, arr in arrays.items():
+            if key not in g:
+                shape = (n, *arr.shape[1:])
+                g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
+                                 compression="gzip", compression_opts=1, shuffle=True)
+            g[key][lo:hi] = arr
+
+
+def write(
+    path: Path,
+    model: Model,
+    cfg: DataConfig,
+    splits: Mapping[str, Mapping[str, np.ndarray]],
+    plan: Plan,
+    *,
+    overwrite: bool = False,
+    paper_table: np.ndarray | None = None,
+) -> Path:
+    """Writes in-memory splits atomically (see ``Writer``).
+
+    Args:
+        path: the ``.h5`` file to write.
+        model: the model the data came from (its MJCF text and hash are stored).
+        cfg: the generation config (stored as JSON).
+        splits: {split: arrays} from ``pipeline.simulate.generate``.
+        plan: the plan that produced them (excitation parameters are stored).
+        overwrite: replace an existing file.
+        paper_table: optional (750, 4) table for single-joint models.
+    """
+    with Writer(path, model, cfg, plan, overwrite=overwrite, paper_table=paper_table) as w:
+        for split, arrays in splits.items():
+            w.put(split, 0, len(arrays["q"]), arrays)
+    return w.path
+
+
+def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool = False,
+                  progress: Callable[[int], None] | None = None) -> Path:
+    """Plans, simulates and writes a whole dataset, streaming each chunk to disk as it finishes.
+
+    Args:
+        progress: called with the number of trajectories just written.
+    """
+    check_output(path, overwrite=overwrite)  # before any simulation
+    p = simulate.plan(model, cfg)
+    table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
+    with Writer(path, model, cfg, p, overwrite=overwrite, paper_table=table) as w:
+        for split, lo, hi, arrays in simulate.generate_chunks(model, cfg, p):
+            w.put(split, lo, hi, arrays)
+            if progress is not None:
+                progress(hi - lo)
+    return w.path
 
 
 class Dataset:

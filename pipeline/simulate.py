@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
@@ -233,6 +233,45 @@ def _reduced(mj, red, qpos, qvel, qacc, mass, mass_dot) -> dict[str, np.ndarray]
     return {"q_ind": q_ind.copy(), "qdot_ind": qd_ind.copy(), "p_ind": p_ind, "pdot_ind": pdot_ind}
 
 
+def simulate_chunks(
+    model: Model,
+    qpos0: np.ndarray,
+    qvel0: np.ndarray,
+    ctrl: np.ndarray,
+    *,
+    record_every: int,
+    threads: int = 0,
+) -> Iterator[tuple[int, int, dict[str, np.ndarray]]]:
+    """Like ``simulate``, but yields ``(lo, hi, arrays)`` for trajectories lo..hi-1 as they finish.
+
+    The rollout of the next chunk runs in native threads (no GIL) while the caller annotates,
+    writes or otherwise consumes the current one.
+    """
+    mj = model.mj
+    _check_shapes(mj, qpos0, qvel0, ctrl, record_every)
+    red = constraints.reduction(mj)
+    nthread = threads or os.cpu_count() or 1
+    B, T = ctrl.shape[:2]
+    state0 = initial_states(mj, qpos0, qvel0)
+    per_traj = max(1, (T - 1) * record_every) * state0.shape[1] * 8
+    # About 8 chunks, so that rollout and annotation overlap well; a whole number of trajectories
+    # per thread (a chunk of 3 on 2 threads would idle one thread half the time), and never more
+    # full-rate state than CHUNK_BYTES.
+    rounds = int(np.clip(round(B / (8 * nthread)), 1, max(1, CHUNK_BYTES // (per_traj * nthread))))
+    chunk = rounds * nthread
+    bounds = [(i, min(B, i + chunk)) for i in range(0, B, chunk)]
+    datas = [mujoco.MjData(mj) for _ in range(nthread)]
+    post = mujoco.MjData(mj)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        run = lambda lo, hi: _rollout(mj, datas, state0[lo:hi], ctrl[lo:hi], record_every)  # noqa: E731
+        future = pool.submit(run, *bounds[0])
+        for k, (lo, hi) in enumerate(bounds):
+            states = future.result()
+            if k + 1 < len(bounds):
+                future = pool.submit(run, *bounds[k + 1])
+            yield lo, hi, annotate(mj, post, states, ctrl[lo:hi], red)
+
+
 def simulate(
     model: Model,
     qpos0: np.ndarray,
@@ -241,7 +280,6 @@ def simulate(
     *,
     record_every: int,
     threads: int = 0,
-    progress: Callable[[int], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """Rolls out trajectories and annotates every recorded sample.
 
@@ -253,7 +291,6 @@ def simulate(
             (held for ``record_every`` steps); the last one only enters the last sample's qacc.
         record_every: simulation steps per record.
         threads: rollout threads (0: all cores).
-        progress: called with the number of trajectories finished, after each chunk.
 
     Returns:
         Arrays (B, T, dim) or (B, T): q, qdot, qacc, p, pdot, ctrl, qfrc_passive, qfrc_actuator,
@@ -263,31 +300,8 @@ def simulate(
     Raises:
         ValueError: shapes that do not match the model.
     """
-    mj = model.mj
-    _check_shapes(mj, qpos0, qvel0, ctrl, record_every)
-    red = constraints.reduction(mj)
-    nthread = threads or os.cpu_count() or 1
-    B, T = ctrl.shape[:2]
-    state0 = initial_states(mj, qpos0, qvel0)
-    per_traj = max(1, (T - 1) * record_every) * state0.shape[1] * 8
-    # About 8 chunks, so that rollout and annotation overlap well, but never fewer trajectories per
-    # chunk than threads, and never more full-rate state than CHUNK_BYTES.
-    chunk = int(np.clip(-(-B // 8), nthread, max(nthread, CHUNK_BYTES // per_traj)))
-    bounds = [(i, min(B, i + chunk)) for i in range(0, B, chunk)]
-    datas = [mujoco.MjData(mj) for _ in range(nthread)]
-    post = mujoco.MjData(mj)
-    parts: list[dict[str, np.ndarray]] = []
-    # The rollout of chunk i+1 runs in native threads (no GIL) while this thread annotates chunk i.
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        run = lambda lo, hi: _rollout(mj, datas, state0[lo:hi], ctrl[lo:hi], record_every)  # noqa: E731
-        future = pool.submit(run, *bounds[0])
-        for k, (lo, hi) in enumerate(bounds):
-            states = future.result()
-            if k + 1 < len(bounds):
-                future = pool.submit(run, *bounds[k + 1])
-            parts.append(annotate(mj, post, states, ctrl[lo:hi], red))
-            if progress is not None:
-                progress(hi - lo)
+    parts = [arrays for _, _, arrays in simulate_chunks(model, qpos0, qvel0, ctrl, record_every=record_every,
+                                                        threads=threads)]
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
 
@@ -378,22 +392,36 @@ def plan(model: Model, cfg: DataConfig) -> Plan:
     return Plan(qpos0=qpos0, qvel0=qvel0, ctrl=ctrl, excitation=excitation)
 
 
-def generate(model: Model, cfg: DataConfig, *, progress: Callable[[int], None] | None = None
-             ) -> tuple[dict[str, dict[str, np.ndarray]], Plan]:
-    """Simulates every split of a dataset: {split: arrays} and the plan it followed.
+def present_splits(p: Plan) -> list[str]:
+    return [s for s in SPLITS if len(p.qpos0[s])]
 
-    All splits go through one ``simulate`` call, so every rollout chunk keeps all threads busy.
+
+def generate_chunks(model: Model, cfg: DataConfig, p: Plan) -> Iterator[tuple[str, int, int, dict[str, np.ndarray]]]:
+    """Simulates a plan, yielding ``(split, lo, hi, arrays)`` pieces as they finish.
+
+    All splits go through one rollout stream, so every chunk keeps all threads busy.
     """
+    present = present_splits(p)
+    starts = np.cumsum([0] + [len(p.qpos0[s]) for s in present])
+    chunks = simulate_chunks(model, np.concatenate([p.qpos0[s] for s in present]),
+                             np.concatenate([p.qvel0[s] for s in present]),
+                             np.concatenate([p.ctrl[s] for s in present]),
+                             record_every=cfg.record_every, threads=cfg.threads)
+    for lo, hi, arrays in chunks:
+        for k, split in enumerate(present):  # a chunk may straddle splits
+            a, b = max(lo, starts[k]), min(hi, starts[k + 1])
+            if a < b:
+                piece = {key: v[a - lo : b - lo] for key, v in arrays.items()}
+                yield split, int(a - starts[k]), int(b - starts[k]), piece
+
+
+def generate(model: Model, cfg: DataConfig) -> tuple[dict[str, dict[str, np.ndarray]], Plan]:
+    """Simulates every split of a dataset in memory: {split: arrays} and the plan it followed."""
     p = plan(model, cfg)
-    present = [s for s in SPLITS if len(p.qpos0[s])]
-    arrays = simulate(model, np.concatenate([p.qpos0[s] for s in present]),
-                      np.concatenate([p.qvel0[s] for s in present]), np.concatenate([p.ctrl[s] for s in present]),
-                      record_every=cfg.record_every, threads=cfg.threads, progress=progress)
-    out, start = {}, 0
-    for s in present:
-        stop = start + len(p.qpos0[s])
-        out[s] = {k: v[start:stop] for k, v in arrays.items()}
-        start = stop
+    pieces: dict[str, list[dict[str, np.ndarray]]] = {s: [] for s in present_splits(p)}
+    for split, _, _, arrays in generate_chunks(model, cfg, p):
+        pieces[split].append(arrays)
+    out = {s: {k: np.concatenate([a[k] for a in parts]) for k in parts[0]} for s, parts in pieces.items()}
     return out, p
 
 

@@ -1,0 +1,164 @@
+"""The interface all learners share, and the scale buffers they all carry."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from pipeline.learners.checks import check_control, check_dt, check_integrator, check_state
+from pipeline.learners.config import LearnerConfig
+from pipeline.learners.integrate import midpoint_step, rk4_step
+
+
+class Learner(nn.Module):
+    """A learned model of joint dynamics x = (q, p) under controls u, in physical units.
+
+    Subclasses implement ``_field`` (the vector field, unchecked) or override ``_step``. Public
+    methods validate their inputs once and then call the unchecked versions, so ``rollout`` checks
+    a whole sequence once and then steps exactly as ``step`` does.
+
+    Buffers (in ``state_dict``, moved by ``.to()``): ``q_scale`` (n,) rad, ``p_scale`` (n,) N m s,
+    ``u_scale`` (m,) N, ``t_scale`` () s, ``q_offset``, ``p_offset``, ``u_offset``.
+
+    Class attributes:
+        kind: the name in ``LEARNERS``.
+        has_vector_field: whether ``vector_field`` exists (all but ``nn``).
+        has_hamiltonian: whether ``hamiltonian`` exists.
+        uses_control: whether u affects the dynamics (``hnn`` ignores it).
+        uses_derivatives: whether the default training target is (q', p') (``derivative_loss``)
+            rather than next states (``next_state_loss``).
+    """
+
+    kind: ClassVar[str] = ""
+    has_vector_field: ClassVar[bool] = True
+    has_hamiltonian: ClassVar[bool] = False
+    uses_control: ClassVar[bool] = True
+    uses_derivatives: ClassVar[bool] = True
+
+    q_scale: torch.Tensor
+    p_scale: torch.Tensor
+    u_scale: torch.Tensor
+    t_scale: torch.Tensor
+    q_offset: torch.Tensor
+    p_offset: torch.Tensor
+    u_offset: torch.Tensor
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.n, self.m = config.n, config.m
+        self.integrator = config.integrator
+        self.substeps = config.substeps
+        for name, value in self._constants().items():
+            self.register_buffer(name, value.to(torch.get_default_dtype()))
+
+    # Constants: buffers that depend on the config only.
+
+    def _constants(self) -> dict[str, torch.Tensor]:
+        """Buffers computed from the config alone, as exact float64 CPU tensors (subclasses extend)."""
+        scales = self.config.scales
+        names = ("q_scale", "p_scale", "u_scale", "t_scale", "q_offset", "p_offset", "u_offset")
+        return {name: torch.tensor(getattr(scales, name), dtype=torch.float64) for name in names}
+
+    def reset_constants(self) -> None:
+        """Re-creates the config's buffers (scales, ...) exactly in the model's current dtype and device.
+
+        ``build(..., dtype=torch.float64)`` calls it. After a plain ``.to(torch.float64)`` the
+        buffers are float32 values widened (0.7 becomes 0.699999988); call this to make them exact.
+        """
+        like = self.q_scale
+        for name, value in self._constants().items():
+            setattr(self, name, value.to(dtype=like.dtype, device=like.device))
+
+    # Scale helpers (physical units), computed from the buffers so a loaded state_dict stays consistent.
+
+    def state_scale(self) -> torch.Tensor:
+        """(2n,) scale of x = (q, p): rad then N m s."""
+        return torch.cat([self.q_scale, self.p_scale])
+
+    def rate_scale(self) -> torch.Tensor:
+        """(2n,) scale of dx/dt: rad/s then N m."""
+        return self.state_scale() / self.t_scale
+
+    def energy_scale(self) -> torch.Tensor:
+        """() energy scale (J): geometric mean over coordinates of q_scale * p_scale, over t_scale.
+
+        H = energy_scale * net(...) gives q' = dH/dp ~ q_scale / t_scale with an O(1) network.
+        """
+        return torch.exp(torch.log(self.q_scale * self.p_scale).mean()) / self.t_scale
+
+    def normalised_inputs(self, x: torch.Tensor, u: torch.Tensor | None = None) -> torch.Tensor:
+        """(..., 2n[+m]) network inputs ((q - q_offset) / q_scale, (p - p_offset) / p_scale[, u ...])."""
+        q, p = x[..., : self.n], x[..., self.n :]
+        parts = [(q - self.q_offset) / self.q_scale, (p - self.p_offset) / self.p_scale]
+        if u is not None:
+            parts.append((u - self.u_offset) / self.u_scale)
+        return torch.cat(parts, dim=-1)
+
+    # Public, validated interface.
+
+    def vector_field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """dx/dt = (q', p') at state x under control u.
+
+        Args:
+            x: (..., 2n) state (q rad, p N m s).
+            u: (..., m) control (N or N m), same leading shape as x.
+
+        Returns:
+            (..., 2n) (q' rad/s, p' N m).
+        """
+        x, u = self._check_inputs(x, u)
+        return self._field(x, u)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, dt: float, *, integrator: str | None = None) -> torch.Tensor:
+        """State after ``dt`` with u held constant.
+
+        Args:
+            x: (..., 2n) state.
+            u: (..., m) control.
+            dt: step (s).
+            integrator: ``"rk4"`` or ``"midpoint"``; ``None`` uses ``self.integrator``.
+
+        Returns:
+            (..., 2n) next state.
+        """
+        x, u = self._check_inputs(x, u)
+        return self._step(x, u, check_dt(dt), self.resolve_integrator(integrator))
+
+    def hamiltonian(self, x: torch.Tensor) -> torch.Tensor:
+        """H(q, p) (J), shape (...,), for the Hamiltonian kinds."""
+        raise NotImplementedError(f"{self.kind} has no Hamiltonian; only hnn, phnn and structured do")
+
+    def resolve_integrator(self, integrator: str | None) -> str:
+        """Validated integrator name, ``self.integrator`` when ``None``."""
+        return check_integrator(self.integrator if integrator is None else integrator)
+
+    # Unchecked internals.
+
+    def _check_inputs(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = check_state(x, self.n, self.q_scale)
+        return x, check_control(u, self.m, x, self.q_scale)
+
+    def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _field_at(self, u: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The vector field with u held fixed, as a function of the state alone (one step's field)."""
+
+        def field(state: torch.Tensor) -> torch.Tensor:
+            return self._field(state, u)
+
+        return field
+
+    def _step(self, x: torch.Tensor, u: torch.Tensor, dt: float, integrator: str) -> torch.Tensor:
+        field = self._field_at(u)
+        if integrator == "rk4":
+            return rk4_step(field, x, dt, self.substeps)
+        return midpoint_step(field, x, dt, scale=self.state_scale(), tol=self.config.midpoint_tol,
+                             max_iter=self.config.midpoint_max_iter, substeps=self.substeps)
+
+    def extra_repr(self) -> str:
+        return f"kind={self.kind}, n={self.n}, m={self.m}, integrator={self.integrator}, substeps={self.substeps}"

@@ -1,0 +1,198 @@
+"""Hamiltonian learners: a conservative HNN and a port-Hamiltonian network.
+
+Each defines an energy H(q, p) in physical units (J) and takes q' = dH/dp and p' = -dH/dq by
+autograd with respect to the physical q and p, so the Hamiltonian structure is exact in physical
+coordinates however the networks' inputs are scaled. Port-Hamiltonian models add
+p' += -D(q) dH/dp + G(q) u with D positive semidefinite by construction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from pipeline.learners.base import Learner
+from pipeline.learners.checks import check_coordinates, check_state
+from pipeline.learners.config import LearnerConfig
+from pipeline.learners.mlp import mlp
+
+Energy = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def energy_gradient(energy: Energy, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(dH/dq, dH/dp), each (..., n), of a batched energy (..., n), (..., n) -> (...,).
+
+    Works under ``torch.no_grad`` too (it enables grad locally and returns detached results);
+    with grad enabled it keeps the graph (``create_graph``) so that losses on the field can be
+    back-propagated to the parameters and gradcheck can differentiate it again.
+    """
+    keep_graph = torch.is_grad_enabled()
+    with torch.enable_grad():
+        q = q if q.requires_grad else q.detach().requires_grad_(True)
+        p = p if p.requires_grad else p.detach().requires_grad_(True)
+        total = energy(q, p).sum()  # samples are independent, so the sum's gradient is per sample
+        dq, dp = torch.autograd.grad(total, (q, p), create_graph=keep_graph, allow_unused=True)
+    dq = torch.zeros_like(q) if dq is None else dq
+    dp = torch.zeros_like(p) if dp is None else dp
+    return dq, dp
+
+
+def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+    """(..., a, b) @ (..., b) -> (..., a)."""
+    return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
+
+
+class InputMatrix(nn.Module):
+    """G in scaled units, (..., n, m): an MLP of the scaled q, or a trainable constant.
+
+    The physical input force is G_phys u = (p_scale / t_scale) * (G (u / u_scale)): linear in u, so
+    zero control gives zero force.
+    """
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__()
+        self.n, self.m = config.n, config.m
+        if config.constant_g:
+            # A random (seeded) start, as for a linear layer: zero would make the loss's gradient
+            # the same for every entry's sign and hides whether u is wired at all.
+            self.constant = nn.Parameter(torch.randn(config.n, config.m) / config.m**0.5)
+            self.net = None
+        else:
+            self.constant = None
+            self.net = mlp(config.n, config.n * config.m, config.hidden, config.activation)
+
+    def forward(self, q_scaled: torch.Tensor) -> torch.Tensor:
+        if self.net is None:
+            return self.constant.expand(*q_scaled.shape[:-1], self.n, self.m)
+        return self.net(q_scaled).unflatten(-1, (self.n, self.m))
+
+
+class DissipationNet(nn.Module):
+    """D in scaled units, (..., n, n) = R(q) R(q)^T + eps I with R an MLP: PSD by construction.
+
+    R's output layer starts small (gain 0.1, so D ~ 1e-2): a model that starts nearly
+    conservative, rather than with random damping rates several times 1 / t_scale, which makes the
+    untrained field stiff at the record interval (and implicit midpoint's fixed point diverge).
+    """
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__()
+        self.n, self.eps = config.n, config.d_eps
+        self.net = mlp(config.n, config.n * config.n, config.hidden, config.activation, out_gain=0.1)
+
+    def forward(self, q_scaled: torch.Tensor) -> torch.Tensor:
+        r = self.net(q_scaled).unflatten(-1, (self.n, self.n))
+        d = r @ r.transpose(-1, -2)
+        if self.eps > 0:
+            d = d + self.eps * torch.eye(self.n, dtype=d.dtype, device=d.device)
+        return d
+
+
+class HamiltonianLearner(Learner):
+    """Shared machinery: q' = dH/dp, p' = -dH/dq - D(q) dH/dp + G(q) u, all in physical units.
+
+    Subclasses define ``_energy`` and optionally ``_damping`` and ``_input`` (``None``: absent).
+    """
+
+    has_hamiltonian: ClassVar[bool] = True
+
+    def hamiltonian(self, x: torch.Tensor) -> torch.Tensor:
+        """H(q, p) (J).
+
+        Args:
+            x: (..., 2n) state.
+
+        Returns:
+            (...,) energy.
+        """
+        x = check_state(x, self.n, self.q_scale)
+        return self._energy(x[..., : self.n], x[..., self.n :])
+
+    def dissipation_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """D(q) (N m s/rad), (..., n, n), positive semidefinite; zeros for a conservative model."""
+        q = check_coordinates(q, self.n, self.q_scale)
+        d = self._damping(q)
+        return torch.zeros(*q.shape, self.n, dtype=q.dtype, device=q.device) if d is None else d
+
+    def input_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """G(q) (N m per unit control), (..., n, m); zeros for a model without inputs."""
+        q = check_coordinates(q, self.n, self.q_scale)
+        g = self._input(q)
+        return torch.zeros(*q.shape, self.m, dtype=q.dtype, device=q.device) if g is None else g
+
+    def scaled_q(self, q: torch.Tensor) -> torch.Tensor:
+        """(q - q_offset) / q_scale, the input of the q-dependent networks."""
+        return (q - self.q_offset) / self.q_scale
+
+    def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _damping(self, q: torch.Tensor) -> torch.Tensor | None:
+        return None
+
+    def _input(self, q: torch.Tensor) -> torch.Tensor | None:
+        return None
+
+    def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        q, p = x[..., : self.n], x[..., self.n :]
+        dh_dq, dh_dp = energy_gradient(self._energy, q, p)
+        qdot, pdot = dh_dp, -dh_dq
+        damping = self._damping(q)
+        if damping is not None:
+            pdot = pdot - matvec(damping, qdot)
+        gain = self._input(q)
+        if gain is not None:
+            pdot = pdot + matvec(gain, u)
+        return torch.cat([qdot, pdot], dim=-1)
+
+    # Scaled -> physical conversions that keep PSD-ness and linearity (congruence, diagonal scaling).
+
+    def _physical_damping(self, d_scaled: torch.Tensor) -> torch.Tensor:
+        """S D S with S = diag(sqrt(p_scale / q_scale)): D q' then scales like p_scale / t_scale."""
+        s = torch.sqrt(self.p_scale / self.q_scale)
+        return d_scaled * (s.unsqueeze(-1) * s)
+
+    def _physical_input(self, g_scaled: torch.Tensor) -> torch.Tensor:
+        """diag(p_scale / t_scale) G diag(1 / u_scale)."""
+        return g_scaled * (self.p_scale / self.t_scale).unsqueeze(-1) / self.u_scale
+
+
+class HNN(HamiltonianLearner):
+    """``hnn``: H(q, p) = energy_scale * MLP(scaled q, scaled p); conservative by construction.
+
+    It ignores u (``uses_control = False``): a conservative model has no input port, so it can
+    only fit unforced, undamped motion; the control argument is accepted (and shape-checked) so
+    that all learners share one interface.
+    """
+
+    kind: ClassVar[str] = "hnn"
+    uses_control: ClassVar[bool] = False
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__(config)
+        self.energy_net = mlp(2 * config.n, 1, config.hidden, config.activation)
+
+    def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([q, p], dim=-1)
+        return self.energy_scale() * self.energy_net(self.normalised_inputs(x)).squeeze(-1)
+
+
+class PHNN(HNN):
+    """``phnn``: the HNN's free-form H plus learned dissipation D(q) = R R^T and input matrix G(q)."""
+
+    kind: ClassVar[str] = "phnn"
+    uses_control: ClassVar[bool] = True
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__(config)
+        self.dissipation_net = DissipationNet(config)
+        self.input_net = InputMatrix(config)
+
+    def _damping(self, q: torch.Tensor) -> torch.Tensor:
+        return self._physical_damping(self.dissipation_net(self.scaled_q(q)))
+
+    def _input(self, q: torch.Tensor) -> torch.Tensor:
+        return self._physical_input(self.input_net(self.scaled_q(q)))
