@@ -22,10 +22,10 @@
       <joint axis="1 0 0" stiffness="1.8" damping="0.09" armature="0.012" range="-0.5 1.6"/>
     </default>
     <default class="pip">
-      <joint axis="1 0 0" stiffness="1.1" damping="0.05" armature="0.006" range="-0.3 1.9"/>
+      <joint axis="1 0 0" stiffness="1.1" damping="0.05" armature="0.006" range="-0.45 1.9"/>
     </default>
     <default class="dip">
-      <joint axis="1 0 0" stiffness="0.7" damping="0.05" armature="0.002" range="-0.3 1.4"/>
+      <joint axis="1 0 0" stiffness="0.7" damping="0.05" armature="0.002" range="-0.35 1.4"/>
     </default>
     <!-- Neighbour couplings (paper eq. 4): fixed tendon L = q_j - q_i, rest length 0. -->
     <default class="coupling">
@@ -37,7 +37,7 @@
     <body name="base" pos="0 0 0">
       <geom name="base" fromto="0 0 -0.05 0 0 -0.012" size="0.01"/>
       <site name="flexor_0" pos="0 -0.012 -0.02"/>
-      <site name="extensor_0" pos="0 0.012 -0.02"/>
+      <site name="extensor_0" pos="0 0.01 -0.02"/>
       <site name="abductor_0" pos="0.012 0 -0.02"/>
       <site name="adductor_0" pos="-0.012 0 -0.02"/>
       <body name="proximal">
@@ -45,23 +45,23 @@
         <joint name="mcp" class="mcp"/>
         <geom name="proximal" fromto="0 0 0 0 0 0.045" size="0.009"/>
         <site name="flexor_1" pos="0 -0.012 0.01"/>
-        <site name="extensor_1" pos="0 0.012 0.01"/>
+        <site name="extensor_1" pos="0 0.01 0.01"/>
         <site name="flexor_2" pos="0 -0.009 0.037"/>
-        <site name="extensor_2" pos="0 0.009 0.037"/>
+        <site name="extensor_2" pos="0 0.004 0.037"/>
         <site name="abductor_1" pos="0.012 0 0.01"/>
         <site name="adductor_1" pos="-0.012 0 0.01"/>
         <body name="middle" pos="0 0 0.045">
           <joint name="pip" class="pip"/>
           <geom name="middle" fromto="0 0 0 0 0 0.025" size="0.008"/>
           <site name="flexor_3" pos="0 -0.009 0.006"/>
-          <site name="extensor_3" pos="0 0.009 0.006"/>
+          <site name="extensor_3" pos="0 0.004 0.006"/>
           <site name="flexor_4" pos="0 -0.006 0.019"/>
-          <site name="extensor_4" pos="0 0.006 0.019"/>
+          <site name="extensor_4" pos="0 0.003 0.019"/>
           <body name="distal" pos="0 0 0.025">
             <joint name="dip" class="dip"/>
             <geom name="distal" fromto="0 0 0 0 0 0.013" size="0.007"/>
             <site name="flexor_5" pos="0 -0.006 0.008"/>
-            <site name="extensor_5" pos="0 0.006 0.008"/>
+            <site name="extensor_5" pos="0 0.003 0.008"/>
             <site name="tip" pos="0 0 0.02" rgba="1 1 0 1"/>
           </body>
         </body>
@@ -110,9 +110,9 @@
     <joint name="dip_pip" joint1="dip" joint2="pip" polycoef="0 0.7 0 0 0"/>
   </equality>
   <actuator>
-    <motor name="flexor" tendon="flexor" ctrlrange="0 200"/>
-    <motor name="extensor" tendon="extensor" ctrlrange="0 120"/>
-    <motor name="abductor" tendon="abductor" ctrlrange="0 50"/>
-    <motor name="adductor" tendon="adductor" ctrlrange="0 50"/>
+    <motor name="flexor" tendon="flexor" ctrlrange="0 160"/>
+    <motor name="extensor" tendon="extensor" ctrlrange="0 50"/>
+    <motor name="abductor" tendon="abductor" ctrlrange="0 28"/>
+    <motor name="adductor" tendon="adductor" ctrlrange="0 28"/>
   </actuator>
 </mujoco>
