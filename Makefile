@@ -6,10 +6,18 @@ STAMP := $(VENV)/.installed-stamp
 MODELS := joint finger hand
 DATASETS := $(MODELS:%=data/%.h5)
 DATA_CODE := pipeline/simulate.py pipeline/excitation.py pipeline/constraints.py pipeline/dataset.py
+# Every learner on every dataset; structured_physical is `--model structured --physical`.
+LEARNERS := nn node hnn phnn structured structured_physical
+# The paper's protocol (section IV-A, `--preset paper`) on the single joint.
+PAPER_LEARNERS := nn hnn phnn structured_physical
+RUN_DIRS := $(foreach d,$(MODELS),$(foreach k,$(LEARNERS),runs/$(d)/$(k))) \
+            $(foreach k,$(PAPER_LEARNERS),runs/joint_paper/$(k))
+RESULT_DIRS := $(MODELS:%=runs/%) runs/joint_paper
 
-.PHONY: all setup test lint models data bench clean
+.PHONY: all setup test lint models data train evaluate replay bench clean
+.SECONDEXPANSION:
 
-all: setup models data
+all: setup models data train evaluate replay
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), f"Python >= 3.11 needed, got {sys.version.split()[0]}"'
@@ -33,6 +41,32 @@ data: $(DATASETS)
 
 data/%.h5: models/%.xml $(DATA_CODE) | setup
 	$(PY) -m pipeline data --model $* --out $@ --overwrite
+
+# runs/<dataset>/<learner>/run.json is written last, so an interrupted run is redone.
+dataset_of = $(patsubst %_paper,%,$(word 1,$(subst /, ,$1)))
+learner_of = $(word 2,$(subst /, ,$1))
+train_flags = --model $(patsubst %_physical,%,$(call learner_of,$1)) \
+              $(if $(findstring _physical,$(call learner_of,$1)),--physical) \
+              $(if $(findstring _paper,$(word 1,$(subst /, ,$1))),--preset paper)
+
+train: $(RUN_DIRS:%=%/run.json)
+
+runs/%/run.json: data/$$(call dataset_of,$$*).h5 | setup
+	$(PY) -m pipeline train --data $< --out runs/$* $(call train_flags,$*) --quiet
+
+evaluate: $(RESULT_DIRS:%=%/results.json)
+
+runs/joint_paper/results.json: $(PAPER_LEARNERS:%=runs/joint_paper/%/run.json)
+	$(PY) -m pipeline evaluate --runs runs/joint_paper --horizons 1,5,10 --excitation free,free_velocity
+
+runs/%/results.json: $$(foreach k,$$(LEARNERS),runs/$$*/$$(k)/run.json)
+	$(PY) -m pipeline evaluate --runs runs/$*
+
+replay: $(MODELS:%=recordings/%.rrd)
+
+recordings/%.rrd: $$(foreach k,$$(LEARNERS),runs/$$*/$$(k)/run.json)
+	@mkdir -p recordings
+	$(PY) -m pipeline replay --runs runs/$* --trajectory 0 --out $@
 
 bench: setup
 	$(PY) -m pipeline bench

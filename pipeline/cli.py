@@ -95,6 +95,88 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_data)
 
 
+def _train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from pipeline import train
+
+    base = dict(train.PRESETS[args.preset]) if args.preset else {}
+    overrides = {k: v for k, v in {
+        "epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
+        "lr": args.lr, "weight_decay": args.weight_decay,
+        "hidden": args.hidden, "activation": args.activation, "loss": args.loss, "rollout_steps": args.rollout_steps,
+        "rollout_weight": args.rollout_weight, "coordinates": args.coordinates, "integrator": args.integrator,
+        "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
+    }.items() if v is not None}
+    cfg = train.TrainConfig(kind=args.model, physical=args.physical, **{**base, **overrides})
+    with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
+        def show(record: dict) -> None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{record['train_loss']:.3g}", val=f"{record['val_loss']:.3g}",
+                            val_rmse=f"{record['val_rollout_rmse']:.3g}")
+
+        run = train.train(cfg, args.data, args.out, resume=args.resume, progress=show)
+    best = run["best"]
+    print(f"{cfg.kind}: {run['stopped']} after {run['seconds']:.0f} s; best epoch {best['epoch']}, "
+          f"val {cfg.val_horizon_s:g} s rollout RMSE {best['val_rollout_rmse']:.3g} rad -> {args.out}")
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from pipeline import train
+
+    p = sub.add_parser("train", help="train one learner on a dataset")
+    p.add_argument("--data", required=True, type=Path, help="HDF5 dataset from the data stage")
+    p.add_argument("--model", required=True, choices=train.KINDS)
+    p.add_argument("--out", required=True, type=Path, help="run folder")
+    p.add_argument("--preset", choices=sorted(train.PRESETS), help="paper: section IV-A exactly")
+    p.add_argument("--physical", action="store_true", help="structured: trainable J, K, B, k_ij, b_ij")
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--steps-per-epoch", type=int, help="optimiser steps per epoch (0: a full pass)")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--weight-decay", type=float)
+    p.add_argument("--hidden", type=lambda t: tuple(int(x) for x in _floats(t)), help="e.g. 128,128")
+    p.add_argument("--activation", choices=("tanh", "softplus", "silu", "gelu"))
+    p.add_argument("--loss", choices=train.LOSSES)
+    p.add_argument("--rollout-steps", type=int, help="multi-step loss horizon in records (0: off)")
+    p.add_argument("--rollout-weight", type=float)
+    p.add_argument("--coordinates", choices=train.COORDINATES)
+    p.add_argument("--integrator", choices=("rk4", "midpoint"))
+    p.add_argument("--patience", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
+    p.add_argument("--dtype", choices=("float32", "float64"))
+    p.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=_train)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from pipeline import replay
+
+    out = None if args.spawn and args.out is None else args.out
+    if out is None and not args.spawn:
+        raise ValueError("give --out FILE.rrd, or --spawn for a live viewer")
+    written = replay.replay_runs(args.runs, args.trajectory, out, models=args.models, split=args.split,
+                                 horizon_s=args.horizon, spawn=args.spawn)
+    if written is not None:
+        print(f"wrote {written} (open it with: rerun {written})")
+    return 0
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="Rerun recording of MuJoCo and each learned model side by side")
+    p.add_argument("--runs", required=True, type=Path, help="runs/<dataset> folder with one subfolder per model")
+    p.add_argument("--trajectory", type=int, default=0, help="index of the trajectory in the split")
+    p.add_argument("--out", type=Path, help="output .rrd file")
+    p.add_argument("--models", type=lambda t: [x for x in t.split(",") if x], help="subset, e.g. nn,structured")
+    p.add_argument("--split", default="test", choices=("train", "val", "test", "test_ood"))
+    p.add_argument("--horizon", type=float, default=5.0, help="seconds to roll out (clipped to the trajectory)")
+    p.add_argument("--spawn", action="store_true", help="stream to a live viewer")
+    p.set_defaults(run=_replay)
+
+
 BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare rollout each on 2 cores
 
 
@@ -118,7 +200,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_bench)
 
 
-STAGES: list[Callable[[argparse._SubParsersAction], None]] = [_add_models, _add_data, _add_bench]
+STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_models, _add_data, _add_train, _add_replay, _add_bench,
+]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,7 +217,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, OSError) as err:
+    except (ValueError, OSError, RuntimeError) as err:
         # ModelError, validation errors and I/O errors: one line, nothing half-written.
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2

@@ -1,0 +1,187 @@
+"""Training: parameter recovery, determinism, resume, rejection of mismatched data, divergence, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline import dataset, load
+from pipeline.cli import main
+from pipeline.simulate import DataConfig
+from pipeline.train import (
+    CHECKPOINT,
+    LAST,
+    RUN_JSON,
+    TrainConfig,
+    TrainingError,
+    check_compatible,
+    coordinate_keys,
+    load_checkpoint,
+    load_learner,
+    train,
+)
+
+FAST = dict(epochs=3, steps_per_epoch=20, batch_size=256, rollout_steps=4, rollout_batch=16, rollout_every=2,
+            val_trajectories=4, val_horizon_s=0.3, hidden=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def joint_h5(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "joint.h5"
+    return dataset.generate_file(path, load("joint"), DataConfig(trajectories=24, seconds=4.0, seed=1))
+
+
+@pytest.fixture(scope="module")
+def finger_h5(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "finger.h5"
+    return dataset.generate_file(path, load("finger"), DataConfig(trajectories=8, seconds=1.0, seed=2))
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # small nets: threads only add noise and contention
+    yield
+    torch.set_num_threads(before)
+
+
+def test_physical_structured_recovers_joint_parameters(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="structured", physical=True, epochs=12, steps_per_epoch=50, rollout_steps=0,
+                      hidden=(32, 32), val_trajectories=4, val_horizon_s=0.5, seed=0)
+    run = train(cfg, joint_h5, tmp_path / "run")
+    got = {k: run["identified"][k][0] for k in ("J", "B", "K")}
+    mj = load("joint").mj
+    true = {"J": 0.523, "B": float(mj.dof_damping[0]), "K": float(mj.jnt_stiffness[0])}
+    for name, value in true.items():
+        assert got[name] == pytest.approx(value, rel=0.05), f"{name}: identified {got[name]:.4f}, MJCF {value:.4f}"
+
+
+def _weights(run_dir):
+    return load_checkpoint(run_dir / LAST)["weights"]
+
+
+def test_same_seed_same_weights_and_other_seed_differs(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="phnn", seed=3, **FAST)
+    train(cfg, joint_h5, tmp_path / "a")
+    train(cfg, joint_h5, tmp_path / "b")
+    train(TrainConfig(kind="phnn", seed=4, **FAST), joint_h5, tmp_path / "c")
+    a, b, c = _weights(tmp_path / "a"), _weights(tmp_path / "b"), _weights(tmp_path / "c")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_resume_equals_uninterrupted_run(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="node", seed=5, **FAST)
+    train(cfg, joint_h5, tmp_path / "whole")
+
+    def interrupt(record):
+        if record["epoch"] == 0:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, joint_h5, tmp_path / "split", progress=interrupt)
+    assert load_checkpoint(tmp_path / "split" / LAST)["epoch"] == 0
+    train(cfg, joint_h5, tmp_path / "split", resume=True)
+    whole, split = _weights(tmp_path / "whole"), _weights(tmp_path / "split")
+    assert all(torch.equal(whole[k], split[k]) for k in whole)
+    history = json.loads((tmp_path / "split" / RUN_JSON).read_text())["history"]
+    assert [h["epoch"] for h in history] == [0, 1, 2]
+
+
+def test_resume_with_another_config_is_rejected(joint_h5, tmp_path):
+    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+    with pytest.raises(ValueError, match="config differs"):
+        train(TrainConfig(kind="nn", **{**FAST, "epochs": 5}), joint_h5, tmp_path / "r", resume=True)
+
+
+def test_checkpoint_loads_weights_only_and_rejects_other_dataset(joint_h5, finger_h5, tmp_path):
+    train(TrainConfig(kind="hnn", **FAST), joint_h5, tmp_path / "r")
+    payload = torch.load(tmp_path / "r" / CHECKPOINT, weights_only=True)
+    assert payload["dataset"]["sha256"] == dataset.sha256(joint_h5)
+    assert payload["dataset"]["schema_version"] == dataset.SCHEMA_VERSION
+    model, _ = load_learner(tmp_path / "r")
+    assert model.kind == "hnn"
+    finger = dataset.Dataset(finger_h5)
+    with pytest.raises(ValueError, match=r"trained on joint \(n=1, m=1\) does not fit .*finger") as err:
+        check_compatible(payload, finger, coordinate_keys(finger, "auto"))
+    assert "\n" not in str(err.value)
+
+
+def test_nan_in_loss_stops_cleanly_and_keeps_last_good_checkpoint(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="structured", **FAST)
+    with pytest.raises(TrainingError, match="diverged at epoch 1.*kept the checkpoint of epoch 0"):
+        train(cfg, joint_h5, tmp_path / "r", fail_at_step=FAST["steps_per_epoch"] + 3)
+    payload = load_checkpoint(tmp_path / "r" / CHECKPOINT)
+    assert payload["epoch"] == 0
+    assert all(torch.isfinite(v).all() for v in payload["weights"].values() if v.is_floating_point())
+    assert json.loads((tmp_path / "r" / RUN_JSON).read_text())["stopped"].startswith("diverged")
+
+
+def test_rollout_loss_changes_training(joint_h5, tmp_path):
+    train(TrainConfig(kind="node", seed=0, **FAST), joint_h5, tmp_path / "with")
+    train(TrainConfig(kind="node", seed=0, **{**FAST, "rollout_steps": 0}), joint_h5, tmp_path / "without")
+    a, b = _weights(tmp_path / "with"), _weights(tmp_path / "without")
+    assert not all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_bad_configs_are_rejected():
+    with pytest.raises(ValueError, match="unknown model 'mlp'"):
+        TrainConfig(kind="mlp")
+    with pytest.raises(ValueError, match="nn has no vector field"):
+        TrainConfig(kind="nn", loss="derivative")
+    with pytest.raises(ValueError, match="structured model only"):
+        TrainConfig(kind="phnn", physical=True)
+    with pytest.raises(ValueError, match="epochs must be >= 1"):
+        TrainConfig(epochs=0)
+
+
+FAST_ARGS = ["--epochs", "2", "--steps-per-epoch", "5", "--batch-size", "128", "--hidden", "16,16",
+             "--rollout-steps", "3", "--quiet"]
+
+
+@pytest.mark.parametrize("flags", [
+    ["--model", "nn"],
+    ["--model", "node", "--loss", "derivative", "--rollout-weight", "0.5"],
+    ["--model", "hnn", "--integrator", "midpoint", "--rollout-steps", "0"],
+    ["--model", "phnn", "--dtype", "float64", "--lr", "0.001", "--weight-decay", "1e-5"],
+    ["--model", "structured", "--coordinates", "full", "--activation", "softplus", "--seed", "1"],
+    ["--model", "structured", "--physical", "--patience", "1", "--device", "cpu"],
+    ["--model", "nn", "--loss", "next_state", "--rollout-steps", "0"],
+])
+def test_cli_train_flags(finger_h5, tmp_path, capsys, flags):
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(finger_h5), "--out", str(out), *flags, *FAST_ARGS]) == 0
+    assert (out / CHECKPOINT).is_file() and (out / RUN_JSON).is_file()
+    assert "rollout RMSE" in capsys.readouterr().out
+
+
+def test_cli_paper_preset_and_resume(joint_h5, tmp_path, capsys):
+    out = tmp_path / "paper"
+    args = ["train", "--data", str(joint_h5), "--model", "hnn", "--out", str(out), "--preset", "paper",
+            "--epochs", "3", "--hidden", "16,16", "--quiet"]
+    assert main(args) == 0
+    cfg = json.loads((out / RUN_JSON).read_text())["train_config"]
+    assert (cfg["lr"], cfg["weight_decay"], cfg["batch_size"], cfg["paper_table"]) == (1e-3, 1e-4, 750, True)
+    assert main([*args, "--resume"]) == 0  # already complete: resumes to the same end
+
+
+def test_cli_errors_are_one_line(joint_h5, finger_h5, tmp_path, capsys):
+    assert main(["train", "--data", str(tmp_path / "none.h5"), "--model", "nn", "--out", str(tmp_path / "r")]) == 2
+    assert "dataset not found" in capsys.readouterr().err
+    assert main(["train", "--data", str(finger_h5), "--model", "nn", "--out", str(tmp_path / "r"),
+                 "--preset", "paper"]) == 2
+    err = capsys.readouterr().err
+    assert "no paper_table" in err and err.count("\n") == 1
+    assert main(["train", "--data", str(joint_h5), "--model", "nn", "--out", str(tmp_path / "r"),
+                 "--coordinates", "independent"]) == 2
+    assert "no independent coordinates" in capsys.readouterr().err
+
+
+def test_identified_values_are_in_run_json(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="structured", physical=True, **FAST)
+    run = train(cfg, joint_h5, tmp_path / "r")
+    assert set(run["identified"]) >= {"J", "K", "B", "k", "b"}
+    assert np.isfinite(run["identified"]["J"]).all()
