@@ -46,14 +46,20 @@ class TrainConfig:
     steps_per_epoch: int = 100  # optimiser steps per epoch (0: one pass over every training sample);
     # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU
     batch_size: int = 512  # minibatches: full-batch training of strongly actuated data diverges in rollout
-    lr: float | None = None  # Adam, cosine-decayed to lr_final: None = 3e-3, or 3e-2 for the physical model,
-    # whose few well-conditioned parameters (log J, K, B, ...) need larger steps to travel decades
+    # Adam, cosine-decayed to lr_final. None picks by kind, as measured on the default data: 3e-3 for
+    # nn and node; 1e-2 for the neural Hamiltonian models, whose fields are gradients of one energy
+    # and learn slowly (joint phnn, 1 s val rollout: 0.011 rad at 3e-3, 0.0025 at 1e-2); 3e-2 for the
+    # physical model, whose few log-parameters (J, K, B, k, b) must travel decades.
+    lr: float | None = None
     lr_final: float = 1e-4
     weight_decay: float = 0.0  # the paper's 1e-4 only in its preset: it biases J, K, B estimates
     hidden: tuple[int, ...] = (128, 128)  # the same for every kind: structures are compared, not capacities
     activation: str = "tanh"
     loss: str = "auto"  # auto: next_state for nn, derivative for the others
-    rollout_steps: int = 10  # multi-step loss over 10 records (0.1 s): what keeps long rollouts bounded
+    # Multi-step loss over k records (0: off). Off by default: on the default finger data it cost 3x
+    # the time and did not improve 1 s or 5 s rollouts of node (0.0143 vs 0.0125 rad, 30 epochs);
+    # --rollout-steps 8 turns it on for every kind alike.
+    rollout_steps: int = 0
     rollout_weight: float = 1.0
     rollout_batch: int = 128  # windows per rollout-loss step (Python overhead, not batch size, dominates)
     rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
@@ -72,7 +78,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.lr is None:
-            object.__setattr__(self, "lr", 3e-2 if self.physical else 3e-3)
+            lr = 3e-2 if self.physical else 1e-2 if self.kind in ("hnn", "phnn", "structured") else 3e-3
+            object.__setattr__(self, "lr", lr)
         if self.kind not in KINDS:
             raise ValueError(f"unknown model {self.kind!r}: expected one of {KINDS}")
         if self.loss not in LOSSES:
