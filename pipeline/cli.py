@@ -152,6 +152,66 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_train)
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from pipeline import evaluate
+
+    results = evaluate.evaluate_runs(args.runs, models=args.models, horizons_s=args.horizons or (1.0, 5.0, 20.0),
+                                     excitation=args.excitation, max_trajectories=args.max_trajectories,
+                                     device=args.device)
+    print(f"wrote {args.runs / evaluate.RESULTS_JSON}, {args.runs / evaluate.RESULTS_MD} and "
+          f"{len(results['figures'])} figures in {args.runs / evaluate.FIGURES_DIR}")
+    for target in results["targets"]:
+        print(f"target: {target.get('status')}: {target.get('text', target.get('name', ''))}")
+    return 0
+
+
+def _names(text: str) -> list[str]:
+    return [x for x in text.split(",") if x]
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="roll every run of a folder out against MuJoCo: results and figures")
+    p.add_argument("--runs", required=True, type=Path, help="runs/<dataset> folder with one subfolder per model")
+    p.add_argument("--models", type=_names, help="subset of run folders, e.g. nn,structured_physical")
+    p.add_argument("--horizons", type=_floats, help="rollout horizons (s), e.g. 1,5,20")
+    p.add_argument("--excitation", type=lambda t: tuple(_names(t)), help="only these kinds, e.g. free,free_velocity")
+    p.add_argument("--max-trajectories", type=int, help="at most this many trajectories per split")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(run=_evaluate)
+
+
+def _results(args: argparse.Namespace) -> int:
+    import json
+
+    from pipeline import evaluate
+
+    blocks = []
+    for folder in args.runs:
+        path = folder / evaluate.RESULTS_JSON
+        if not path.is_file():
+            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} first")
+        blocks.append(evaluate.readme_summary(json.loads(path.read_text())))
+    text = "\n".join(blocks)
+    if args.readme is None:
+        print(text, end="")
+        return 0
+    begin = "<!-- results:begin (python -m pipeline results --readme README.md RUNS...) -->"
+    end = "<!-- results:end -->"
+    readme = args.readme.read_text()
+    if begin not in readme or end not in readme:
+        raise ValueError(f"{args.readme} lacks the markers {begin!r} ... {end!r}")
+    head, rest = readme.split(begin, 1)
+    atomic_write_text(args.readme, f"{head}{begin}\n{text}{end}{rest.split(end, 1)[1]}")
+    return 0
+
+
+def _add_results(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("results", help="summaries of evaluated run folders (for the README)")
+    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders")
+    p.add_argument("--readme", type=Path, help="rewrite the block between the results markers in this file")
+    p.set_defaults(run=_results)
+
+
 def _replay(args: argparse.Namespace) -> int:
     from pipeline import replay
 
@@ -170,7 +230,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", required=True, type=Path, help="runs/<dataset> folder with one subfolder per model")
     p.add_argument("--trajectory", type=int, default=0, help="index of the trajectory in the split")
     p.add_argument("--out", type=Path, help="output .rrd file")
-    p.add_argument("--models", type=lambda t: [x for x in t.split(",") if x], help="subset, e.g. nn,structured")
+    p.add_argument("--models", type=_names, help="subset, e.g. nn,structured")
     p.add_argument("--split", default="test", choices=("train", "val", "test", "test_ood"))
     p.add_argument("--horizon", type=float, default=5.0, help="seconds to roll out (clipped to the trajectory)")
     p.add_argument("--spawn", action="store_true", help="stream to a live viewer")
@@ -201,7 +261,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_models, _add_data, _add_train, _add_replay, _add_bench,
+    _add_models, _add_data, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench,
 ]
 
 
