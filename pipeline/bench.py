@@ -58,3 +58,76 @@ def data_throughput(model: Model, cfg: simulate.DataConfig, *, repeats: int = 2)
             dataset.generate_file(out, model, cfg, overwrite=True)
             full.append(time.perf_counter() - t0)
     return Throughput(model.name, steps, threads, min(bare), min(full))
+
+
+def training_step_ratios(n: int, m: int, *, batch: int = 512, repeats: int = 20) -> dict[str, float]:
+    """Seconds per optimiser step of each learner's one-sample objective, over nn's, on one batch.
+
+    The same random batch and hidden sizes for all kinds; nn trains on next states, the others on
+    derivatives, as in ``pipeline.train``.
+    """
+    import torch
+
+    from pipeline import learners
+
+    torch.manual_seed(0)
+    x, u, target = torch.randn(batch, 2 * n), torch.randn(batch, m), torch.randn(batch, 2 * n)
+    seconds = {}
+    for kind in learners.LEARNERS:
+        model = learners.build(kind, learners.LearnerConfig(n=n, m=m))
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+        def step(kind: str = kind, model: learners.Learner = model, opt: torch.optim.Optimizer = opt) -> None:
+            if kind == "nn":
+                loss = learners.next_state_loss(model, x, u, target, 0.01)
+            else:
+                loss = learners.derivative_loss(model, x, u, target)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        step()  # warm up
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                step()
+            best = min(best, (time.perf_counter() - t0) / repeats)
+        seconds[kind] = best
+    return {kind: s / seconds["nn"] for kind, s in seconds.items()}
+
+
+def rollout_throughput_ratios(model: Model, *, trajectories: int = 64, records: int = 200,
+                              record_every: int = 10) -> dict[str, float]:
+    """Batched learned-rollout throughput (simulated seconds per wall second) over mujoco.rollout's.
+
+    Both roll ``trajectories`` trajectories for ``records`` record intervals from the same
+    initial states with the same piecewise-constant controls; MuJoCo takes ``record_every`` steps
+    per interval on all cores, each learner one RK4 step per interval (untrained weights: speed
+    does not depend on them).
+    """
+    import torch
+
+    from pipeline import constraints, learners
+
+    mj = model.mj
+    cfg = simulate.DataConfig(trajectories=trajectories, seconds=records * mj.opt.timestep * record_every,
+                              record_every=record_every, split_fractions=(1.0, 0.0, 0.0), ood_fraction=0.0)
+    plan = simulate.plan(model, cfg)
+    state0 = simulate.initial_states(mj, plan.qpos0["train"], plan.qvel0["train"])
+    ctrl = simulate.full_rate_controls(plan.ctrl["train"], record_every)
+    datas = [mujoco.MjData(mj) for _ in range(os.cpu_count() or 1)]
+    t0 = time.perf_counter()
+    mj_rollout.rollout(mj, datas, state0, ctrl, persistent_pool=False)
+    bare = time.perf_counter() - t0
+    n = len(constraints.reduction(mj).independent)
+    x0 = torch.randn(trajectories, 2 * n) * 0.1
+    u = torch.as_tensor(plan.ctrl["train"][:, :-1], dtype=torch.float32)
+    out = {}
+    for kind in learners.LEARNERS:
+        learner = learners.build(kind, learners.LearnerConfig(n=n, m=mj.nu))
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            learners.rollout(learner, x0, u, record_every * mj.opt.timestep)
+        out[kind] = bare / (time.perf_counter() - t0)
+    return out

@@ -241,7 +241,7 @@ BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare 
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pipeline import bench, simulate
+    from pipeline import bench, constraints, simulate
 
     for spec in args.model or model_names():
         model = load(spec)
@@ -249,6 +249,15 @@ def _bench(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig()),
                                   trajectories=n, threads=args.threads)
         print(bench.data_throughput(model, cfg).line(), flush=True)
+    for spec in args.model or model_names():
+        model = load(spec)
+        n = len(constraints.reduction(model.mj).independent)
+        steps = bench.training_step_ratios(n, model.mj.nu)
+        print(f"training step {model.name:>7} (n={n}, m={model.mj.nu}, batch 512), time / nn's: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()), flush=True)
+        rollouts = bench.rollout_throughput_ratios(model)
+        print(f"learned rollout {model.name:>5} (64 trajectories, 2 s), throughput / mujoco.rollout's: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in rollouts.items()), flush=True)
     return 0
 
 
