@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.files import atomic_write_text
-from pipeline.models import load, model_names
+from pipeline.models import conservative, load, model_names
 from pipeline.tables import parameter_tables
 
 README_BEGIN, README_END = "<!-- models:begin (python -m pipeline models --readme README.md) -->", "<!-- models:end -->"
@@ -59,6 +59,8 @@ def _data(args: argparse.Namespace) -> int:
     from pipeline import dataset, simulate
 
     model = load(args.model)
+    if args.conservative:
+        model = conservative(model)
     base = simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig())
     overrides = {k: v for k, v in {
         "trajectories": args.trajectories, "seconds": args.seconds, "seed": args.seed,
@@ -90,6 +92,8 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", type=_floats, help="train,val,test fractions, e.g. 0.7,0.15,0.15")
     p.add_argument("--ood-fraction", type=float, help="test_ood trajectories as a fraction of --trajectories")
     p.add_argument("--threads", type=int, help="rollout threads (0: all cores)")
+    p.add_argument("--conservative", action="store_true",
+                   help="the model without damping, equalities and joint limits (energy is conserved)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_data)
@@ -152,9 +156,18 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_train)
 
 
+def _small_batch_threads() -> None:
+    """Rollouts of a few dozen trajectories through small MLPs are bound by per-op overhead:
+    extra torch threads only add synchronisation (and thrash when other jobs share the cores)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from pipeline import evaluate
 
+    _small_batch_threads()
     results = evaluate.evaluate_runs(args.runs, models=args.models, horizons_s=args.horizons or (1.0, 5.0, 20.0),
                                      excitation=args.excitation, max_trajectories=args.max_trajectories,
                                      device=args.device)
@@ -215,6 +228,7 @@ def _add_results(sub: argparse._SubParsersAction) -> None:
 def _replay(args: argparse.Namespace) -> int:
     from pipeline import replay
 
+    _small_batch_threads()
     out = None if args.spawn and args.out is None else args.out
     if out is None and not args.spawn:
         raise ValueError("give --out FILE.rrd, or --spawn for a live viewer")

@@ -52,6 +52,7 @@ PAPER_HORIZON_S = 10.0  # the paper protocol's comparison horizon
 # paper's protocol (the paper itself reports 0.83x).
 TARGET_RATIO = 0.5
 PAPER_TARGET_RATIO = 0.2
+CONSERVATIVE_ENERGY_TARGET = 1e-3  # hnn's relative energy error after ~100 periods without damping
 PERTURBATION = 1e-6  # rad and rad/s added to each independent coordinate for the sensitivity floor
 ENERGY_FLOOR = 1e-3  # relative energy error divides by max(|H|, this * the trajectory's peak |H|)
 GROWTH_POINTS = 40  # log-spaced prefix lengths of the error-growth curves in results.json
@@ -898,6 +899,32 @@ def targets(results: Mapping[str, Any]) -> list[dict[str, Any]]:
                     "hamiltonian_model": h_name, "hamiltonian_q_rmse": h_value,
                     "reference_model": r_name, "reference_q_rmse": r_value, "ratio": ratio,
                     "status": "MET" if met else "MISSED"})
+    if results["dataset"]["model_name"].endswith("_conservative"):
+        out += _energy_targets(results, [n for n, m in fam.items() if m["kind"] == "hnn"], plain)
+    return out
+
+
+def _energy_targets(results: Mapping[str, Any], hnns: Sequence[str], plain: Sequence[str]) -> list[dict[str, Any]]:
+    """Conservative variants: the hnn's relative energy error at the longest horizon (about 100
+    periods) at most ``CONSERVATIVE_ENERGY_TARGET``, with the plain models' drift beside it."""
+    out = []
+    for split, rec in results["splits"].items():
+        horizon = max(rec["horizons"], key=lambda h: h["seconds"])
+        target = {"name": "hnn_energy_conservation", "split": split, "horizon_s": horizon["seconds"],
+                  "threshold": CONSERVATIVE_ENERGY_TARGET, "reference": "relative energy error"}
+
+        def error(name: str, rec: Mapping = rec, horizon: Mapping = horizon) -> float | None:
+            entry = rec["models"].get(name)
+            return None if entry is None else entry["horizons"][horizon["label"]]["energy_error"]["median"]
+
+        if not hnns:
+            out.append({**target, "status": "NOT EVALUATED", "reason": "no hnn run"})
+            continue
+        best = min(hnns, key=lambda n: float("inf") if error(n) is None else error(n))
+        value = error(best)
+        out.append({**target, "hamiltonian_model": best, "energy_error": value,
+                    "plain_energy_error": {n: error(n) for n in plain},
+                    "status": "MET" if value is not None and value <= CONSERVATIVE_ENERGY_TARGET else "MISSED"})
     return out
 
 
@@ -1000,7 +1027,18 @@ def _identified_table(identified: Mapping) -> list[str]:
 _TARGET_TITLES = {"hamiltonian_vs_plain": "Hamiltonian vs plain", "paper_hamiltonian_vs_nn": "paper: Hamiltonian vs nn"}
 
 
+def _energy_target_text(t: Mapping) -> str:
+    plain = ", ".join(f"{n} {_g(v)}" for n, v in t["plain_energy_error"].items())
+    return (f"{t['hamiltonian_model']} relative energy error {_g(t['energy_error'])} after {t['horizon_s']:g} s "
+            f"(target <= {t['threshold']:g}); plain models: {plain or 'none'}")
+
+
 def _target_line(t: Mapping) -> str:
+    if t["name"] == "hnn_energy_conservation":
+        where = f"energy conservation, {t['split']}"
+        if t["status"] == "NOT EVALUATED":
+            return f"- **NOT EVALUATED** ({where}): {t['reason']}."
+        return f"- **{t['status']}** ({where}): {_energy_target_text(t)}."
     where = f"{_TARGET_TITLES.get(t['name'], t['name'])}, {t['split']}, {t['requested_horizon_s']:g} s"
     if t["status"] == "NOT EVALUATED":
         return f"- **NOT EVALUATED** ({where}): {t['reason']}."
@@ -1271,6 +1309,9 @@ def readme_summary(results: Mapping[str, Any]) -> str:
     for t in results["targets"]:
         if t["status"] == "NOT EVALUATED":
             lines.append(f"- {t['name']} ({t['split']}): NOT EVALUATED ({t['reason']})")
+            continue
+        if t["name"] == "hnn_energy_conservation":
+            lines.append(f"- {t['name']} ({t['split']}): **{t['status']}**, {_energy_target_text(t)}")
             continue
         lines.append(f"- {t['name']} ({t['split']}, {t['horizon_s']:g} s): **{t['status']}**, "
                      f"{t['hamiltonian_model']} / {t['reference_model']} = {_g(t['ratio'])} "

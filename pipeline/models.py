@@ -101,6 +101,28 @@ def load(spec: str | Path) -> Model:
     return Model(name=name, path=path, xml=xml, sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
 
 
+def conservative(model: Model) -> Model:
+    """The model with every dissipative element removed: a system whose energy is conserved.
+
+    Joint and tendon damping are zeroed, and equalities and joint limits are switched off (both are
+    soft constraints, which dissipate). Springs, inertia, gravity and actuators stay. The variant's
+    own MJCF text and hash come with it, so datasets made from it are as self-describing as any.
+    """
+    spec = mujoco.MjSpec.from_string(model.xml)
+    for joint in spec.joints:
+        joint.damping = [0.0, 0.0, 0.0]  # polynomial coefficients
+        joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    for tendon in spec.tendons:
+        tendon.damping = [0.0, 0.0, 0.0]
+    for equality in spec.equalities:
+        equality.active = False
+    mj = spec.compile()
+    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    xml = spec.to_xml()
+    return Model(name=f"{model.name}_conservative", path=model.path, xml=xml,
+                 sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
+
+
 def names(mj: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
     """Names of ``count`` objects of one type, in index order (empty string when unnamed)."""
     return [mujoco.mj_id2name(mj, obj, i) or "" for i in range(count)]

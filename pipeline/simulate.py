@@ -93,6 +93,10 @@ DEFAULT_CONFIGS = {
     "joint": DataConfig(trajectories=200),
     "finger": DataConfig(trajectories=200),
     "hand": DataConfig(trajectories=60),
+    # Conservative variants (``--conservative``): free responses over 100 slowest periods, for the
+    # energy-conservation check (joint: 4 s period; finger: ~0.5 s).
+    "joint_conservative": DataConfig(trajectories=20, seconds=400.0, mix=(("free", 0.5), ("free_velocity", 0.5))),
+    "finger_conservative": DataConfig(trajectories=40, seconds=60.0, mix=(("free", 0.5), ("free_velocity", 0.5))),
 }
 
 

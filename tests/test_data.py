@@ -366,3 +366,17 @@ def test_cli_bad_inputs_are_one_line_and_touch_nothing(tmp_path, capsys):
     assert "--overwrite" in _cli_error(capsys, "--model", "joint", "--out", str(existing))
     assert existing.read_bytes() == b"precious"
     assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.xml", "keep.h5", "rigid.xml"]
+
+
+def test_cli_conservative_variant_dataset(tmp_path, capsys):
+    out = tmp_path / "jc.h5"
+    assert main(["data", "--model", "joint", "--conservative", "--out", str(out), "--trajectories", "4",
+                 "--seconds", "1", "--quiet"]) == 0
+    ds = Dataset(out)
+    assert ds.attrs["model_name"] == "joint_conservative"
+    mj = mujoco.MjModel.from_xml_string(ds.model_xml)
+    assert not mj.dof_damping.any()
+    assert {e["kind"] for s in ds.splits for e in ds.excitation(s)} <= {"free", "free_velocity"}
+    a = ds.read("train", ["energy_kinetic", "energy_potential"])
+    energy = a["energy_kinetic"] + a["energy_potential"]
+    np.testing.assert_allclose(energy, np.broadcast_to(energy[:, :1], energy.shape), rtol=1e-9)

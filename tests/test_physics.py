@@ -238,3 +238,19 @@ def test_by_name_rejects_wrong_shape():
     mj = load("finger").mj
     with pytest.raises(ValueError, match=r"shape \(4,\), got \(3,\)"):
         by_name(mj, np.zeros(3))
+
+
+def test_conservative_variant_has_no_dissipation_and_conserves_energy(model_name):
+    from pipeline.models import conservative
+
+    model = conservative(load(model_name))
+    mj = model.mj
+    assert model.name == f"{model_name}_conservative"
+    assert not mj.dof_damping.any() and not mj.tendon_damping.any()
+    assert not mj.jnt_limited.any() and not mj.eq_active0.any()
+    np.testing.assert_array_equal(mj.jnt_stiffness, load(model_name).mj.jnt_stiffness)  # springs stay
+    again = mujoco.MjModel.from_xml_string(model.xml)  # its MJCF text is the variant
+    assert not again.dof_damping.any()
+    rng = np.random.default_rng(6)
+    energy = _free_energy(mj, random_qpos(mj, rng, fraction=0.5), rng.normal(0, 1, mj.nv), seconds=10.0)
+    assert np.abs(energy - energy[0]).max() / abs(energy[0]) < 1e-6
