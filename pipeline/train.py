@@ -253,10 +253,16 @@ def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: 
     return value if math.isfinite(value) else float("inf")
 
 
+VAL_LOSS_SAMPLES = 32768  # enough for a stable mean; a bigger validation split is sampled down to it
+
+
 def _evaluate_loss(model, cfg: TrainConfig, data: Trajectories, dt: float) -> float:
     total, count = 0.0, 0
-    gen = torch.Generator().manual_seed(0)
-    for x, u, target in _one_sample_batches(data, dataclasses.replace(cfg, batch_size=4096), gen):
+    gen = torch.Generator().manual_seed(0)  # the same samples every epoch
+    batch = 4096
+    samples = data.x.shape[0] * data.x.shape[1]
+    steps = 0 if samples <= VAL_LOSS_SAMPLES else VAL_LOSS_SAMPLES // batch
+    for x, u, target in _one_sample_batches(data, dataclasses.replace(cfg, batch_size=batch), gen, steps):
         with torch.no_grad():
             total += float(_objective(model, cfg, x, u, target, dt)) * len(x)
         count += len(x)
@@ -349,6 +355,10 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         state = load_checkpoint(out_dir / LAST)
+        check_compatible(state, ds, keys)
+        if state["dataset"]["sha256"] != provenance["sha256"]:
+            raise ValueError(f"cannot resume {out_dir}: it was trained on {state['dataset']['path']} "
+                             f"(sha256 {state['dataset']['sha256'][:12]}), not on this dataset")
         if state["train_config"] != cfg.to_dict():
             raise ValueError(f"cannot resume {out_dir}: its config differs from this run's")
         model.load_state_dict(state["weights"])

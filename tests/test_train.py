@@ -91,6 +91,12 @@ def test_resume_equals_uninterrupted_run(joint_h5, tmp_path):
     assert [h["epoch"] for h in history] == [0, 1, 2]
 
 
+def test_resume_on_another_dataset_is_rejected(joint_h5, finger_h5, tmp_path):
+    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+    with pytest.raises(ValueError, match=r"trained on joint \(n=1, m=1\) does not fit"):
+        train(TrainConfig(kind="nn", **FAST), finger_h5, tmp_path / "r", resume=True)
+
+
 def test_resume_with_another_config_is_rejected(joint_h5, tmp_path):
     train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
     with pytest.raises(ValueError, match="config differs"):
