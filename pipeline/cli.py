@@ -116,8 +116,9 @@ def _train(args: argparse.Namespace) -> int:
     with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
         def show(record: dict) -> None:
             bar.update(1)
-            bar.set_postfix(loss=f"{record['train_loss']:.3g}", val=f"{record['val_loss']:.3g}",
-                            val_rmse=f"{record['val_rollout_rmse']:.3g}")
+            if "val_loss" in record:
+                bar.set_postfix(loss=f"{record['train_loss']:.3g}", val=f"{record['val_loss']:.3g}",
+                                val_rmse=f"{record['val_rollout_rmse']:.3g}")
 
         run = train.train(cfg, args.data, args.out, resume=args.resume, progress=show)
     best = run["best"]

@@ -70,6 +70,7 @@ class TrainConfig:
     patience: int = 8  # epochs without a better validation rollout before stopping
     val_horizon_s: float = 1.0  # validation rollout horizon that selects the best checkpoint
     val_trajectories: int = 16  # validation rollouts per epoch (the first of the val split)
+    val_every: int = 1  # validate (and maybe checkpoint) every this many epochs, and after the last
     paper_table: bool = False  # train on the dataset's (750, 4) paper table instead of the train split
     seed: int = 0
     device: str = "cpu"
@@ -92,7 +93,8 @@ class TrainConfig:
             raise ValueError(f"--physical is for the structured model only, got {self.kind!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
-        for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience"):
+        for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience",
+                     "val_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "val_horizon_s", "grad_clip", "divergence_factor"):
@@ -124,7 +126,7 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(epochs=300, steps_per_epoch=0, batch_size=750, lr=1e-3, lr_final=1e-3, weight_decay=1e-4,
                   activation="tanh",
-                  rollout_steps=0, paper_table=True, patience=10**6, grad_clip=1e6),
+                  rollout_steps=0, paper_table=True, patience=10**6, grad_clip=1e6, val_every=10),
 }
 
 
@@ -409,11 +411,13 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
                   "lr": sched.get_last_lr()[0]}
         if roll_losses:
             record["train_rollout_loss"] = float(np.mean(roll_losses))
-        record["val_loss"] = _evaluate_loss(model, cfg, val_data, dt)
-        record["val_rollout_rmse"] = rollout_rmse(model, val_data, dt, val_steps)
+        validate = (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs
+        if validate:
+            record["val_loss"] = _evaluate_loss(model, cfg, val_data, dt)
+            record["val_rollout_rmse"] = rollout_rmse(model, val_data, dt, val_steps)
         first_loss = first_loss if first_loss is not None else record["train_loss"]
         history.append(record)
-        if record["val_rollout_rmse"] < best["val_rollout_rmse"]:
+        if validate and record["val_rollout_rmse"] < best["val_rollout_rmse"]:
             best = {"val_rollout_rmse": record["val_rollout_rmse"], "epoch": epoch, "val_loss": record["val_loss"]}
             _save(out_dir / CHECKPOINT, payload(epoch, full=False))
         _save(out_dir / LAST, payload(epoch, full=True))
