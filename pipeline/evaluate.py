@@ -804,7 +804,7 @@ def parameter_comparison(identified: Mapping[str, Sequence[float]], mj: mujoco.M
     Args:
         identified: run.json ``identified`` (J, K, B per full joint in joint order; k, b per coupling).
         mj: the compiled model.
-        independent: names of the independent joints (the others are dependent).
+        independent: names of the independent joints (kept for the record; identifiability is read off A).
         constraint_matrix: (n_full, n) A of the run's coordinates, or ``None`` for full coordinates.
 
     Returns:
@@ -817,6 +817,26 @@ def parameter_comparison(identified: Mapping[str, Sequence[float]], mj: mujoco.M
     true = {"J": [j.inertia for j in joints], "K": [j.stiffness for j in joints], "B": [j.damping for j in joints],
             "k": [c.stiffness for c in pairs_named], "b": [c.damping for c in pairs_named]}
     units = {"J": "kg m^2", "K": "N m/rad", "B": "N m s/rad", "k": "N m/rad", "b": "N m s/rad"}
+    a = np.eye(len(names)) if constraint_matrix is None else np.asarray(constraint_matrix, dtype=float)
+
+    def separable(joint: str) -> bool:
+        # A joint's own J, K, B are identifiable only if it alone moves its independent coordinate:
+        # q_dip = 0.7 q_pip makes pip's and dip's values enter A^T X A only in combination.
+        nonzero = np.flatnonzero(a[names.index(joint)])
+        return len(nonzero) == 1 and np.count_nonzero(a[:, nonzero[0]]) == 1
+
+    def support(c) -> frozenset:
+        d = a.T @ (np.eye(len(names))[names.index(c.joint_j)] - np.eye(len(names))[names.index(c.joint_i)])
+        return frozenset(np.flatnonzero(np.abs(d) > 1e-12).tolist())
+
+    supports = [support(c) for c in pairs_named]
+
+    def coupling_separable(c) -> bool:
+        # k_ij, b_ij are identifiable from the off-diagonal entry they alone fill: their reduced
+        # direction must touch two coordinates, and no other coupling the same two.
+        own = support(c)
+        return len(own) == 2 and supports.count(own) == 1
+
     rows = []
     for key in ("J", "K", "B", "k", "b"):
         values = list(identified.get(key, []))
@@ -824,14 +844,13 @@ def parameter_comparison(identified: Mapping[str, Sequence[float]], mj: mujoco.M
             raise ValueError(f"identified {key} has {len(values)} values, the model has {len(true[key])}")
         elements = names if key in ("J", "K", "B") else [c.name for c in pairs_named]
         for element, t, v in zip(elements, true[key], values, strict=True):
-            dependent = key in ("J", "K", "B") and element not in independent
+            dependent = key in ("J", "K", "B") and not separable(element)
             if key in ("k", "b"):
                 c = pairs_named[elements.index(element)]
-                dependent = c.joint_i not in independent or c.joint_j not in independent
+                dependent = not coupling_separable(c)
             rows.append({"parameter": key, "element": element, "unit": units[key], "true": t, "identified": float(v),
                          "error_pct": percent_error(float(v), t), "dependent": dependent})
     pairs = [(names.index(c.joint_i), names.index(c.joint_j)) for c in pairs_named]
-    a = np.eye(len(names)) if constraint_matrix is None else np.asarray(constraint_matrix, dtype=float)
     reduced = {}
     for label, diag, weights in (("M", "J", None), ("K", "K", "k"), ("D", "B", "b")):
         mats = []
@@ -899,7 +918,7 @@ def targets(results: Mapping[str, Any]) -> list[dict[str, Any]]:
                     "hamiltonian_model": h_name, "hamiltonian_q_rmse": h_value,
                     "reference_model": r_name, "reference_q_rmse": r_value, "ratio": ratio,
                     "status": "MET" if met else "MISSED"})
-    if results["dataset"]["model_name"].endswith("_conservative"):
+    if results.get("dataset", {}).get("model_name", "").endswith("_conservative"):
         out += _energy_targets(results, [n for n, m in fam.items() if m["kind"] == "hnn"], plain)
     return out
 
@@ -1010,8 +1029,10 @@ def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
 
 def _identified_table(identified: Mapping) -> list[str]:
     lines = ["## Identified parameters", "",
-             "In reduced coordinates only A^T X A is identifiable, not a dependent joint's own parameters: "
-             "those rows are flagged *dependent*. J is compared with M_ii at qpos0.", ""]
+             "In reduced coordinates only A^T X A is identifiable: the joints an equality ties together (the "
+             "follower and the joint it follows) enter it only in combination, so their own values, flagged "
+             "*combined*, are not separately identifiable; the reduced-matrix errors are the test. J is compared "
+             "with M_ii at qpos0.", ""]
     for name, entry in identified.items():
         lines += [f"**{name}**: error of A^T M A {_g(entry['reduced']['M'])} %, A^T K A {_g(entry['reduced']['K'])} %, "
                   f"A^T D A {_g(entry['reduced']['D'])} % (relative Frobenius).", "",
@@ -1019,7 +1040,7 @@ def _identified_table(identified: Mapping) -> list[str]:
         for r in entry["parameters"]:
             err = "n/a" if "error_pct" not in r else _g(r["error_pct"]) if r["error_pct"] is not None else "n/a"
             lines.append(f"| {r['parameter']} ({r['unit']}) | {r['element']} | {r['true']:.4g} | {_g(r['identified'])} "
-                         f"| {err} | {'dependent' if r['dependent'] else ''} |")
+                         f"| {err} | {'combined' if r['dependent'] else ''} |")
         lines.append("")
     return lines
 
@@ -1320,6 +1341,7 @@ def readme_summary(results: Mapping[str, Any]) -> str:
         for run, ident in results["identified"].items():
             worst = max((abs(r["error_pct"]) for r in ident["parameters"]
                          if r.get("error_pct") is not None and not r.get("dependent")), default=None)
-            lines.append(f"- {run}: largest identification error of an independent joint's or coupling's "
-                         f"parameter {_g(worst)} %")
+            red = ident["reduced"]
+            lines.append(f"- {run}: identified A^T M A, A^T K A, A^T D A within {_g(red['M'])} %, {_g(red['K'])} %, "
+                         f"{_g(red['D'])} %; largest error of a separately identifiable parameter {_g(worst)} %")
     return "\n".join(lines) + "\n"

@@ -167,6 +167,20 @@ def test_targets_state_ratios_and_met_or_missed():
     assert targets(_fake_results({"nn": 0.1}, paper=False))[0]["reason"] == "no Hamiltonian run"
 
 
+def test_energy_conservation_target_on_conservative_variants():
+    def fake(hnn_error: float) -> dict:
+        h = {"label": "400s", "seconds": 400.0, "requested_s": 400.0, "clipped": False}
+        entry = lambda e: {"horizons": {"400s": {"energy_error": {"median": e}, "q_rmse": {"median": 1.0}}}}  # noqa: E731
+        return {"dataset": {"model_name": "joint_conservative"}, "protocol": {"paper": False},
+                "models": {"nn": {"kind": "nn", "family": "plain"}, "hnn": {"kind": "hnn", "family": "hamiltonian"}},
+                "splits": {"test": {"horizons": [h], "models": {"nn": entry(0.3), "hnn": entry(hnn_error)}}}}
+
+    met = [t for t in targets(fake(4e-4)) if t["name"] == "hnn_energy_conservation"]
+    assert met == [{**met[0], "status": "MET", "energy_error": 4e-4, "plain_energy_error": {"nn": 0.3}}]
+    missed = [t for t in targets(fake(2e-3)) if t["name"] == "hnn_energy_conservation"]
+    assert missed[0]["status"] == "MISSED"
+
+
 def test_true_parameters_give_zero_identification_error():
     mj = load("finger").mj
     from pipeline.models import couplings, joint_parameters
@@ -179,7 +193,7 @@ def test_true_parameters_give_zero_identification_error():
     assert all(r["error_pct"] == 0 for r in out["parameters"])
     assert out["reduced"] == {"M": 0.0, "K": 0.0, "D": 0.0}
     dependent = {r["element"] for r in out["parameters"] if r["dependent"]}
-    assert dependent == {"dip", "couple_pip_dip"}
+    assert dependent == {"pip", "dip", "couple_pip_dip"}  # q_dip = 0.7 q_pip: only their combination
     with pytest.raises(ValueError, match="identified K has 1 values"):
         parameter_comparison({**true, "K": [1.0]}, mj, ["mcp_abd", "mcp", "pip"], a)
 
@@ -282,7 +296,7 @@ def test_finger_evaluation_writes_every_output(finger_runs, finger_results):
     entry = r["splits"]["test"]["models"]["structured_physical"]["horizons"]["1s"]
     assert set(entry["q_rmse_joints"]) == {"mcp_abd", "mcp", "pip"}
     rows = r["identified"]["structured_physical"]["parameters"]
-    assert {x["element"] for x in rows if x["dependent"]} == {"dip", "couple_pip_dip"}
+    assert {x["element"] for x in rows if x["dependent"]} == {"pip", "dip", "couple_pip_dip"}
     assert any("not separately identifiable" in n for n in r["notes"])
     assert [t["status"] in ("MET", "MISSED") for t in r["targets"]] == [True, True]
     assert "| J (kg m^2) | dip |" in (finger_runs / RESULTS_MD).read_text()
