@@ -888,8 +888,11 @@ def targets(results: Mapping[str, Any]) -> list[dict[str, Any]]:
     hamiltonian = [n for n, m in fam.items() if m["family"] == "hamiltonian"]
     plain = [n for n, m in fam.items() if m["family"] == "plain"]
     nn = [n for n, m in fam.items() if m["kind"] == "nn"]
-    wanted = [("hamiltonian_vs_plain", s, REFERENCE_HORIZON_S, plain, "best plain", TARGET_RATIO)
-              for s in ("test", "test_ood")]
+    conservative = results.get("dataset", {}).get("model_name", "").endswith("_conservative")
+    # A conservative variant is judged on energy conservation alone (and the paper's folder also on
+    # its own target); the 0.5x accuracy target is the damped, actuated models'.
+    wanted = [] if conservative else [("hamiltonian_vs_plain", s, REFERENCE_HORIZON_S, plain, "best plain",
+                                       TARGET_RATIO) for s in ("test", "test_ood")]
     if results["protocol"]["paper"]:
         wanted += [("paper_hamiltonian_vs_nn", s, PAPER_HORIZON_S, nn, "nn", PAPER_TARGET_RATIO)
                    for s in ("test", "test_ood")]
@@ -918,7 +921,7 @@ def targets(results: Mapping[str, Any]) -> list[dict[str, Any]]:
                     "hamiltonian_model": h_name, "hamiltonian_q_rmse": h_value,
                     "reference_model": r_name, "reference_q_rmse": r_value, "ratio": ratio,
                     "status": "MET" if met else "MISSED"})
-    if results.get("dataset", {}).get("model_name", "").endswith("_conservative"):
+    if conservative:
         out += _energy_targets(results, [n for n, m in fam.items() if m["kind"] == "hnn"], plain)
     return out
 

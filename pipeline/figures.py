@@ -116,7 +116,7 @@ def trajectories(time: np.ndarray, truth: Mapping[str, np.ndarray], predictions:
             for j, joint in enumerate(joints):
                 color = _PALETTE[j % len(_PALETTE)]
                 ax.plot(time, truth[key][:, j], color=color, lw=1.0, label=f"{joint} MuJoCo")
-                ax.plot(time, predictions[name][key][:, j], color=color, lw=1.2, ls="--", label=f"{joint} {name}")
+                ax.plot(time, predictions[name][key][:, j], color=color, lw=1.2, ls="--", label=f"{joint} model")
             ax.set_ylabel(f"{key} ({unit})")
             ax.grid(alpha=0.3)
         axes[0, k].set_title(name)

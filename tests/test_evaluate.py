@@ -175,6 +175,7 @@ def test_energy_conservation_target_on_conservative_variants():
                 "models": {"nn": {"kind": "nn", "family": "plain"}, "hnn": {"kind": "hnn", "family": "hamiltonian"}},
                 "splits": {"test": {"horizons": [h], "models": {"nn": entry(0.3), "hnn": entry(hnn_error)}}}}
 
+    assert {t["name"] for t in targets(fake(4e-4))} == {"hnn_energy_conservation"}
     met = [t for t in targets(fake(4e-4)) if t["name"] == "hnn_energy_conservation"]
     assert met == [{**met[0], "status": "MET", "energy_error": 4e-4, "plain_energy_error": {"nn": 0.3}}]
     missed = [t for t in targets(fake(2e-3)) if t["name"] == "hnn_energy_conservation"]
