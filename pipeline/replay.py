@@ -815,29 +815,13 @@ def write_recording(
     return out_path
 
 
-def run_folders(runs_dir: Path, models: list[str] | None = None) -> list[Path]:
-    """Model run folders (those holding a checkpoint) of a runs/<dataset> folder, by name.
-
-    Raises:
-        ValueError: a missing folder, no runs, or unknown model names.
-    """
-    runs_dir = Path(runs_dir)
-    if not runs_dir.is_dir():
-        raise ValueError(f"runs folder not found: {runs_dir}")
-    found = {p.name: p for p in sorted(runs_dir.iterdir()) if (p / "checkpoint.pt").is_file()}
-    if not found:
-        raise ValueError(f"no trained runs (subfolders with checkpoint.pt) in {runs_dir}")
-    if models is None:
-        return list(found.values())
-    unknown = sorted(set(models) - set(found))
-    if unknown:
-        raise ValueError(f"no runs {unknown} in {runs_dir}: it has {sorted(found)}")
-    return [found[m] for m in models]
-
 
 def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: list[str] | None = None,
                 split: str = "test", horizon_s: float = 5.0, spawn: bool = False) -> Path | None:
     """Rolls every run of a folder out on one held-out trajectory and records them with the truth.
+
+    Runs are found and checked (one dataset, unchanged since training) as in ``pipeline.evaluate``,
+    and each learner's (q, p) is mapped to MuJoCo's qpos and qvel by the same ``Mechanics``.
 
     Args:
         runs_dir: ``runs/<dataset>``, one subfolder per trained model.
@@ -848,36 +832,27 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
         horizon_s: rollout length (s), clipped to the trajectory.
         spawn: also stream to a live viewer.
     """
-    import json
-
-    import torch
-
-    from pipeline import learners, train
-    from pipeline.coords import to_mujoco
+    from pipeline import evaluate, train
     from pipeline.dataset import Dataset
 
-    folders = run_folders(runs_dir, models)
-    infos = [json.loads((f / "run.json").read_text())["dataset"] for f in folders]
-    if len({i["sha256"] for i in infos}) != 1:
-        raise ValueError(f"runs in {runs_dir} were trained on different datasets: replay one dataset at a time")
-    ds = Dataset(infos[0]["path"])
+    runs = evaluate.discover_runs(runs_dir, models)
+    path, provenance = evaluate.common_dataset(runs, Path(runs_dir))
+    ds = Dataset(path)
     n_traj = ds.trajectories(split)
     if not 0 <= trajectory < n_traj:
         raise ValueError(f"trajectory must be in [0, {n_traj}) for split {split!r}, got {trajectory}")
-    mj = mujoco.MjModel.from_xml_string(ds.model_xml)
+    mj = _with_energy(mujoco.MjModel.from_xml_string(ds.model_xml))
+    keys = tuple(provenance["coordinates"])
+    mechanics = evaluate.Mechanics(mj, reduced=keys[0] == "q_ind")
     steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1)
     sel = slice(trajectory, trajectory + 1)
     truth = ds.read(split, ["q", "qdot"], trajectories=sel)
     predictions, velocities = {}, {}
-    for folder, info in zip(folders, infos, strict=True):
-        model, _ = train.load_learner(folder)
-        keys = tuple(info["coordinates"])
+    for run in runs:
+        model, _ = train.load_learner(run.path)
         data = train.load_split(ds, split, keys, model.q_scale.dtype, "cpu", trajectories=sel)
-        with torch.no_grad():
-            x = learners.rollout(model, data.x[:, 0], data.u[:, :steps], ds.dt)[0].double().numpy()
-        constraint = ds.root("constraint_matrix") if keys[0] == "q_ind" else None
-        qpos, qvel = to_mujoco(mj, x[:, : model.n], x[:, model.n :], constraint)
-        predictions[folder.name], velocities[folder.name] = qpos, qvel
+        x = evaluate.model_rollout(model, data.x[:, 0].numpy(), data.u[:, :steps].numpy(), ds.dt)[0]
+        predictions[run.name], velocities[run.name] = mechanics.full_state(x[:, : model.n], x[:, model.n :])
     time = ds.time(split)[: steps + 1]
     title = f"{Path(runs_dir).name}: {split} trajectory {trajectory}"
     return write_recording(mj, time, truth["q"][0, : steps + 1], predictions, out,

@@ -9,7 +9,7 @@ from rerun.chunk import RrdReader
 
 from pipeline import dataset, load
 from pipeline.cli import main
-from pipeline.coords import to_mujoco
+from pipeline.evaluate import Mechanics
 from pipeline.replay import body_names, replay_runs
 from pipeline.simulate import DataConfig
 from pipeline.train import TrainConfig, train
@@ -34,11 +34,9 @@ def test_reduced_states_map_back_to_mujoco_qpos_and_qvel(finger_runs):
     ds = dataset.Dataset(data)
     a = ds.read("test", ["q", "qdot", "q_ind", "p_ind"], trajectories=slice(0, 1))
     mj = load("finger").mj
-    qpos, qvel = to_mujoco(mj, a["q_ind"][0], a["p_ind"][0], ds.root("constraint_matrix"))
+    qpos, qvel = Mechanics(mj, reduced=True).full_state(a["q_ind"][0], a["p_ind"][0])
     np.testing.assert_allclose(qpos, a["q"][0], atol=1e-3)  # the soft equality's residual
     np.testing.assert_allclose(qvel, a["qdot"][0], atol=2e-2 * np.abs(a["qdot"]).max())
-    with pytest.raises(ValueError, match=r"expected q and p of shape \(T, 3\)"):
-        to_mujoco(mj, a["q"][0], a["q"][0], ds.root("constraint_matrix"))
 
 
 def test_replay_runs_records_every_model_and_the_truth(finger_runs, tmp_path):
@@ -60,6 +58,6 @@ def test_replay_cli_and_its_errors(finger_runs, tmp_path, capsys):
     assert main(["replay", "--runs", str(runs), "--trajectory", "99", "--out", str(out)]) == 2
     assert "trajectory must be in [0," in capsys.readouterr().err
     assert main(["replay", "--runs", str(runs), "--models", "lstm", "--out", str(out)]) == 2
-    assert "no runs ['lstm']" in capsys.readouterr().err
+    assert "unknown model folder(s) ['lstm']" in capsys.readouterr().err
     assert main(["replay", "--runs", str(tmp_path / "none"), "--out", str(out)]) == 2
     assert "runs folder not found" in capsys.readouterr().err
