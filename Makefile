@@ -19,6 +19,8 @@ RUN_DIRS := $(foreach d,$(MODELS),$(foreach k,$(LEARNERS),runs/$(d)/$(k))) \
 RESULT_DIRS := $(MODELS:%=runs/%) runs/joint_paper $(CONSERVATIVE:%=runs/%_conservative)
 
 .PHONY: all setup test lint models data train evaluate replay bench clean
+# A failed recipe (a diverged training run, say) must not leave its target behind as if done.
+.DELETE_ON_ERROR:
 .SECONDEXPANSION:
 
 all: setup models data train evaluate replay
@@ -46,7 +48,7 @@ data: $(DATASETS)
 data/%.h5: models/%.xml $(DATA_CODE) | setup
 	$(PY) -m pipeline data --model $* --out $@ --overwrite
 
-data/%_conservative.h5: models/%.xml $(DATA_CODE) | setup
+data/%_conservative.h5: models/%.xml $(DATA_CODE) pipeline/models.py | setup
 	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite
 
 # runs/<dataset>/<learner>/run.json is written last, so an interrupted run is redone.

@@ -75,7 +75,7 @@ def _data(args: argparse.Namespace) -> int:
         splits = {s: ds.read(s, ["q"]) for s in ds.splits}
     cover = simulate.coverage(model.mj, np.concatenate([a["q"] for a in splits.values()], axis=0))
     sizes = ", ".join(f"{s} {a['q'].shape[0]}" for s, a in splits.items())
-    print(f"wrote {out}: {sizes} trajectories x {splits['train']['q'].shape[1]} samples")
+    print(f"wrote {out}: {sizes} trajectories x {next(iter(splits.values()))['q'].shape[1]} samples")
     print("coverage (fraction of range visited): " + ", ".join(f"{k} {v:.2f}" for k, v in cover.items()))
     return 0
 

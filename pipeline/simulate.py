@@ -64,6 +64,9 @@ class DataConfig:
         unknown = sorted(set(kinds) - set(KINDS))
         if unknown:
             raise ValueError(f"unknown excitation kinds {unknown}: expected some of {KINDS}")
+        if self.trajectories - round(fr[1] * self.trajectories) - round(fr[2] * self.trajectories) < 1:
+            raise ValueError(f"the train split would be empty: {self.trajectories} trajectories with split "
+                             f"fractions {fr}")
         if any(w < 0 for _, w in self.mix) or sum(w for _, w in self.mix) <= 0:
             raise ValueError(f"mix weights must be non-negative with a positive sum, got {self.mix}")
         for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
@@ -88,7 +91,7 @@ def _positive(name: str, value: float) -> None:
         raise ValueError(f"{name} must be positive, got {value}")
 
 
-# `make data` sizes: about two minutes for all three on 2 cores. The hand is ~10x costlier per step.
+# `make data` sizes: about 1.5 minutes for all three on 2 cores. The hand is ~10x costlier per step.
 DEFAULT_CONFIGS = {
     "joint": DataConfig(trajectories=200),
     "finger": DataConfig(trajectories=200),
@@ -365,6 +368,9 @@ def plan(model: Model, cfg: DataConfig) -> Plan:
     red = constraints.reduction(mj)
     sizes = split_sizes(cfg)
     T = records(cfg, mj)
+    if T < 2:
+        raise ValueError(f"seconds must cover at least one record interval ({mj.opt.timestep * cfg.record_every:g} s), "
+                         f"got {cfg.seconds:g}")
     dt = mj.opt.timestep * cfg.record_every
     root = np.random.default_rng(cfg.seed)
     children = np.random.SeedSequence(cfg.seed).spawn(sum(sizes.values()))

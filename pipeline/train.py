@@ -355,6 +355,9 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
     best = {"val_rollout_rmse": float("inf"), "epoch": -1}
     start_epoch, step = 0, 0
     out_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        # A fresh run into a used folder: the old record must not outlive the old weights.
+        (out_dir / RUN_JSON).unlink(missing_ok=True)
     if resume:
         state = load_checkpoint(out_dir / LAST)
         check_compatible(state, ds, keys)
@@ -369,14 +372,18 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         gen.set_state(state["generator"])
         history, best = state["history"], state["best"]
         start_epoch, step = state["epoch"] + 1, state["step"]
+        if state.get("finished") and (out_dir / RUN_JSON).is_file():
+            return json.loads((out_dir / RUN_JSON).read_text())  # nothing left to do
 
     def payload(epoch: int, *, full: bool) -> dict:
         out = {"weights": model.state_dict(), "learner_config": lcfg.to_dict(), "train_config": cfg.to_dict(),
                "dataset": provenance, "epoch": epoch, "best": best}
         if full:
             out.update(optimizer=opt.state_dict(), scheduler=sched.state_dict(), generator=gen.get_state(),
-                       history=history, step=step)
+                       history=history, step=step, finished=finished)
         return out
+
+    finished = False
 
     first_loss = history[0]["train_loss"] if history else None
     stopped = "completed"
@@ -426,6 +433,9 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         if epoch - best["epoch"] >= cfg.patience:
             stopped = f"early stop at epoch {epoch} (best epoch {best['epoch']})"
             break
+    if history and not stopped.startswith("diverged"):
+        finished = True  # completed or stopped early: a --resume has nothing left to do
+        _save(out_dir / LAST, payload(history[-1]["epoch"], full=True))
     run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "dataset": provenance,
            "history": history, "best": best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
            "final": history[-1] if history else None}

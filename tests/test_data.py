@@ -362,6 +362,9 @@ def test_cli_bad_inputs_are_one_line_and_touch_nothing(tmp_path, capsys):
     assert "trajectories must be positive" in _cli_error(capsys, "--model", "joint", "--out", out,
                                                          "--trajectories", "0")
     assert "seconds must be positive" in _cli_error(capsys, "--model", "joint", "--out", out, "--seconds", "-1")
+    assert "at least one record interval" in _cli_error(capsys, "--model", "joint", "--out", out, "--seconds", "0.005")
+    assert "train split would be empty" in _cli_error(capsys, "--model", "joint", "--out", out, "--trajectories", "2",
+                                                      "--split", "0.2,0.4,0.4")
     assert "does not exist" in _cli_error(capsys, "--model", "joint", "--out", str(tmp_path / "no" / "x.h5"))
     assert "--overwrite" in _cli_error(capsys, "--model", "joint", "--out", str(existing))
     assert existing.read_bytes() == b"precious"

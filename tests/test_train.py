@@ -97,6 +97,35 @@ def test_resume_on_another_dataset_is_rejected(joint_h5, finger_h5, tmp_path):
         train(TrainConfig(kind="nn", **FAST), finger_h5, tmp_path / "r", resume=True)
 
 
+def test_resume_on_a_changed_dataset_is_rejected(joint_h5, tmp_path):
+    other = dataset.generate_file(tmp_path / "other.h5", load("joint"),
+                                  DataConfig(trajectories=24, seconds=4.0, seed=9))
+    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+    with pytest.raises(ValueError, match="not on this dataset"):
+        train(TrainConfig(kind="nn", **FAST), other, tmp_path / "r", resume=True)
+
+
+def test_resuming_a_finished_run_changes_nothing(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="node", **{**FAST, "patience": 1, "epochs": 6})
+    first = train(cfg, joint_h5, tmp_path / "r")
+    weights = load_checkpoint(tmp_path / "r" / CHECKPOINT)["weights"]
+    again = train(cfg, joint_h5, tmp_path / "r", resume=True)
+    assert again == first
+    after = load_checkpoint(tmp_path / "r" / CHECKPOINT)["weights"]
+    assert all(torch.equal(weights[k], after[k]) for k in weights)
+
+
+def test_a_fresh_run_into_a_used_folder_drops_the_old_record(joint_h5, tmp_path):
+    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+
+    def interrupt(record):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(TrainConfig(kind="node", **FAST), joint_h5, tmp_path / "r", progress=interrupt)
+    assert not (tmp_path / "r" / RUN_JSON).exists()
+
+
 def test_resume_with_another_config_is_rejected(joint_h5, tmp_path):
     train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
     with pytest.raises(ValueError, match="config differs"):
