@@ -34,6 +34,7 @@ from pipeline import constraints, figures, learners, simulate
 from pipeline.dataset import Dataset, sha256
 from pipeline.excitation import KINDS as EXCITATION_KINDS
 from pipeline.files import atomic_write_text
+from pipeline.learners.physical import coupled_matrix, incidence_matrix
 from pipeline.models import couplings, joint_parameters
 from pipeline.train import CHECKPOINT, RUN_JSON, check_compatible, load_learner
 
@@ -787,16 +788,6 @@ def evaluate_split(ds: Dataset, split: str, indices: np.ndarray, keys: tuple[str
 # ----------------------------------------------------------------------------- identified parameters
 
 
-def coupled(diagonal: np.ndarray, weights: np.ndarray, pairs: Sequence[tuple[int, int]]) -> np.ndarray:
-    """diag(diagonal) + sum_c weights_c (e_j - e_i)(e_j - e_i)^T, the physical model's K and D."""
-    out = np.diag(np.asarray(diagonal, dtype=float))
-    for w, (i, j) in zip(weights, pairs, strict=True):
-        d = np.zeros(len(diagonal))
-        d[i], d[j] = -1.0, 1.0
-        out += w * np.outer(d, d)
-    return out
-
-
 def parameter_comparison(identified: Mapping[str, Sequence[float]], mj: mujoco.MjModel,
                          independent: Sequence[str], constraint_matrix: np.ndarray | None) -> dict[str, Any]:
     """Identified J, K, B (per joint) and k, b (per coupling) against the compiled MJCF.
@@ -851,12 +842,15 @@ def parameter_comparison(identified: Mapping[str, Sequence[float]], mj: mujoco.M
             rows.append({"parameter": key, "element": element, "unit": units[key], "true": t, "identified": float(v),
                          "error_pct": percent_error(float(v), t), "dependent": dependent})
     pairs = [(names.index(c.joint_i), names.index(c.joint_j)) for c in pairs_named]
+    incidence = incidence_matrix(tuple(pairs), len(names))  # the physical model's own K, D assembly
     reduced = {}
     for label, diag, weights in (("M", "J", None), ("K", "K", "k"), ("D", "B", "b")):
         mats = []
         for source in (true, identified):
             w = np.asarray(source[weights], dtype=float) if weights else np.zeros(len(pairs))
-            mats.append(a.T @ coupled(np.asarray(source[diag], dtype=float), w, pairs) @ a)
+            matrix = coupled_matrix(torch.as_tensor(source[diag], dtype=torch.float64),
+                                    torch.as_tensor(w, dtype=torch.float64), incidence).numpy()
+            mats.append(a.T @ matrix @ a)
         reduced[label] = float(100 * np.linalg.norm(mats[1] - mats[0]) / np.linalg.norm(mats[0]))
     return {"parameters": rows, "reduced": reduced}
 
