@@ -7,16 +7,14 @@ MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
 DATASETS := $(MODELS:%=data/%.h5) $(CONSERVATIVE:%=data/%_conservative.h5)
-DATA_CODE := pipeline/simulate.py pipeline/excitation.py pipeline/constraints.py pipeline/dataset.py
-# Every learner on every dataset; structured_physical is `--model structured --physical`.
-LEARNERS := nn node hnn phnn structured structured_physical
-# The paper's protocol (section IV-A, `--preset paper`) on the single joint.
-PAPER_LEARNERS := nn hnn phnn structured_physical
+DATA_CODE := $(addprefix pipeline/,models.py constraints.py mechanics.py excitation.py plan.py simulate.py dataset.py \
+             data.py)
+
+# What each runs folder trains: every learner on every default dataset, the paper's protocol
+# (section IV-A) on the joint, and the conservative comparison on the conservative variants.
+LEARNERS := nn node hnn phnn structured physical
+PAPER_LEARNERS := nn hnn phnn physical
 CONSERVATIVE_LEARNERS := nn node hnn
-RUN_DIRS := $(foreach d,$(MODELS),$(foreach k,$(LEARNERS),runs/$(d)/$(k))) \
-            $(foreach k,$(PAPER_LEARNERS),runs/joint_paper/$(k)) \
-            $(foreach d,$(CONSERVATIVE),$(foreach k,$(CONSERVATIVE_LEARNERS),runs/$(d)_conservative/$(k)))
-RESULT_DIRS := $(MODELS:%=runs/%) runs/joint_paper $(CONSERVATIVE:%=runs/%_conservative)
 
 .PHONY: all setup test lint models data train evaluate replay bench clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
@@ -42,46 +40,60 @@ lint: setup
 models: setup
 	$(PY) -m pipeline models
 
-# Ground truth: rebuilt when its model or the generator changes.
+# ---------------------------------------------------------------- data: rebuilt when its model or the generator changes
+
+# Sizes, stated per file: the hand costs ~10x the finger per step; the joint's conservative
+# trajectories are 400 s (100 of its 4 s periods), so it takes half the conservative default of 40.
+DATA_FLAGS_hand := --trajectories 60
+DATA_FLAGS_joint_conservative := --trajectories 20
+
 data: $(DATASETS)
 
 data/%.h5: models/%.xml $(DATA_CODE) | setup
-	$(PY) -m pipeline data --model $* --out $@ --overwrite
+	$(PY) -m pipeline data --model $* --out $@ --overwrite $(DATA_FLAGS_$*)
 
-data/%_conservative.h5: models/%.xml $(DATA_CODE) pipeline/models.py | setup
-	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite
+data/%_conservative.h5: models/%.xml $(DATA_CODE) | setup
+	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite $(DATA_FLAGS_$*_conservative)
 
-# runs/<dataset>/<learner>/run.json is written last, so an interrupted run is redone.
-dataset_of = $(patsubst %_paper,%,$(word 1,$(subst /, ,$1)))
-learner_of = $(word 2,$(subst /, ,$1))
-train_flags = --model $(patsubst %_physical,%,$(call learner_of,$1)) \
-              $(if $(findstring _physical,$(call learner_of,$1)),--physical) \
-              $(if $(findstring _paper,$(word 1,$(subst /, ,$1))),--preset paper) \
-              $(if $(findstring _conservative,$(word 1,$(subst /, ,$1))),$(if $(filter hnn,$(call learner_of,$1)),--integrator midpoint))
+# ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
-train: $(RUN_DIRS:%=%/run.json)
+# $(1): runs folder, $(2): its dataset, $(3): its learners, $(4): flags for all its runs.
+# runs/<folder>/<learner>/run.json is written last, so an interrupted run is redone. The learner
+# kind and its preset are recorded in run.json; the evaluation reads them from there.
+define RUNS_FOLDER
+RUNS_$(1) := $(3:%=runs/$(1)/%/run.json)
+runs/$(1)/%/run.json: $(2) | setup
+	$$(PY) -m pipeline train --data $(2) --out runs/$(1)/$$* --learner $$* $(4) $$(TRAIN_FLAGS_$(1)_$$*) --quiet
+endef
+$(eval $(call RUNS_FOLDER,joint,data/joint.h5,$(LEARNERS)))
+$(eval $(call RUNS_FOLDER,finger,data/finger.h5,$(LEARNERS)))
+$(eval $(call RUNS_FOLDER,hand,data/hand.h5,$(LEARNERS)))
+$(eval $(call RUNS_FOLDER,joint_paper,data/joint.h5,$(PAPER_LEARNERS),--preset paper))
+$(eval $(call RUNS_FOLDER,joint_conservative,data/joint_conservative.h5,$(CONSERVATIVE_LEARNERS)))
+$(eval $(call RUNS_FOLDER,finger_conservative,data/finger_conservative.h5,$(CONSERVATIVE_LEARNERS)))
+# Without damping, hnn integrates with implicit midpoint: symplectic, so its own energy stays bounded.
+TRAIN_FLAGS_joint_conservative_hnn := --integrator midpoint
+TRAIN_FLAGS_finger_conservative_hnn := --integrator midpoint
 
-runs/%/run.json: data/$$(call dataset_of,$$*).h5 | setup
-	$(PY) -m pipeline train --data $< --out runs/$* $(call train_flags,$*) --quiet
+FOLDERS := $(MODELS) joint_paper $(CONSERVATIVE:%=%_conservative)
+train: $(foreach f,$(FOLDERS),$(RUNS_$(f)))
 
-evaluate: $(RESULT_DIRS:%=%/results.json)
+# ---------------------------------------------------------------- evaluation and replay
 
-runs/joint_paper/results.json: $(PAPER_LEARNERS:%=runs/joint_paper/%/run.json)
-	$(PY) -m pipeline evaluate --runs runs/joint_paper --horizons 1,5,10 --excitation free,free_velocity
+# The paper evaluates free responses at 1, 5 and 10 s. The conservative folders are judged on
+# the energy after their whole trajectories (about 100 periods), which the evaluation adds itself.
+EVAL_FLAGS_joint_paper := --horizons 1,5,10 --excitation free,free_velocity
+EVAL_FLAGS_joint_conservative := --horizons 1,5 --max-trajectories 3
+EVAL_FLAGS_finger_conservative := --horizons 1,5 --max-trajectories 6
 
-# 100 slowest periods: 400 s for the joint, 60 s for the finger.
-runs/joint_conservative/results.json: $(CONSERVATIVE_LEARNERS:%=runs/joint_conservative/%/run.json)
-	$(PY) -m pipeline evaluate --runs runs/joint_conservative --horizons 1,5,400 --max-trajectories 3
+evaluate: $(FOLDERS:%=runs/%/results.json)
 
-runs/finger_conservative/results.json: $(CONSERVATIVE_LEARNERS:%=runs/finger_conservative/%/run.json)
-	$(PY) -m pipeline evaluate --runs runs/finger_conservative --horizons 1,5,60 --max-trajectories 6
-
-runs/%/results.json: $$(foreach k,$$(LEARNERS),runs/$$*/$$(k)/run.json)
-	$(PY) -m pipeline evaluate --runs runs/$*
+runs/%/results.json: $$(RUNS_$$*)
+	$(PY) -m pipeline evaluate --runs runs/$* $(EVAL_FLAGS_$*)
 
 replay: $(MODELS:%=recordings/%.rrd)
 
-recordings/%.rrd: $$(foreach k,$$(LEARNERS),runs/$$*/$$(k)/run.json)
+recordings/%.rrd: $$(RUNS_$$*)
 	@mkdir -p recordings
 	$(PY) -m pipeline replay --runs runs/$* --trajectory 0 --out $@
 

@@ -10,9 +10,8 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
-from pipeline import dataset, simulate
+from pipeline import data, plan, simulate
 from pipeline.models import Model
 
 
@@ -35,27 +34,27 @@ class Throughput:
                 f"bare rollout {bare:>10,.0f} steps/s | end to end {full:>10,.0f} steps/s | ratio {self.ratio:.2f}")
 
 
-def data_throughput(model: Model, cfg: simulate.DataConfig, *, repeats: int = 2) -> Throughput:
+def data_throughput(model: Model, cfg: plan.DataConfig, *, repeats: int = 2) -> Throughput:
     """End-to-end data generation (plan, rollout, physics, HDF5) against bare ``mujoco.rollout``.
 
     Both run the same initial states, controls, steps and threads; the best of ``repeats`` each.
     """
     mj = model.mj
     threads = cfg.threads or os.cpu_count() or 1
-    plan = simulate.plan(model, cfg)
-    state0 = np.concatenate([simulate.initial_states(mj, plan.qpos0[s], plan.qvel0[s]) for s in simulate.SPLITS])
-    ctrl = np.concatenate([simulate.full_rate_controls(plan.ctrl[s], cfg.record_every) for s in simulate.SPLITS])
-    steps = ctrl.shape[0] * ctrl.shape[1]
+    p = plan.plan(model, cfg)
+    state0 = np.concatenate([simulate.initial_states(mj, p.qpos0[s], p.qvel0[s]) for s in plan.SPLITS])
+    ctrl = np.concatenate([p.ctrl[s] for s in plan.SPLITS])
+    steps = ctrl.shape[0] * (ctrl.shape[1] - 1) * cfg.record_every
     datas = [mujoco.MjData(mj) for _ in range(threads)]
     bare, full = [], []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.h5"
         for _ in range(repeats):
             t0 = time.perf_counter()
-            mj_rollout.rollout(mj, datas, state0, ctrl, persistent_pool=False)
+            simulate.rollout_records(mj, state0, ctrl, cfg.record_every, datas=datas)
             bare.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            dataset.generate_file(out, model, cfg, overwrite=True)
+            data.generate_file(out, model, cfg, overwrite=True)
             full.append(time.perf_counter() - t0)
     return Throughput(model.name, steps, threads, min(bare), min(full))
 
@@ -63,8 +62,8 @@ def data_throughput(model: Model, cfg: simulate.DataConfig, *, repeats: int = 2)
 def training_step_ratios(n: int, m: int, *, batch: int = 512, repeats: int = 20) -> dict[str, float]:
     """Seconds per optimiser step of each learner's one-sample objective, over nn's, on one batch.
 
-    The same random batch and hidden sizes for all kinds; nn trains on next states, the others on
-    derivatives, as in ``pipeline.train``.
+    The same random batch and hidden sizes for all kinds, each on its own objective
+    (``Learner.objective``), as in ``pipeline.train``.
     """
     import torch
 
@@ -77,8 +76,8 @@ def training_step_ratios(n: int, m: int, *, batch: int = 512, repeats: int = 20)
         model = learners.build(kind, learners.LearnerConfig(n=n, m=m))
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
 
-        def step(kind: str = kind, model: learners.Learner = model, opt: torch.optim.Optimizer = opt) -> None:
-            if kind == "nn":
+        def step(model: learners.Learner = model, opt: torch.optim.Optimizer = opt) -> None:
+            if model.objective == "next_state":
                 loss = learners.next_state_loss(model, x, u, target, 0.01)
             else:
                 loss = learners.derivative_loss(model, x, u, target)
@@ -111,18 +110,17 @@ def rollout_throughput_ratios(model: Model, *, trajectories: int = 64, records: 
     from pipeline import constraints, learners
 
     mj = model.mj
-    cfg = simulate.DataConfig(trajectories=trajectories, seconds=records * mj.opt.timestep * record_every,
-                              record_every=record_every, split_fractions=(1.0, 0.0, 0.0), ood_fraction=0.0)
-    plan = simulate.plan(model, cfg)
-    state0 = simulate.initial_states(mj, plan.qpos0["train"], plan.qvel0["train"])
-    ctrl = simulate.full_rate_controls(plan.ctrl["train"], record_every)
+    cfg = plan.DataConfig(trajectories=trajectories, seconds=records * mj.opt.timestep * record_every,
+                          record_every=record_every, split_fractions=(1.0, 0.0, 0.0), ood_fraction=0.0)
+    p = plan.plan(model, cfg)
+    state0 = simulate.initial_states(mj, p.qpos0["train"], p.qvel0["train"])
     datas = [mujoco.MjData(mj) for _ in range(os.cpu_count() or 1)]
     t0 = time.perf_counter()
-    mj_rollout.rollout(mj, datas, state0, ctrl, persistent_pool=False)
+    simulate.rollout_records(mj, state0, p.ctrl["train"], record_every, datas=datas)
     bare = time.perf_counter() - t0
     n = len(constraints.reduction(mj).independent)
     x0 = torch.randn(trajectories, 2 * n) * 0.1
-    u = torch.as_tensor(plan.ctrl["train"][:, :-1], dtype=torch.float32)
+    u = torch.as_tensor(p.ctrl["train"][:, :-1], dtype=torch.float32)
     out = {}
     for kind in learners.LEARNERS:
         learner = learners.build(kind, learners.LearnerConfig(n=n, m=mj.nu))

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.files import atomic_write_text
-from pipeline.models import conservative, load, model_names
+from pipeline.models import load, model_names
+from pipeline.report import replace_block
 from pipeline.tables import parameter_tables
 
 README_BEGIN, README_END = "<!-- models:begin (python -m pipeline models --readme README.md) -->", "<!-- models:end -->"
+RESULTS_BEGIN = "<!-- results:begin (python -m pipeline results --readme README.md RUNS...) -->"
+RESULTS_END = "<!-- results:end -->"
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -22,13 +23,8 @@ def _models(args: argparse.Namespace) -> int:
     tables = "\n".join(parameter_tables(load(spec)) for spec in specs)
     if args.readme is None:
         print(tables, end="")
-        return 0
-    text = args.readme.read_text()
-    if README_BEGIN not in text or README_END not in text:
-        raise ValueError(f"{args.readme} lacks the markers {README_BEGIN!r} ... {README_END!r}")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    atomic_write_text(args.readme, f"{head}{README_BEGIN}\n{tables}{README_END}{tail}")
+    else:
+        replace_block(args.readme, README_BEGIN, README_END, tables)
     return 0
 
 
@@ -56,21 +52,17 @@ def _floats(text: str) -> tuple[float, ...]:
 def _data(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from pipeline import dataset, simulate
+    from pipeline import data, dataset, plan, simulate
 
-    model = load(args.model)
-    if args.conservative:
-        model = conservative(model)
-    base = simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig())
     overrides = {k: v for k, v in {
         "trajectories": args.trajectories, "seconds": args.seconds, "seed": args.seed,
         "record_every": args.record_every, "mix": args.mix, "split_fractions": args.split,
         "ood_fraction": args.ood_fraction, "threads": args.threads,
     }.items() if v is not None}
-    cfg = dataclasses.replace(base, **overrides)
-    total = sum(simulate.split_sizes(cfg).values())
+    model, cfg = data.prepare(load(args.model), conservative_protocol=args.conservative, **overrides)
+    total = sum(plan.split_sizes(cfg).values())
     with tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet, leave=False) as bar:
-        out = dataset.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update)
+        out = data.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update)
     with dataset.Dataset(out) as ds:
         splits = {s: ds.read(s, ["q"]) for s in ds.splits}
     cover = simulate.coverage(model.mj, np.concatenate([a["q"] for a in splits.values()], axis=0))
@@ -93,7 +85,8 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ood-fraction", type=float, help="test_ood trajectories as a fraction of --trajectories")
     p.add_argument("--threads", type=int, help="rollout threads (0: all cores)")
     p.add_argument("--conservative", action="store_true",
-                   help="the model without damping, equalities and joint limits (energy is conserved)")
+                   help="the model without damping, equalities and joint limits (energy is conserved), under free "
+                        "responses over about 100 of its slowest periods (computed from the model)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_data)
@@ -104,7 +97,11 @@ def _train(args: argparse.Namespace) -> int:
 
     from pipeline import train
 
-    base = dict(train.PRESETS[args.preset]) if args.preset else {}
+    kind = args.learner
+    if args.physical:  # the older spelling of --learner physical
+        if kind not in ("structured", "physical"):
+            raise ValueError(f"--physical is the older spelling of --learner physical, not for {kind!r}")
+        kind = "physical"
     overrides = {k: v for k, v in {
         "epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
         "lr": args.lr, "weight_decay": args.weight_decay,
@@ -112,7 +109,7 @@ def _train(args: argparse.Namespace) -> int:
         "rollout_weight": args.rollout_weight, "coordinates": args.coordinates, "integrator": args.integrator,
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
     }.items() if v is not None}
-    cfg = train.TrainConfig(kind=args.model, physical=args.physical, **{**base, **overrides})
+    cfg = train.config(kind, preset=args.preset, **overrides)
     with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
         def show(record: dict) -> None:
             bar.update(1)
@@ -132,10 +129,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("train", help="train one learner on a dataset")
     p.add_argument("--data", required=True, type=Path, help="HDF5 dataset from the data stage")
-    p.add_argument("--model", required=True, choices=train.KINDS)
+    p.add_argument("--learner", "--model", dest="learner", required=True, choices=train.KINDS,
+                   help="the learner kind (--model is an older spelling)")
     p.add_argument("--out", required=True, type=Path, help="run folder")
-    p.add_argument("--preset", choices=sorted(train.PRESETS), help="paper: section IV-A exactly")
-    p.add_argument("--physical", action="store_true", help="structured: trainable J, K, B, k_ij, b_ij")
+    p.add_argument("--preset", choices=sorted(train.PRESETS), help="paper: section IV-A exactly (recorded in run.json)")
+    p.add_argument("--physical", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--epochs", type=int)
     p.add_argument("--steps-per-epoch", type=int, help="optimiser steps per epoch (0: a full pass)")
     p.add_argument("--batch-size", type=int)
@@ -166,14 +164,14 @@ def _small_batch_threads() -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from pipeline import evaluate
+    from pipeline import evaluate, report
 
     _small_batch_threads()
     results = evaluate.evaluate_runs(args.runs, models=args.models, horizons_s=args.horizons or (1.0, 5.0, 20.0),
                                      excitation=args.excitation, max_trajectories=args.max_trajectories,
                                      device=args.device)
-    print(f"wrote {args.runs / evaluate.RESULTS_JSON}, {args.runs / evaluate.RESULTS_MD} and "
-          f"{len(results['figures'])} figures in {args.runs / evaluate.FIGURES_DIR}")
+    print(f"wrote {args.runs / report.RESULTS_JSON}, {args.runs / report.RESULTS_MD} and "
+          f"{len(results['figures'])} figures in {args.runs / report.FIGURES_DIR}")
     for target in results["targets"]:
         print(f"target: {target.get('status')}: {target.get('text', target.get('name', ''))}")
     return 0
@@ -197,25 +195,19 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 def _results(args: argparse.Namespace) -> int:
     import json
 
-    from pipeline import evaluate
+    from pipeline import report
 
     blocks = []
     for folder in args.runs:
-        path = folder / evaluate.RESULTS_JSON
+        path = folder / report.RESULTS_JSON
         if not path.is_file():
             raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} first")
-        blocks.append(evaluate.readme_summary(json.loads(path.read_text())))
+        blocks.append(report.readme_summary(json.loads(path.read_text())))
     text = "\n".join(blocks)
     if args.readme is None:
         print(text, end="")
-        return 0
-    begin = "<!-- results:begin (python -m pipeline results --readme README.md RUNS...) -->"
-    end = "<!-- results:end -->"
-    readme = args.readme.read_text()
-    if begin not in readme or end not in readme:
-        raise ValueError(f"{args.readme} lacks the markers {begin!r} ... {end!r}")
-    head, rest = readme.split(begin, 1)
-    atomic_write_text(args.readme, f"{head}{begin}\n{text}{end}{rest.split(end, 1)[1]}")
+    else:
+        replace_block(args.readme, RESULTS_BEGIN, RESULTS_END, text)
     return 0
 
 
@@ -256,13 +248,12 @@ BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare 
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pipeline import bench, constraints, simulate
+    from pipeline import bench, constraints, plan
 
     for spec in args.model or model_names():
         model = load(spec)
         n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
-        cfg = dataclasses.replace(simulate.DEFAULT_CONFIGS.get(model.name, simulate.DataConfig()),
-                                  trajectories=n, threads=args.threads)
+        cfg = plan.DataConfig(trajectories=n, threads=args.threads)
         print(bench.data_throughput(model, cfg).line(), flush=True)
     for spec in args.model or model_names():
         model = load(spec)

@@ -5,8 +5,9 @@ The joints no active equality determines are the independent coordinates; on the
 manifold q_all = phi(q_ind), q'_all = J(q_ind) q'_ind with J = d phi / d q_ind. The dynamics is
 Hamiltonian there, with the reduced momentum p_ind = J^T M(q) J q'_ind.
 
-Only hinge and slide joints take part (their qpos and dof indices coincide with joint order when
-the model has no ball or free joints; both indices are tracked separately here regardless).
+Only hinge and slide joints take part (``models.movable_joints``; their qpos and dof indices
+coincide with joint order when the model has no ball or free joints, and both are tracked
+separately here regardless). This module is the one implementation of the polynomial equality.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import dataclasses
 
 import mujoco
 import numpy as np
+
+from pipeline.models import movable_joints
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -52,16 +55,11 @@ def reduction(mj: mujoco.MjModel) -> Reduction:
     for _, leader, _ in dependent:
         if leader in followers:
             raise ValueError("chained joint equalities (a driving joint that is itself driven) are not supported")
-    movable = [
-        j
-        for j in range(mj.njnt)
-        if int(mj.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
-    ]
-    independent = np.array([j for j in movable if j not in followers], dtype=int)
+    independent = np.array([j for j in movable_joints(mj) if j not in followers], dtype=int)
     return Reduction(independent=independent, dependent=tuple(dependent))
 
 
-def _poly(c: np.ndarray, x: float) -> tuple[float, float, float]:
+def _poly(c: np.ndarray, x: float | np.ndarray) -> tuple[float, float, float]:
     """Value, first and second derivative of c0 + c1 x + ... + c4 x^4."""
     value = c[0] + x * (c[1] + x * (c[2] + x * (c[3] + x * c[4])))
     d1 = c[1] + x * (2 * c[2] + x * (3 * c[3] + x * 4 * c[4]))
@@ -70,15 +68,31 @@ def _poly(c: np.ndarray, x: float) -> tuple[float, float, float]:
 
 
 def project(mj: mujoco.MjModel, red: Reduction, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sets every dependent joint from its driver so that (qpos, qvel) lies on the manifold."""
-    qpos, qvel = qpos.copy(), qvel.copy()
+    """Sets every dependent joint from its driver so that (qpos, qvel) lies on the manifold.
+
+    Args:
+        qpos: (..., nq); qvel: (..., nv), any leading shape. Neither is changed.
+
+    Returns:
+        Copies with each follower's position c(q_driver) and velocity c'(q_driver) q'_driver.
+    """
+    qpos, qvel = np.array(qpos, dtype=float), np.array(qvel, dtype=float)
     for follower, leader, c in red.dependent:
-        x = qpos[mj.jnt_qposadr[leader]] if leader >= 0 else 0.0
-        xd = qvel[mj.jnt_dofadr[leader]] if leader >= 0 else 0.0
+        x = qpos[..., mj.jnt_qposadr[leader]] if leader >= 0 else np.zeros(qpos.shape[:-1])
+        xd = qvel[..., mj.jnt_dofadr[leader]] if leader >= 0 else np.zeros(qvel.shape[:-1])
         value, d1, _ = _poly(c, x)
-        qpos[mj.jnt_qposadr[follower]] = value
-        qvel[mj.jnt_dofadr[follower]] = d1 * xd
+        qpos[..., mj.jnt_qposadr[follower]] = value
+        qvel[..., mj.jnt_dofadr[follower]] = d1 * xd
     return qpos, qvel
+
+
+def embed(mj: mujoco.MjModel, red: Reduction, q_ind: np.ndarray) -> np.ndarray:
+    """Joint positions (..., nq) on the manifold from independent coordinates (..., n_ind); others at qpos0."""
+    q_ind = np.asarray(q_ind, dtype=float)
+    qpos = np.broadcast_to(mj.qpos0, (*q_ind.shape[:-1], mj.nq)).copy()
+    qpos[..., mj.jnt_qposadr[red.independent]] = q_ind
+    qpos, _ = project(mj, red, qpos, np.zeros((*q_ind.shape[:-1], mj.nv)))
+    return qpos
 
 
 def jacobian(mj: mujoco.MjModel, red: Reduction, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -20,17 +20,17 @@ import datetime
 import json
 import os
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import h5py
 import mujoco
 import numpy as np
 
-from pipeline import constraints, simulate
+from pipeline import constraints
 from pipeline.files import atomic_path
 from pipeline.models import Model, actuator_names, joint_names
-from pipeline.simulate import SPLITS, DataConfig, Plan
+from pipeline.plan import SPLITS, DataConfig, Plan
 
 SCHEMA_VERSION = 1
 SPLIT_ARRAYS = (
@@ -38,6 +38,9 @@ SPLIT_ARRAYS = (
     "energy_kinetic", "energy_potential",
 )
 REDUCED_ARRAYS = ("q_ind", "qdot_ind", "p_ind", "pdot_ind")
+
+
+COORDINATES = ("auto", "independent", "full")
 
 
 class DatasetError(ValueError):
@@ -176,24 +179,6 @@ def write(
     return w.path
 
 
-def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool = False,
-                  progress: Callable[[int], None] | None = None) -> Path:
-    """Plans, simulates and writes a whole dataset, streaming each chunk to disk as it finishes.
-
-    Args:
-        progress: called with the number of trajectories just written.
-    """
-    check_output(path, overwrite=overwrite)  # before any simulation
-    p = simulate.plan(model, cfg)
-    table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
-    with Writer(path, model, cfg, p, overwrite=overwrite, paper_table=table) as w:
-        for split, lo, hi, arrays in simulate.generate_chunks(model, cfg, p):
-            w.put(split, lo, hi, arrays)
-            if progress is not None:
-                progress(hi - lo)
-    return w.path
-
-
 class Dataset:
     """A lazily opened dataset file, safe to hand to DataLoader workers.
 
@@ -246,6 +231,11 @@ class Dataset:
     @property
     def config(self) -> DataConfig:
         return DataConfig.from_json(self.attrs["config"])
+
+    @property
+    def conservative(self) -> bool:
+        """Whether it was made under the conservative protocol (free responses of a conservative variant)."""
+        return self.config.conservative
 
     @property
     def dt(self) -> float:
@@ -307,6 +297,28 @@ class Dataset:
 
             return {k: _torch.as_tensor(v if dtype is None else v.astype(_np_dtype(dtype))) for k, v in out.items()}
         return out if dtype is None else {k: v.astype(dtype) for k, v in out.items()}
+
+
+def coordinate_keys(ds: Dataset, coordinates: str = "auto") -> tuple[str, str, str, str]:
+    """The arrays holding (q, p, q', p') in the requested coordinates.
+
+    Args:
+        ds: the dataset.
+        coordinates: ``independent`` (q_ind, p_ind: the joints no equality determines, with the
+            reduced momentum), ``full`` (every joint, p = M q'), or ``auto``: independent where the
+            model has joint equalities, else full.
+
+    Raises:
+        DatasetError: independent coordinates asked of a dataset without joint equalities.
+    """
+    if coordinates not in COORDINATES:
+        raise ValueError(f"unknown coordinates {coordinates!r}: expected one of {COORDINATES}")
+    reduced = "p_ind" in ds.arrays_in[ds.splits[0]]
+    if coordinates == "independent" and not reduced:
+        raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
+    if coordinates == "independent" or (coordinates == "auto" and reduced):
+        return "q_ind", "p_ind", "qdot_ind", "pdot_ind"
+    return "q", "p", "qdot", "pdot"
 
 
 def _np_dtype(dtype):

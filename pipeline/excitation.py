@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 KINDS = ("free", "free_velocity", "noise", "chirp", "steps")
+FREE_KINDS = ("free", "free_velocity")  # no input: the only kinds a conservative dataset may hold
 UNLIMITED_HALF_RANGE = np.pi / 2  # rad: the nominal range of a joint without limits
 
 
@@ -115,7 +116,7 @@ def controls(
     nu = mj.nu
     t = dt * np.arange(n)
     params: dict = {"kind": kind}
-    if kind in ("free", "free_velocity") or nu == 0:
+    if kind in FREE_KINDS or nu == 0:
         # No input: zero control (a slack tendon), clipped into a range that may exclude zero.
         lo, hi = mj.actuator_ctrlrange[:, 0], mj.actuator_ctrlrange[:, 1]
         zero = np.where(mj.actuator_ctrllimited.astype(bool), np.clip(0.0, lo, hi), 0.0)

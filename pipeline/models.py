@@ -6,6 +6,7 @@ The MJCF is the single source of truth: every number here comes from the compile
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 from pathlib import Path
@@ -40,6 +41,8 @@ class Model:
 
 
 DEFAULT_MODELS = ("joint", "finger", "hand")  # simplest first: the order of tables and datasets
+MOVABLE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))  # one qpos and one dof each
+_ENERGY = int(mujoco.mjtEnableBit.mjENBL_ENERGY)
 
 
 def model_names() -> list[str]:
@@ -94,9 +97,7 @@ def load(spec: str | Path) -> Model:
         raise ModelError(f"cannot load MJCF {path}: {_one_line(err)}") from None
     if mj.njnt == 0:
         raise ModelError(f"MJCF {path} has no joints: nothing to simulate or learn")
-    # Energies are part of every recorded sample; models this project did not write may not
-    # enable them, and the flag changes no dynamics.
-    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    mj = with_energy(mj)
     name = path.stem
     return Model(name=name, path=path, xml=xml, sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
 
@@ -116,11 +117,36 @@ def conservative(model: Model) -> Model:
         tendon.damping = [0.0, 0.0, 0.0]
     for equality in spec.equalities:
         equality.active = False
-    mj = spec.compile()
-    mj.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    mj = with_energy(spec.compile())
     xml = spec.to_xml()
     return Model(name=f"{model.name}_conservative", path=model.path, xml=xml,
                  sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
+
+
+def with_energy(mj: mujoco.MjModel) -> mujoco.MjModel:
+    """``mj`` itself when it computes energies, else a copy that does (the caller's model is never changed).
+
+    Energies are part of every recorded sample and of the evaluation; models this project did not
+    write may not enable them, and the flag changes no dynamics. This is the one place that sets it.
+    """
+    if mj.opt.enableflags & _ENERGY:
+        return mj
+    enabled = copy.deepcopy(mj)
+    enabled.opt.enableflags |= _ENERGY
+    return enabled
+
+
+def from_xml(xml: str, *, integrator: mujoco.mjtIntegrator | None = None) -> mujoco.MjModel:
+    """Compiles MJCF text (a dataset's ``model_xml``) with energies enabled and, optionally, another integrator."""
+    mj = with_energy(mujoco.MjModel.from_xml_string(xml))
+    if integrator is not None:
+        mj.opt.integrator = int(integrator)
+    return mj
+
+
+def movable_joints(mj: mujoco.MjModel) -> np.ndarray:
+    """Ids of the hinge and slide joints, in joint order: the joints this project simulates and learns."""
+    return np.array([j for j in range(mj.njnt) if int(mj.jnt_type[j]) in MOVABLE], dtype=int)
 
 
 def names(mj: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
@@ -184,10 +210,9 @@ def joint_parameters(mj: mujoco.MjModel) -> list[JointParameters]:
     mass = np.zeros((mj.nv, mj.nv))
     mujoco.mj_fullM(mj, data, mass)
     out = []
-    for j, name in enumerate(joint_names(mj)):
-        if int(mj.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
-            continue
-        dof = mj.jnt_dofadr[j]
+    jnames = joint_names(mj)
+    for j in movable_joints(mj):
+        name, dof = jnames[j], mj.jnt_dofadr[j]
         limited = bool(mj.jnt_limited[j])
         out.append(
             JointParameters(

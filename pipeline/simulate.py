@@ -1,13 +1,13 @@
 """Ground-truth rollouts: ``mujoco.rollout`` in native threads, then per-sample physics.
 
-The pure core is ``simulate`` (arrays in, arrays out) and ``generate`` (a config and a model in,
-the four splits out); ``pipeline.dataset`` writes them to HDF5.
+The pure core is ``simulate`` (arrays in, arrays out) and ``generate`` (a model and a config in,
+the four splits out). ``rollout_records`` is the one record-subsampled MuJoCo rollout: the data
+stage, the evaluation's floors and the benchmarks all call it. ``pipeline.data`` streams the
+chunks into ``pipeline.dataset``'s writer.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -17,100 +17,17 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from pipeline import constraints
-from pipeline.excitation import KINDS, Band, controls, initial_state, joint_box
-from pipeline.models import Model, joint_names
+from pipeline.excitation import joint_box
+from pipeline.mechanics import mass_at, mass_is_constant
+from pipeline.models import Model, joint_names, movable_joints
+from pipeline.plan import DataConfig, Plan, plan, present_splits
 
-SPLITS = ("train", "val", "test", "test_ood")
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 FD_STEP = 1e-6  # s: central-difference step for dM/dt along q' (truncation ~1e-12, roundoff ~1e-10)
 CHUNK_BYTES = 64 * 2**20  # per rollout chunk of full-rate states: bounds memory, sets overlap grain
 
 
-@dataclasses.dataclass(frozen=True)
-class DataConfig:
-    """How a ground-truth dataset is generated. Defaults make the default finger dataset."""
-
-    trajectories: int = 200  # in-distribution trajectories, split into train/val/test by fractions
-    seconds: float = 10.0  # per trajectory: several slowest natural periods (~0.5 s) and slow controls
-    record_every: int = 10  # 1 ms steps -> 100 Hz records: ~50 samples per fastest period
-    seed: int = 0
-    # Fraction of trajectories per excitation kind; actuated kinds dominate because free responses
-    # of these damped joints die out within a few periods.
-    mix: tuple[tuple[str, float], ...] = (
-        ("free", 0.1), ("free_velocity", 0.1), ("noise", 0.4), ("chirp", 0.2), ("steps", 0.2),
-    )
-    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)  # train, val, test
-    ood_fraction: float = 0.15  # test_ood trajectories, as a fraction of ``trajectories``
-    # Initial amplitude (fraction of each joint's half range) and control band (Hz) of the
-    # in-distribution splits; test_ood draws from beyond both.
-    train_amplitude: tuple[float, float] = (0.0, 0.6)
-    train_band_hz: tuple[float, float] = (0.2, 2.0)
-    ood_amplitude: tuple[float, float] = (0.6, 0.9)
-    ood_band_hz: tuple[float, float] = (2.0, 4.0)
-    threads: int = 0  # rollout threads; 0 = all cores
-
-    def __post_init__(self) -> None:
-        _positive("trajectories", self.trajectories)
-        _positive("seconds", self.seconds)
-        _positive("record_every", self.record_every)
-        if self.threads < 0:
-            raise ValueError(f"threads must be >= 0 (0 = all cores), got {self.threads}")
-        if self.ood_fraction < 0:
-            raise ValueError(f"ood_fraction must be >= 0, got {self.ood_fraction}")
-        fr = self.split_fractions
-        if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1) > 1e-9 or fr[0] == 0:
-            raise ValueError(f"split_fractions must be 3 non-negative numbers summing to 1 with train > 0, got {fr}")
-        kinds = [k for k, _ in self.mix]
-        unknown = sorted(set(kinds) - set(KINDS))
-        if unknown:
-            raise ValueError(f"unknown excitation kinds {unknown}: expected some of {KINDS}")
-        if self.trajectories - round(fr[1] * self.trajectories) - round(fr[2] * self.trajectories) < 1:
-            raise ValueError(f"the train split would be empty: {self.trajectories} trajectories with split "
-                             f"fractions {fr}")
-        if any(w < 0 for _, w in self.mix) or sum(w for _, w in self.mix) <= 0:
-            raise ValueError(f"mix weights must be non-negative with a positive sum, got {self.mix}")
-        for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
-                raise ValueError(f"{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
-
-    def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text: str) -> DataConfig:
-        raw = json.loads(text)
-        raw["mix"] = tuple((k, w) for k, w in raw["mix"])
-        for key in ("split_fractions", "train_amplitude", "train_band_hz", "ood_amplitude", "ood_band_hz"):
-            raw[key] = tuple(raw[key])
-        return cls(**raw)
-
-
-def _positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be positive, got {value}")
-
-
-# `make data` sizes: about 1.5 minutes for all three on 2 cores. The hand is ~10x costlier per step.
-DEFAULT_CONFIGS = {
-    "joint": DataConfig(trajectories=200),
-    "finger": DataConfig(trajectories=200),
-    "hand": DataConfig(trajectories=60),
-    # Conservative variants (``--conservative``): free responses over 100 slowest periods, for the
-    # energy-conservation check (joint: 4 s period; finger: ~0.5 s).
-    "joint_conservative": DataConfig(trajectories=20, seconds=400.0, mix=(("free", 0.5), ("free_velocity", 0.5))),
-    "finger_conservative": DataConfig(trajectories=40, seconds=60.0, mix=(("free", 0.5), ("free_velocity", 0.5))),
-}
-
-
-
 # ----------------------------------------------------------------------------- rollout + physics
-
-@dataclasses.dataclass
-class Samples:
-    """Per-sample arrays, each (trajectory, time, dim) or (trajectory, time) for scalars."""
-
-    arrays: dict[str, np.ndarray]
 
 
 def _state_offsets(mj: mujoco.MjModel) -> tuple[slice, slice, slice]:
@@ -134,29 +51,34 @@ def full_rate_controls(ctrl: np.ndarray, record_every: int) -> np.ndarray:
     return np.repeat(ctrl[:, :-1], record_every, axis=1)
 
 
-def _rollout(mj: mujoco.MjModel, datas: list[mujoco.MjData], state0: np.ndarray, ctrl: np.ndarray,
-             record_every: int) -> np.ndarray:
-    """States at the record instants (B, T, nstate), the initial one included."""
-    full, _ = mj_rollout.rollout(mj, datas, state0, full_rate_controls(ctrl, record_every), persistent_pool=False)
-    return np.concatenate([state0[:, None], full[:, record_every - 1 :: record_every]], axis=1)
+def rollout_records(mj: mujoco.MjModel, state0: np.ndarray, ctrl: np.ndarray, record_every: int, *,
+                    warmstart: np.ndarray | None = None, threads: int = 0,
+                    datas: list[mujoco.MjData] | None = None) -> np.ndarray:
+    """MuJoCo rolled out in native threads, recorded every ``record_every`` steps.
 
+    Args:
+        mj: the model (its integrator and timestep are used).
+        state0: (B, nstate) full-physics initial states (``initial_states``).
+        ctrl: (B, T, nu) controls at the record instants; ``ctrl[:, t]`` is held for the
+            ``record_every`` steps from record t to t + 1 (the last one is not simulated).
+        record_every: simulation steps per record.
+        warmstart: (B, nv) each trajectory's initial constraint warm start (``qacc_warmstart``).
+            The default, zeros, starts every trajectory cold: the result is then the same whatever
+            the thread count and whichever trajectory a thread ran before (a warm start carried over
+            from another trajectory would move a soft constraint's solution at the rounding level).
+        threads: rollout threads (0: one per core); ignored when ``datas`` is given.
+        datas: one ``MjData`` per thread to reuse.
 
-def _mass_at(mj: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, out: np.ndarray) -> None:
-    """Dense M(qpos) into ``out`` with only the position stages M depends on."""
-    data.qpos[:] = qpos
-    mujoco.mj_kinematics(mj, data)
-    mujoco.mj_comPos(mj, data)
-    mujoco.mj_crb(mj, data)
-    mujoco.mj_fullM(mj, data, out)
-
-
-def mass_is_constant(mj: mujoco.MjModel) -> bool:
-    """True when M cannot depend on q: every dof moves its body straight from a static parent.
-
-    Then each dof's body rotates or slides about a fixed axis alone, so its inertia about that
-    axis, and every off-diagonal term (zero), is configuration independent.
+    Returns:
+        (B, T, nstate) states at the record instants, the initial one included.
     """
-    return bool(np.all(mj.dof_parentid == -1))
+    if datas is None:
+        nthread = max(1, min(threads or os.cpu_count() or 1, len(state0)))
+        datas = [mujoco.MjData(mj) for _ in range(nthread)]
+    warm = np.zeros((len(state0), mj.nv)) if warmstart is None else warmstart
+    full, _ = mj_rollout.rollout(mj, datas, state0, full_rate_controls(ctrl, record_every), initial_warmstart=warm,
+                                 persistent_pool=False)
+    return np.concatenate([state0[:, None], full[:, record_every - 1 :: record_every]], axis=1)
 
 
 def annotate(mj: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, ctrl: np.ndarray,
@@ -192,10 +114,10 @@ def annotate(mj: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, ctrl: 
         if not constant_mass:
             np.copyto(q_shift, q)
             integrate(mj, q_shift, v, FD_STEP)
-            _mass_at(mj, data, q_shift, mass_dot[i])
+            mass_at(mj, data, q_shift, mass_dot[i])
             np.copyto(q_shift, q)
             integrate(mj, q_shift, v, -FD_STEP)
-            _mass_at(mj, data, q_shift, m_minus)
+            mass_at(mj, data, q_shift, m_minus)
             mass_dot[i] -= m_minus
         data.qpos[:], data.qvel[:] = q, v
         if has_act:
@@ -270,7 +192,7 @@ def simulate_chunks(
     datas = [mujoco.MjData(mj) for _ in range(nthread)]
     post = mujoco.MjData(mj)
     with ThreadPoolExecutor(max_workers=1) as pool:
-        run = lambda lo, hi: _rollout(mj, datas, state0[lo:hi], ctrl[lo:hi], record_every)  # noqa: E731
+        run = lambda lo, hi: rollout_records(mj, state0[lo:hi], ctrl[lo:hi], record_every, datas=datas)  # noqa: E731
         future = pool.submit(run, *bounds[0])
         for k, (lo, hi) in enumerate(bounds):
             states = future.result()
@@ -319,91 +241,8 @@ def _check_shapes(mj, qpos0, qvel0, ctrl, record_every) -> None:
         raise ValueError(f"qvel0 must be ({len(qpos0)}, {mj.nv}), got {qvel0.shape}")
     if ctrl.ndim != 3 or ctrl.shape[0] != len(qpos0) or ctrl.shape[2] != mj.nu or ctrl.shape[1] < 2:
         raise ValueError(f"ctrl must be ({len(qpos0)}, time >= 2, {mj.nu}), got {ctrl.shape}")
-    _positive("record_every", record_every)
-
-
-# ----------------------------------------------------------------------------- dataset plan
-
-@dataclasses.dataclass(frozen=True)
-class Plan:
-    """What each trajectory of each split starts from and is driven by."""
-
-    qpos0: dict[str, np.ndarray]
-    qvel0: dict[str, np.ndarray]
-    ctrl: dict[str, np.ndarray]
-    excitation: dict[str, list[dict]]
-
-
-def _kinds(mix: tuple[tuple[str, float], ...], n: int, rng: np.random.Generator) -> list[str]:
-    """Exactly proportional kind counts (largest remainder), in random order."""
-    names = [k for k, _ in mix]
-    weights = np.array([w for _, w in mix], dtype=float)
-    exact = weights / weights.sum() * n
-    counts = np.floor(exact).astype(int)
-    for i in np.argsort(-(exact - counts))[: n - counts.sum()]:
-        counts[i] += 1
-    kinds = [name for name, c in zip(names, counts, strict=True) for _ in range(c)]
-    return [kinds[i] for i in rng.permutation(n)]
-
-
-def split_sizes(cfg: DataConfig) -> dict[str, int]:
-    n = cfg.trajectories
-    n_val = round(cfg.split_fractions[1] * n)
-    n_test = round(cfg.split_fractions[2] * n)
-    return {"train": n - n_val - n_test, "val": n_val, "test": n_test, "test_ood": round(cfg.ood_fraction * n)}
-
-
-def records(cfg: DataConfig, mj: mujoco.MjModel) -> int:
-    """Recorded samples per trajectory, the initial one included."""
-    return int(round(cfg.seconds / (mj.opt.timestep * cfg.record_every))) + 1
-
-
-def plan(model: Model, cfg: DataConfig) -> Plan:
-    """Draws every trajectory's initial state and controls from ``cfg.seed``.
-
-    Each trajectory has its own generator spawned from the seed, so a trajectory's draw does not
-    depend on how many others there are or on the thread count.
-    """
-    mj = model.mj
-    red = constraints.reduction(mj)
-    sizes = split_sizes(cfg)
-    T = records(cfg, mj)
-    if T < 2:
-        raise ValueError(f"seconds must cover at least one record interval ({mj.opt.timestep * cfg.record_every:g} s), "
-                         f"got {cfg.seconds:g}")
-    dt = mj.opt.timestep * cfg.record_every
-    root = np.random.default_rng(cfg.seed)
-    children = np.random.SeedSequence(cfg.seed).spawn(sum(sizes.values()))
-    project = lambda q, v: constraints.project(mj, red, q, v)  # noqa: E731
-    in_dist = _kinds(cfg.mix, cfg.trajectories, root)
-    ood = _kinds(cfg.mix, sizes["test_ood"], root)
-    kinds = {"train": in_dist[: sizes["train"]], "val": in_dist[sizes["train"] : sizes["train"] + sizes["val"]],
-             "test": in_dist[sizes["train"] + sizes["val"] :], "test_ood": ood}
-    bands = {s: Band(cfg.train_amplitude, cfg.train_band_hz) for s in ("train", "val", "test")}
-    bands["test_ood"] = Band(cfg.ood_amplitude, cfg.ood_band_hz)
-    qpos0, qvel0, ctrl, excitation = {}, {}, {}, {}
-    k = 0
-    for split in SPLITS:
-        qs, vs, us, ex = [], [], [], []
-        for kind in kinds[split]:
-            rng = np.random.default_rng(children[k])
-            k += 1
-            band = bands[split]
-            amplitude = rng.uniform(*band.amplitude)
-            q, v = initial_state(mj, rng, red.independent, amplitude=amplitude,
-                                 with_velocity=kind == "free_velocity", project=project)
-            u, params = controls(mj, rng, kind, T, dt, band)
-            params["amplitude"] = amplitude
-            qs.append(q), vs.append(v), us.append(u), ex.append(params)
-        qpos0[split] = np.array(qs).reshape(len(qs), mj.nq)
-        qvel0[split] = np.array(vs).reshape(len(vs), mj.nv)
-        ctrl[split] = np.array(us).reshape(len(us), T, mj.nu)
-        excitation[split] = ex
-    return Plan(qpos0=qpos0, qvel0=qvel0, ctrl=ctrl, excitation=excitation)
-
-
-def present_splits(p: Plan) -> list[str]:
-    return [s for s in SPLITS if len(p.qpos0[s])]
+    if not record_every > 0:
+        raise ValueError(f"record_every must be positive, got {record_every}")
 
 
 def generate_chunks(model: Model, cfg: DataConfig, p: Plan) -> Iterator[tuple[str, int, int, dict[str, np.ndarray]]]:
@@ -444,9 +283,9 @@ def coverage(mj: mujoco.MjModel, q: np.ndarray, *, bins: int = 50) -> dict[str, 
     mid, half = joint_box(mj)
     flat = q.reshape(-1, mj.nq)
     out = {}
-    for j, name in enumerate(joint_names(mj)):
-        if int(mj.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
-            continue
+    names = joint_names(mj)
+    for j in movable_joints(mj):
+        name = names[j]
         x = (flat[:, mj.jnt_qposadr[j]] - (mid[j] - half[j])) / (2 * half[j])
         hist, _ = np.histogram(x, bins=bins, range=(0.0, 1.0))
         out[name] = float(np.count_nonzero(hist) / bins)

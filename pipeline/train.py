@@ -1,9 +1,14 @@
 """Training every learner on the HDF5 ground truth, with one shared loop.
 
-The loop is the same for every kind; only the one-sample objective differs: ``nn`` matches the
-next recorded state (paper eq. 7), every other kind matches the recorded derivatives (eq. 11 and
-its analogue). An optional multi-step rollout loss (integrate k record steps, match the recorded
-states) is added for all kinds alike, so every comparison is one flag.
+The loop is the same for every kind; only the one-sample objective differs, and each kind says
+which on its class (``Learner.objective``): ``nn`` matches the next recorded state (paper eq. 7),
+every other kind the recorded derivatives (eq. 11 and its analogue). An optional multi-step
+rollout loss (integrate k record steps, match the recorded states) is added for all kinds alike,
+so every comparison is one flag.
+
+``train`` reads as its steps: load the data, start (or resume) a ``TrainState``, run epochs of
+``_train_epoch`` and ``_validate`` with a checkpoint after each, then write the run record. The
+run folder's format is ``pipeline.runs``'.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,17 +25,24 @@ import numpy as np
 import torch
 
 from pipeline import learners
-from pipeline.dataset import Dataset, DatasetError, sha256
-from pipeline.files import atomic_path, atomic_write_text
+from pipeline.dataset import COORDINATES, Dataset, DatasetError, coordinate_keys, sha256
 from pipeline.models import couplings as model_couplings
-from pipeline.models import joint_names
+from pipeline.models import from_xml, joint_names
+from pipeline.runs import (
+    CHECKPOINT,
+    DTYPES,
+    LAST,
+    RUN_JSON,
+    check_compatible,
+    load_checkpoint,
+    load_learner,
+    save_checkpoint,
+    upgrade_train_config,
+    write_record,
+)
 
 KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
-COORDINATES = ("auto", "independent", "full")
-CHECKPOINT = "checkpoint.pt"  # best weights, for evaluation and replay
-LAST = "last.pt"  # everything needed to resume
-RUN_JSON = "run.json"  # config, provenance, history, metrics
 
 
 class TrainingError(RuntimeError):
@@ -46,16 +58,13 @@ class TrainConfig:
     steps_per_epoch: int = 100  # optimiser steps per epoch (0: one pass over every training sample);
     # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU
     batch_size: int = 512  # minibatches: full-batch training of strongly actuated data diverges in rollout
-    # Adam, cosine-decayed to lr_final. None picks by kind, as measured on the default data: 3e-3 for
-    # nn and node; 1e-2 for the neural Hamiltonian models, whose fields are gradients of one energy
-    # and learn slowly (joint phnn, 1 s val rollout: 0.011 rad at 3e-3, 0.0025 at 1e-2); 3e-2 for the
-    # physical model, whose few log-parameters (J, K, B, k, b) must travel decades.
+    # Adam, cosine-decayed to lr_final. None takes the kind's own ``default_lr`` (on its class).
     lr: float | None = None
     lr_final: float = 1e-4
     weight_decay: float = 0.0  # the paper's 1e-4 only in its preset: it biases J, K, B estimates
     hidden: tuple[int, ...] = (128, 128)  # the same for every kind: structures are compared, not capacities
     activation: str = "tanh"
-    loss: str = "auto"  # auto: next_state for nn, derivative for the others
+    loss: str = "auto"  # auto: the kind's own objective (next_state for nn, derivative for the others)
     # Multi-step loss over k records (0: off). Off by default: on the default finger data it cost 3x
     # the time and did not improve 1 s or 5 s rollouts of node (0.0143 vs 0.0125 rad, 30 epochs);
     # --rollout-steps 8 turns it on for every kind alike.
@@ -64,7 +73,6 @@ class TrainConfig:
     rollout_batch: int = 128  # windows per rollout-loss step (Python overhead, not batch size, dominates)
     rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
     coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
-    physical: bool = False  # structured only: trainable J, K, B, k_ij, b_ij (paper section III-B)
     integrator: str = "rk4"
     grad_clip: float = 10.0  # a single bad window must not throw the weights far
     patience: int = 8  # epochs without a better validation rollout before stopping
@@ -76,23 +84,25 @@ class TrainConfig:
     device: str = "cpu"
     dtype: str = "float32"
     divergence_factor: float = 1e4  # a loss this many times the first epoch's means divergence
+    # The preset the values came from (``paper``), recorded so that the evaluation judges a run by
+    # its protocol as stored in run.json, never by a folder name.
+    preset: str | None = None
 
     def __post_init__(self) -> None:
-        if self.lr is None:
-            lr = 3e-2 if self.physical else 1e-2 if self.kind in ("hnn", "phnn", "structured") else 3e-3
-            object.__setattr__(self, "lr", lr)
         if self.kind not in KINDS:
-            raise ValueError(f"unknown model {self.kind!r}: expected one of {KINDS}")
+            raise ValueError(f"unknown learner {self.kind!r}: expected one of {KINDS}")
+        if self.lr is None:
+            object.__setattr__(self, "lr", learners.LEARNERS[self.kind].default_lr)
         if self.loss not in LOSSES:
             raise ValueError(f"unknown loss {self.loss!r}: expected one of {LOSSES}")
         if self.coordinates not in COORDINATES:
             raise ValueError(f"unknown coordinates {self.coordinates!r}: expected one of {COORDINATES}")
-        if self.loss == "derivative" and self.kind == "nn":
-            raise ValueError("nn has no vector field: it trains on next states (--loss next_state)")
-        if self.physical and self.kind != "structured":
-            raise ValueError(f"--physical is for the structured model only, got {self.kind!r}")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        if self.loss == "derivative" and not learners.LEARNERS[self.kind].has_vector_field:
+            raise ValueError(f"{self.kind} has no vector field: it trains on next states (--loss next_state)")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
+        if self.preset is not None and self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}: expected one of {sorted(PRESETS)}")
         for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience",
                      "val_every"):
             if getattr(self, name) < 1:
@@ -105,9 +115,7 @@ class TrainConfig:
 
     @property
     def objective(self) -> str:
-        if self.loss != "auto":
-            return self.loss
-        return "next_state" if self.kind == "nn" else "derivative"
+        return learners.LEARNERS[self.kind].objective if self.loss == "auto" else self.loss
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -116,7 +124,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> TrainConfig:
-        raw = dict(raw)
+        raw = upgrade_train_config(raw)
         raw["hidden"] = tuple(raw["hidden"])
         return cls(**raw)
 
@@ -128,6 +136,19 @@ PRESETS: dict[str, dict[str, Any]] = {
                   activation="tanh",
                   rollout_steps=0, paper_table=True, patience=10**6, grad_clip=1e6, val_every=10),
 }
+
+
+def config(kind: str, *, preset: str | None = None, **overrides: Any) -> TrainConfig:
+    """A run's config: the preset's values (if any) under ``overrides``, with the preset recorded."""
+    if preset is not None and preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}: expected one of {sorted(PRESETS)}")
+    return TrainConfig(kind=kind, preset=preset, **{**PRESETS.get(preset, {}), **overrides})
+
+
+def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> float:
+    """The learning rate after ``step`` optimiser steps: cosine decay from ``lr`` to ``lr_final``
+    over ``total_steps``, then ``lr_final``."""
+    return lr_final + (lr - lr_final) * 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
 
 
 # ----------------------------------------------------------------------------- data
@@ -144,16 +165,6 @@ class Trajectories:
     @property
     def n(self) -> int:
         return self.x.shape[-1] // 2
-
-
-def coordinate_keys(ds: Dataset, coordinates: str) -> tuple[str, str, str, str]:
-    """Dataset arrays for (q, p, q', p') in the requested coordinates."""
-    reduced = "p_ind" in ds.arrays_in[ds.splits[0]]
-    if coordinates == "independent" and not reduced:
-        raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
-    if coordinates == "independent" or (coordinates == "auto" and reduced):
-        return "q_ind", "p_ind", "qdot_ind", "pdot_ind"
-    return "q", "p", "qdot", "pdot"
 
 
 def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: torch.dtype,
@@ -173,23 +184,46 @@ def paper_split(ds: Dataset, dtype: torch.dtype, device: str) -> Trajectories:
     return Trajectories(x=table[None, :, :2], xdot=table[None, :, 2:], u=table.new_zeros(1, len(table), m))
 
 
-# ----------------------------------------------------------------------------- model
+@dataclasses.dataclass(frozen=True)
+class TrainingData:
+    """What a run trains and validates on, and where it came from."""
+
+    ds: Dataset
+    keys: tuple[str, str, str, str]
+    train: Trajectories
+    val: Trajectories
+    dt: float  # record interval (s)
+    val_steps: int  # records of the validation rollout
+    provenance: dict[str, Any]  # stored in every checkpoint and in run.json
+
+
+def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype) -> TrainingData:
+    """The training and validation splits in the config's coordinates, checked before anything is written."""
+    ds = Dataset(data_path)
+    keys = coordinate_keys(ds, cfg.coordinates)
+    train = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
+    val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
+    if cfg.rollout_steps >= train.x.shape[1]:
+        raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "
+                         f"({train.x.shape[1]} records)")
+    provenance = {"path": str(data_path), "sha256": sha256(Path(data_path)),
+                  "schema_version": ds.attrs["schema_version"], "model_name": ds.attrs["model_name"],
+                  "model_sha256": ds.attrs["model_sha256"], "coordinates": list(keys), "dt": ds.dt}
+    return TrainingData(ds=ds, keys=keys, train=train, val=val, dt=ds.dt,
+                        val_steps=max(1, round(cfg.val_horizon_s / ds.dt)), provenance=provenance)
 
 
 def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learners.LearnerConfig:
-    """Architecture, scales (from the training split) and, for the physical model, its mechanism."""
+    """Architecture, scales (from the training split) and, for the physical family, its mechanism's topology."""
     n, m = train.n, train.u.shape[-1]
     flat = lambda t: t.reshape(-1, t.shape[-1]).cpu().numpy()  # noqa: E731
     x, xd, u = flat(train.x), flat(train.xdot), flat(train.u)
     scales = learners.fit_scales(x[:, :n], x[:, n:], u, xd[:, :n], xd[:, n:], ds.dt)
     extra: dict[str, Any] = {}
-    if cfg.physical:
-        import mujoco
-
-        mj = mujoco.MjModel.from_xml_string(ds.model_xml)
+    if learners.LEARNERS[cfg.kind].family == "physical":
+        mj = from_xml(ds.model_xml)
         names = joint_names(mj)
-        pairs = tuple((names.index(c.joint_i), names.index(c.joint_j)) for c in model_couplings(mj))
-        extra = dict(physical=True, couplings=pairs)
+        extra["couplings"] = tuple((names.index(c.joint_i), names.index(c.joint_j)) for c in model_couplings(mj))
         if n != len(names):
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
@@ -198,17 +232,13 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
                                   integrator=cfg.integrator, **extra)
 
 
-def _dtype(name: str) -> torch.dtype:
-    return {"float32": torch.float32, "float64": torch.float64}[name]
-
-
 def _device(name: str) -> str:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {name}: no CUDA device is available here")
     return name
 
 
-# ----------------------------------------------------------------------------- loop
+# ----------------------------------------------------------------------------- losses and validation
 
 
 def _objective(model: learners.Learner, cfg: TrainConfig, x, u, target, dt: float) -> torch.Tensor:
@@ -217,7 +247,8 @@ def _objective(model: learners.Learner, cfg: TrainConfig, x, u, target, dt: floa
     return learners.next_state_loss(model, x, u, target, dt)
 
 
-def _one_sample_batches(data: Trajectories, cfg: TrainConfig, gen: torch.Generator, steps: int = 0):
+def _one_sample_batches(data: Trajectories, cfg: TrainConfig, gen: torch.Generator,
+                        steps: int = 0) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """Shuffled minibatches of (x, u, target): ``steps`` of them, or one pass over all samples (0)."""
     N, T = data.x.shape[:2]
     idx_t = T - 1 if cfg.objective == "next_state" else T  # next-state pairs (t, t + 1)
@@ -258,7 +289,7 @@ def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: 
 VAL_LOSS_SAMPLES = 32768  # enough for a stable mean; a bigger validation split is sampled down to it
 
 
-def _evaluate_loss(model, cfg: TrainConfig, data: Trajectories, dt: float) -> float:
+def _validation_loss(model: learners.Learner, cfg: TrainConfig, data: Trajectories, dt: float) -> float:
     total, count = 0.0, 0
     gen = torch.Generator().manual_seed(0)  # the same samples every epoch
     batch = 4096
@@ -271,40 +302,139 @@ def _evaluate_loss(model, cfg: TrainConfig, data: Trajectories, dt: float) -> fl
     return total / count
 
 
-def _save(path: Path, payload: dict) -> None:
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+# ----------------------------------------------------------------------------- the loop's state and steps
 
 
-def load_checkpoint(path: Path) -> dict:
-    """A checkpoint's payload, loaded with ``weights_only=True`` (tensors and plain containers only)."""
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+@dataclasses.dataclass
+class TrainState:
+    """Everything that changes during a run; ``last.pt`` holds all of it, so a resume continues exactly."""
+
+    model: learners.Learner
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    gen: torch.Generator
+    history: list[dict] = dataclasses.field(default_factory=list)
+    best: dict = dataclasses.field(default_factory=lambda: {"val_rollout_rmse": float("inf"), "epoch": -1})
+    epoch: int = 0  # the next epoch to run
+    step: int = 0  # optimiser steps taken
+    finished: bool = False  # completed or stopped early: a resume has nothing left to do
+
+    @property
+    def first_loss(self) -> float | None:
+        """The first epoch's training loss, the yardstick of divergence."""
+        return self.history[0]["train_loss"] if self.history else None
 
 
-def load_learner(
-    run_dir: Path, *, device: str = "cpu", dtype: torch.dtype | None = None
-) -> tuple[learners.Learner, dict]:
-    """The best model of a run folder and its checkpoint metadata."""
-    payload = load_checkpoint(Path(run_dir) / CHECKPOINT)
-    lcfg = learners.LearnerConfig.from_dict(payload["learner_config"])
-    tcfg = TrainConfig.from_dict(payload["train_config"])
-    model = learners.build(tcfg.kind, lcfg, dtype=dtype or _dtype(tcfg.dtype), device=device)
-    model.load_state_dict(payload["weights"])
-    return model, payload
+def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, device: str,
+           dtype: torch.dtype) -> TrainState:
+    """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
+    model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train = data.train
+    batches = cfg.steps_per_epoch or math.ceil(train.x.shape[0] * train.x.shape[1] / cfg.batch_size)
+    total = cfg.epochs * batches
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: cosine_lr(s, total_steps=total, lr=cfg.lr, lr_final=cfg.lr_final) / cfg.lr)
+    return TrainState(model=model, opt=opt, sched=sched, gen=torch.Generator().manual_seed(cfg.seed))
 
 
-def check_compatible(payload: dict, ds: Dataset, keys: tuple[str, ...]) -> None:
-    """Raises a one-line error when a checkpoint does not fit a dataset's dimensions."""
-    lcfg = payload["learner_config"]
-    q_dim = ds.read(ds.splits[0], [keys[0]], trajectories=slice(0, 1))[keys[0]].shape[-1]
-    m = len(ds.attrs["actuator_names"])
-    if (lcfg["n"], lcfg["m"]) != (q_dim, m):
-        raise ValueError(
-            f"checkpoint trained on {payload['dataset']['model_name']} (n={lcfg['n']}, m={lcfg['m']}) does not fit "
-            f"{ds.path} ({ds.attrs['model_name']}: n={q_dim}, m={m})"
-        )
+def _resume(state: TrainState, cfg: TrainConfig, data: TrainingData, out_dir: Path) -> bool:
+    """Restores ``state`` from ``out_dir/last.pt``; True when that run had already finished.
+
+    Raises:
+        ValueError: a checkpoint of another dataset, dimensions or config.
+    """
+    saved = load_checkpoint(out_dir / LAST)
+    check_compatible(saved, data.ds, data.keys)
+    if saved["dataset"]["sha256"] != data.provenance["sha256"]:
+        raise ValueError(f"cannot resume {out_dir}: it was trained on {saved['dataset']['path']} "
+                         f"(sha256 {saved['dataset']['sha256'][:12]}), not on this dataset")
+    if TrainConfig.from_dict(saved["train_config"]).to_dict() != cfg.to_dict():
+        raise ValueError(f"cannot resume {out_dir}: its config differs from this run's")
+    state.model.load_state_dict(saved["weights"])
+    state.opt.load_state_dict(saved["optimizer"])
+    state.sched.load_state_dict(saved["scheduler"])
+    state.gen.set_state(saved["generator"])
+    state.history, state.best = saved["history"], saved["best"]
+    state.epoch, state.step = saved["epoch"] + 1, saved["step"]
+    return bool(saved.get("finished"))
+
+
+def _train_epoch(state: TrainState, cfg: TrainConfig, data: TrainingData,
+                 fail_at_step: int | None) -> tuple[list[float], list[float], str | None]:
+    """One epoch of optimiser steps: its losses, its rollout losses, and a divergence message or None."""
+    model, train, dt = state.model, data.train, data.dt
+    model.train()
+    losses, roll_losses = [], []
+    for x, u, target in _one_sample_batches(train, cfg, state.gen, cfg.steps_per_epoch):
+        loss = _objective(model, cfg, x, u, target, dt)
+        if cfg.rollout_steps and state.step % cfg.rollout_every == 0:
+            xs, us = _windows(train, cfg.rollout_steps, cfg.rollout_batch, state.gen)
+            roll = learners.rollout_loss(model, xs, us, dt)
+            roll_losses.append(float(roll.detach()))
+            loss = loss + cfg.rollout_weight * roll
+        if fail_at_step is not None and state.step == fail_at_step:
+            loss = loss * float("nan")
+        value = float(loss.detach())
+        first = state.first_loss
+        if not math.isfinite(value) or (first is not None and value > cfg.divergence_factor * first):
+            return losses, roll_losses, f"diverged at epoch {state.epoch} (loss {value:.3g})"
+        state.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        state.opt.step()
+        state.sched.step()
+        state.step += 1
+        losses.append(value)
+    model.eval()
+    return losses, roll_losses, None
+
+
+def _validate(state: TrainState, cfg: TrainConfig, data: TrainingData) -> dict[str, float]:
+    """The one-sample loss and the q RMSE of ``cfg.val_horizon_s`` rollouts on the validation split."""
+    return {"val_loss": _validation_loss(state.model, cfg, data.val, data.dt),
+            "val_rollout_rmse": rollout_rmse(state.model, data.val, data.dt, data.val_steps)}
+
+
+def _payload(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, epoch: int,
+             *, full: bool) -> dict[str, Any]:
+    """A checkpoint: the weights with everything needed to rebuild and audit them; ``full`` adds a resume's state."""
+    out = {"weights": state.model.state_dict(), "learner_config": lcfg.to_dict(), "train_config": cfg.to_dict(),
+           "dataset": data.provenance, "epoch": epoch, "best": state.best}
+    if full:
+        out.update(optimizer=state.opt.state_dict(), scheduler=state.sched.state_dict(),
+                   generator=state.gen.get_state(), history=state.history, step=state.step, finished=state.finished)
+    return out
+
+
+def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData,
+                out_dir: Path, progress: Callable[[dict], None] | None, fail_at_step: int | None) -> str:
+    """Epochs until the budget, early stopping or divergence; checkpoints after each. Returns why it stopped."""
+    t_start = time.perf_counter()
+    while state.epoch < cfg.epochs:
+        epoch = state.epoch
+        losses, roll_losses, diverged = _train_epoch(state, cfg, data, fail_at_step)
+        if diverged:
+            return diverged
+        record = {"epoch": epoch, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t_start,
+                  "lr": state.sched.get_last_lr()[0]}
+        if roll_losses:
+            record["train_rollout_loss"] = float(np.mean(roll_losses))
+        validate = (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs
+        if validate:
+            record.update(_validate(state, cfg, data))
+        state.history.append(record)
+        if validate and record["val_rollout_rmse"] < state.best["val_rollout_rmse"]:
+            state.best = {"val_rollout_rmse": record["val_rollout_rmse"], "epoch": epoch,
+                          "val_loss": record["val_loss"]}
+            save_checkpoint(out_dir / CHECKPOINT, _payload(state, cfg, lcfg, data, epoch, full=False))
+        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, epoch, full=True))
+        if progress is not None:
+            progress(record)
+        state.epoch += 1
+        if epoch - state.best["epoch"] >= cfg.patience:
+            return f"early stop at epoch {epoch} (best epoch {state.best['epoch']})"
+    return "completed"
 
 
 def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = False,
@@ -326,124 +456,34 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         TrainingError: divergence; the best checkpoint so far is kept.
         ValueError, DatasetError: bad inputs, before anything is written.
     """
-    device, dtype = _device(cfg.device), _dtype(cfg.dtype)
-    ds = Dataset(data_path)
-    keys = coordinate_keys(ds, cfg.coordinates)
+    device, dtype = _device(cfg.device), DTYPES[cfg.dtype]
+    data = load_data(cfg, data_path, device, dtype)
     out_dir = Path(out_dir)
-    dt = ds.dt
-    train_data = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
-    val_data = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
-    if cfg.rollout_steps >= train_data.x.shape[1]:
-        raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "
-                         f"({train_data.x.shape[1]} records)")
-    val_steps = max(1, round(cfg.val_horizon_s / dt))
-    provenance = {"path": str(data_path), "sha256": sha256(Path(data_path)),
-                  "schema_version": ds.attrs["schema_version"], "model_name": ds.attrs["model_name"],
-                  "model_sha256": ds.attrs["model_sha256"], "coordinates": list(keys), "dt": dt}
-
     torch.manual_seed(cfg.seed)
-    lcfg = learner_config(cfg, ds, train_data)
-    model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    batches = cfg.steps_per_epoch or math.ceil(train_data.x.shape[0] * train_data.x.shape[1] / cfg.batch_size)
-    total_steps = cfg.epochs * batches
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: (cfg.lr_final + (cfg.lr - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * min(s, total_steps)
-                                                                                      / total_steps))) / cfg.lr)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    history: list[dict] = []
-    best = {"val_rollout_rmse": float("inf"), "epoch": -1}
-    start_epoch, step = 0, 0
+    lcfg = learner_config(cfg, data.ds, data.train)
+    state = _start(cfg, lcfg, data, device, dtype)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
+    if resume:
+        if _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
+            return json.loads((out_dir / RUN_JSON).read_text())  # nothing left to do
+    else:
         # A fresh run into a used folder: the old record must not outlive the old weights.
         (out_dir / RUN_JSON).unlink(missing_ok=True)
-    if resume:
-        state = load_checkpoint(out_dir / LAST)
-        check_compatible(state, ds, keys)
-        if state["dataset"]["sha256"] != provenance["sha256"]:
-            raise ValueError(f"cannot resume {out_dir}: it was trained on {state['dataset']['path']} "
-                             f"(sha256 {state['dataset']['sha256'][:12]}), not on this dataset")
-        if state["train_config"] != cfg.to_dict():
-            raise ValueError(f"cannot resume {out_dir}: its config differs from this run's")
-        model.load_state_dict(state["weights"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        history, best = state["history"], state["best"]
-        start_epoch, step = state["epoch"] + 1, state["step"]
-        if state.get("finished") and (out_dir / RUN_JSON).is_file():
-            return json.loads((out_dir / RUN_JSON).read_text())  # nothing left to do
-
-    def payload(epoch: int, *, full: bool) -> dict:
-        out = {"weights": model.state_dict(), "learner_config": lcfg.to_dict(), "train_config": cfg.to_dict(),
-               "dataset": provenance, "epoch": epoch, "best": best}
-        if full:
-            out.update(optimizer=opt.state_dict(), scheduler=sched.state_dict(), generator=gen.get_state(),
-                       history=history, step=step, finished=finished)
-        return out
-
-    finished = False
-
-    first_loss = history[0]["train_loss"] if history else None
-    stopped = "completed"
     t_start = time.perf_counter()
-    for epoch in range(start_epoch, cfg.epochs):
-        model.train()
-        losses, roll_losses = [], []
-        for x, u, target in _one_sample_batches(train_data, cfg, gen, cfg.steps_per_epoch):
-            loss = _objective(model, cfg, x, u, target, dt)
-            if cfg.rollout_steps and step % cfg.rollout_every == 0:
-                xs, us = _windows(train_data, cfg.rollout_steps, cfg.rollout_batch, gen)
-                roll = learners.rollout_loss(model, xs, us, dt)
-                roll_losses.append(float(roll.detach()))
-                loss = loss + cfg.rollout_weight * roll
-            if fail_at_step is not None and step == fail_at_step:
-                loss = loss * float("nan")
-            value = float(loss.detach())
-            if not math.isfinite(value) or (first_loss is not None and value > cfg.divergence_factor * first_loss):
-                stopped = f"diverged at epoch {epoch} (loss {value:.3g})"
-                break
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            sched.step()
-            step += 1
-            losses.append(value)
-        if stopped != "completed":
-            break
-        model.eval()
-        record = {"epoch": epoch, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t_start,
-                  "lr": sched.get_last_lr()[0]}
-        if roll_losses:
-            record["train_rollout_loss"] = float(np.mean(roll_losses))
-        validate = (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs
-        if validate:
-            record["val_loss"] = _evaluate_loss(model, cfg, val_data, dt)
-            record["val_rollout_rmse"] = rollout_rmse(model, val_data, dt, val_steps)
-        first_loss = first_loss if first_loss is not None else record["train_loss"]
-        history.append(record)
-        if validate and record["val_rollout_rmse"] < best["val_rollout_rmse"]:
-            best = {"val_rollout_rmse": record["val_rollout_rmse"], "epoch": epoch, "val_loss": record["val_loss"]}
-            _save(out_dir / CHECKPOINT, payload(epoch, full=False))
-        _save(out_dir / LAST, payload(epoch, full=True))
-        if progress is not None:
-            progress(record)
-        if epoch - best["epoch"] >= cfg.patience:
-            stopped = f"early stop at epoch {epoch} (best epoch {best['epoch']})"
-            break
-    if history and not stopped.startswith("diverged"):
-        finished = True  # completed or stopped early: a --resume has nothing left to do
-        _save(out_dir / LAST, payload(history[-1]["epoch"], full=True))
-    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "dataset": provenance,
-           "history": history, "best": best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
-           "final": history[-1] if history else None}
-    if cfg.physical and (out_dir / CHECKPOINT).exists():
+    stopped = _run_epochs(state, cfg, lcfg, data, out_dir, progress, fail_at_step)
+    diverged = stopped.startswith("diverged")
+    if state.history and not diverged:
+        state.finished = True
+        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
+    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "dataset": data.provenance,
+           "history": state.history, "best": state.best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
+           "final": state.history[-1] if state.history else None}
+    if state.model.family == "physical" and (out_dir / CHECKPOINT).exists():
         best_model, _ = load_learner(out_dir, device=device)
         run["identified"] = {k: v.detach().cpu().tolist() for k, v in best_model.physical_parameters().items()}
-    atomic_write_text(out_dir / RUN_JSON, json.dumps(run, indent=1))
-    if stopped.startswith("diverged"):
-        kept = f"kept the checkpoint of epoch {best['epoch']}" if best["epoch"] >= 0 else "no checkpoint was written"
+    write_record(out_dir, run)
+    if diverged:
+        best = state.best["epoch"]
+        kept = f"kept the checkpoint of epoch {best}" if best >= 0 else "no checkpoint was written"
         raise TrainingError(f"training {cfg.kind} {stopped}: {kept} in {out_dir}")
     return run

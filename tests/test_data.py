@@ -13,9 +13,11 @@ import pytest
 
 from pipeline import load
 from pipeline.cli import main
+from pipeline.data import prepare
 from pipeline.dataset import SCHEMA_VERSION, SPLIT_ARRAYS, Dataset, DatasetError, write
 from pipeline.excitation import joint_box, natural_frequency
-from pipeline.simulate import DataConfig, coverage, generate, paper_table, plan, simulate
+from pipeline.plan import DataConfig, conservative_config, conservative_seconds, plan
+from pipeline.simulate import coverage, generate, paper_table, rollout_records, simulate
 
 SMALL = DataConfig(trajectories=10, seconds=1.0, seed=7)
 DEFAULT_MODELS = ("joint", "finger", "hand")
@@ -94,10 +96,29 @@ def test_same_seed_same_arrays_other_seed_differs():
 
 def test_thread_count_does_not_change_results():
     model = load("finger")
-    cfg = DataConfig(trajectories=4, seconds=0.3, seed=1)
+    cfg = DataConfig(trajectories=6, seconds=0.3, seed=1)
     one, _ = generate(model, dataclasses.replace(cfg, threads=1))
     two, _ = generate(model, dataclasses.replace(cfg, threads=2))
-    np.testing.assert_array_equal(one["train"]["q"], two["train"]["q"])
+    for split in one:
+        np.testing.assert_array_equal(one[split]["q"], two[split]["q"])
+
+
+def test_rollout_records_subsamples_and_starts_every_trajectory_cold():
+    model = load("finger")
+    mj = model.mj
+    p = plan(model, DataConfig(trajectories=3, seconds=0.1, seed=5, split_fractions=(1.0, 0.0, 0.0), ood_fraction=0))
+    from pipeline.simulate import initial_states
+
+    state0 = initial_states(mj, p.qpos0["train"], p.qvel0["train"])
+    states = rollout_records(mj, state0, p.ctrl["train"], 5, threads=1)
+    assert states.shape == (3, p.ctrl["train"].shape[1], state0.shape[1])
+    np.testing.assert_array_equal(states[:, 0], state0)
+    # one thread runs all three in turn; each alone from a cold start gives the same (no warm start
+    # is carried from one trajectory to the next)
+    for b in range(3):
+        alone = rollout_records(mj, state0[b : b + 1], p.ctrl["train"][b : b + 1], 5, threads=1)
+        np.testing.assert_array_equal(alone[0], states[b])
+
 
 
 @pytest.mark.parametrize("name", DEFAULT_MODELS)
@@ -376,10 +397,46 @@ def test_cli_conservative_variant_dataset(tmp_path, capsys):
     assert main(["data", "--model", "joint", "--conservative", "--out", str(out), "--trajectories", "4",
                  "--seconds", "1", "--quiet"]) == 0
     ds = Dataset(out)
-    assert ds.attrs["model_name"] == "joint_conservative"
+    assert ds.attrs["model_name"] == "joint_conservative" and ds.conservative  # the protocol is recorded
     mj = mujoco.MjModel.from_xml_string(ds.model_xml)
     assert not mj.dof_damping.any()
     assert {e["kind"] for s in ds.splits for e in ds.excitation(s)} <= {"free", "free_velocity"}
     a = ds.read("train", ["energy_kinetic", "energy_potential"])
     energy = a["energy_kinetic"] + a["energy_potential"]
     np.testing.assert_allclose(energy, np.broadcast_to(energy[:, :1], energy.shape), rtol=1e-9)
+    assert "free responses only" in _cli_error(capsys, "--model", "joint", "--conservative", "--out",
+                                               str(tmp_path / "x.h5"), "--mix", "noise=1")
+
+
+# An ideal mass-spring from outside the project: H = q^2 + p^2 with J = 0.5, K = 2 (w = 2 rad/s).
+MASS_SPRING_XML = """
+<mujoco model="mass_spring">
+  <option timestep="0.001" integrator="RK4"/>
+  <worldbody>
+    <body name="mass">
+      <joint name="x" type="slide" axis="1 0 0" stiffness="2" damping="0.3" armature="0.5"/>
+      <geom type="sphere" size="0.01" mass="1e-9" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+  <actuator><motor name="push" joint="x" ctrlrange="-1 1"/></actuator>
+</mujoco>
+"""
+
+
+def test_conservative_protocol_is_computed_from_any_model(tmp_path, capsys):
+    spring = tmp_path / "mass_spring.xml"
+    spring.write_text(MASS_SPRING_XML)
+    model, cfg = prepare(load(spring), conservative_protocol=True)
+    period = 2 * np.pi / 2.0  # sqrt(K / J) = 2 rad/s
+    assert cfg.seconds == pytest.approx(320.0)  # 100 periods (314.16 s) rounded up to two digits
+    assert cfg.seconds >= 100 * period and cfg.conservative and not model.mj.dof_damping.any()
+    assert {k for k, w in cfg.mix if w > 0} == {"free", "free_velocity"}
+    assert conservative_seconds(load("joint").mj) == 400.0  # 100 x 3.99 s
+    out = tmp_path / "ms.h5"
+    assert main(["data", "--model", str(spring), "--conservative", "--trajectories", "4", "--seconds", "2",
+                 "--out", str(out), "--quiet"]) == 0
+    ds = Dataset(out)
+    assert ds.conservative and {e["kind"] for s in ds.splits for e in ds.excitation(s)} <= {"free", "free_velocity"}
+    assert not np.any(ds.read("train", ["ctrl"])["ctrl"])
+    with pytest.raises(ValueError, match="no restoring force"):
+        conservative_config(mujoco.MjModel.from_xml_string(MASS_SPRING_XML.replace('stiffness="2"', "")))

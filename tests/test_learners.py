@@ -36,7 +36,7 @@ SCALES = Scales(
 SMALL = {"n": 2, "m": 3, "hidden": (8, 8), "scales": SCALES}
 # Three full joints, the third following the second (q3 = 0.7 q2) like the finger's DIP.
 CONSTRAINT = ((1.0, 0.0), (0.0, 1.0), (0.0, 0.7))
-PHYSICAL = {**SMALL, "physical": True, "couplings": ((0, 1), (1, 2)), "constraint_matrix": CONSTRAINT}
+PHYSICAL = {**SMALL, "couplings": ((0, 1), (1, 2)), "constraint_matrix": CONSTRAINT}
 # (kind, config) of every model family, the physical structured model included.
 VARIANTS = {
     "nn": ("nn", SMALL),
@@ -44,8 +44,8 @@ VARIANTS = {
     "hnn": ("hnn", SMALL),
     "phnn": ("phnn", SMALL),
     "structured": ("structured", SMALL),
-    "physical": ("structured", PHYSICAL),
-    "physical_constant_g": ("structured", {**PHYSICAL, "constant_g": True}),
+    "physical": ("physical", PHYSICAL),
+    "physical_constant_g": ("physical", {**PHYSICAL, "constant_g": True}),
 }
 FIELD_VARIANTS = [name for name in VARIANTS if name != "nn"]
 PORT_VARIANTS = ["phnn", "structured", "physical", "physical_constant_g"]
@@ -70,16 +70,6 @@ def joint_vector_field(x: torch.Tensor, u: torch.Tensor, J: float, B: float, K: 
     """J q'' + B q' + K q = u in (q, p = J q') form: (p / J, -K q - B p / J + u)."""
     q, p = x[..., :1], x[..., 1:]
     return torch.cat([p / J, -K * q - B * p / J + u], dim=-1)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """These tensors are tiny: intra-op threads only add synchronisation, and with other processes
-    on the cores they made this module 5-10x slower. Restored afterwards for other test modules."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 # Structure, gradients and exactness in physical coordinates.
@@ -180,8 +170,8 @@ JOINT = {"J": 0.523, "B": 0.847, "K": 1.294}
 
 def test_physical_single_joint_equals_closed_form():
     torch.manual_seed(0)
-    config = LearnerConfig(n=1, m=1, physical=True, constant_g=True)
-    model = build("structured", config, dtype=F64)
+    config = LearnerConfig(n=1, m=1, constant_g=True)
+    model = build("physical", config, dtype=F64)
     model.set_physical_parameters(**JOINT, G=1.0)
     x = torch.randn(64, 2, dtype=F64)
     u = torch.randn(64, 1, dtype=F64)
@@ -193,7 +183,7 @@ def test_physical_single_joint_equals_closed_form():
 def test_physical_short_fit_recovers_joint_parameters():
     """From the default start (1 in scaled units, unit scales), derivative data identify J, B, K."""
     torch.manual_seed(0)
-    model = build("structured", LearnerConfig(n=1, m=1, physical=True, constant_g=True), dtype=F64)
+    model = build("physical", LearnerConfig(n=1, m=1, constant_g=True), dtype=F64)
     g = torch.Generator().manual_seed(1)
     x = 2 * torch.rand(256, 2, generator=g, dtype=F64) - 1
     u = 2 * torch.rand(256, 1, generator=g, dtype=F64) - 1
@@ -282,7 +272,7 @@ def test_hnn_midpoint_keeps_its_energy_to_second_order():
 
 def test_midpoint_conserves_a_quadratic_energy_where_rk4_loses_it():
     """Implicit midpoint keeps quadratic invariants exactly; RK4 damps a harmonic oscillator."""
-    model = build("structured", LearnerConfig(n=1, m=1, physical=True, constant_g=True), dtype=F64)
+    model = build("physical", LearnerConfig(n=1, m=1, constant_g=True), dtype=F64)
     model.set_physical_parameters(J=JOINT["J"], K=JOINT["K"], B=1e-30, G=1.0)  # B ~ 0: conservative
     x0 = torch.tensor([[0.5, 0.2]], dtype=F64)
     controls = torch.zeros(1, 400, 1, dtype=F64)
@@ -319,7 +309,7 @@ def test_midpoint_jacobian_matches_the_implicit_function_theorem():
 
 
 def test_rk4_matches_the_closed_form_joint():
-    model = build("structured", LearnerConfig(n=1, m=1, physical=True, constant_g=True), dtype=F64)
+    model = build("physical", LearnerConfig(n=1, m=1, constant_g=True), dtype=F64)
     model.set_physical_parameters(**JOINT, G=1.0)
     x0 = torch.tensor([[0.5, 0.0]], dtype=F64)
     steps, dt = 200, 0.01
@@ -410,16 +400,36 @@ def test_float32_agrees_with_float64(name):
     assert error < 1e-4
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-@pytest.mark.parametrize("name", list(VARIANTS))
-def test_cuda_agrees_with_cpu(name):
+def _moved_rollout(name: str, device: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """A float64 CPU model's 5-step rollout, and the same model moved to ``device`` and ``dtype``'s
+    (the path ``--device`` and ``--dtype`` take: build, then ``.to()`` and ``reset_constants``)."""
     model = make(name)
     x, u = sample(model, batch=4)
     controls = u.unsqueeze(1).expand(4, 5, 3)
     integrator = "rk4" if name == "nn" else "midpoint"
-    on_cpu = rollout(model, x, controls, 0.01, integrator=integrator)
-    on_cuda = rollout(model.to("cuda"), x.cuda(), controls.cuda(), 0.01, integrator=integrator)
-    torch.testing.assert_close(on_cuda.cpu(), on_cpu, rtol=1e-9, atol=1e-12)
+    reference = rollout(model, x, controls, 0.01, integrator=integrator)
+    moved = model.to(device=device, dtype=dtype)
+    moved.reset_constants()
+    other = rollout(moved, x.to(device, dtype), controls.to(device, dtype), 0.01, integrator=integrator)
+    assert other.device.type == torch.device(device).type and other.dtype == dtype
+    return reference, other.cpu().double()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_cuda_agrees_with_cpu(name):
+    on_cpu, on_cuda = _moved_rollout(name, "cuda", F64)
+    torch.testing.assert_close(on_cuda, on_cpu, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_a_moved_float32_model_rolls_out_like_float64(name):
+    """The CPU-side counterpart of the CUDA test: the same move and rollout (implicit midpoint for
+    the fields), to float32; five steps agree to float32's precision in units of the state scales."""
+    model = make(name)
+    reference, moved = _moved_rollout(name, "cpu", torch.float32)
+    error = ((moved - reference) / model.state_scale()).abs().max()
+    assert 0 < error < 1e-4
 
 
 # Losses.
@@ -432,7 +442,7 @@ def test_derivative_loss_is_in_units_of_the_rate_scales(name):
     xdot = model.vector_field(x, u).detach()
     assert derivative_loss(model, x, u, xdot).item() == 0.0
     assert derivative_loss(model, x, u, xdot + model.rate_scale()).item() == pytest.approx(1.0, rel=1e-9)
-    assert model.uses_derivatives
+    assert model.objective == "derivative"
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))
@@ -451,7 +461,7 @@ def test_state_losses_are_normalised_and_train(name):
 
 def test_nn_trains_on_next_states():
     model = make("nn")
-    assert not model.has_vector_field and not model.uses_derivatives
+    assert not model.has_vector_field and model.objective == "next_state"
     x, u = sample(model)
     with pytest.raises(NotImplementedError, match="no vector field"):
         model.vector_field(x, u)
@@ -523,12 +533,10 @@ def test_bad_inputs_are_rejected_with_clear_messages():
 
 
 def test_bad_configs_are_rejected_with_clear_messages():
-    known = "expected one of nn, node, hnn, phnn, structured"
+    known = "expected one of nn, node, hnn, phnn, structured, physical"
     with pytest.raises(ValueError, match=f"unknown learner kind 'lstm'; {known}"):
         build("lstm", LearnerConfig(n=1, m=1))
-    assert list(LEARNERS) == ["nn", "node", "hnn", "phnn", "structured"]
-    with pytest.raises(ValueError, match="only with kind 'structured'"):
-        build("phnn", LearnerConfig(n=1, m=1, physical=True))
+    assert list(LEARNERS) == ["nn", "node", "hnn", "phnn", "structured", "physical"]
     with pytest.raises(ValueError, match="integrator 'rk4' for nn"):
         build("nn", LearnerConfig(n=1, m=1, integrator="midpoint"))
     with pytest.raises(ValueError, match="n \\(degrees of freedom\\) >= 1"):
@@ -554,5 +562,14 @@ def test_bad_configs_are_rejected_with_clear_messages():
         model.set_physical_parameters(K=-1.0)
     with pytest.raises(ValueError, match="constant_g=True to set G"):
         model.set_physical_parameters(G=1.0)
-    with pytest.raises(ValueError, match="physical=True"):
-        make("structured").physical_parameters()
+    assert not hasattr(make("structured"), "physical_parameters")  # the neural model has none to report
+
+
+def test_every_kind_carries_its_metadata_on_its_class():
+    from pipeline.learners import FAMILIES
+
+    for kind, cls in LEARNERS.items():
+        assert cls.kind == kind and cls.family in FAMILIES and cls.default_lr > 0
+        assert cls.objective == ("derivative" if cls.has_vector_field else "next_state")
+    assert {f: [k for k, c in LEARNERS.items() if c.family == f] for f in FAMILIES} == {
+        "plain": ["nn", "node"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"]}

@@ -8,11 +8,42 @@ import pytest
 
 from helpers import random_ctrl
 from pipeline import ModelError, load, model_names
-from pipeline.models import actuator_names, joint_names, tendon_names
+from pipeline import models as models_module
+from pipeline.models import actuator_names, from_xml, joint_names, movable_joints, tendon_names, with_energy
 
 
-def test_every_model_file_is_listed(model_name):
-    assert model_name in model_names()
+def test_the_projects_models_are_listed_defaults_first():
+    assert model_names() == ["joint", "finger", "hand"]
+
+
+def test_model_names_lists_every_file_of_the_models_folder(tmp_path, monkeypatch):
+    for stem in ("hand", "zeta", "joint", "alpha"):
+        (tmp_path / f"{stem}.xml").write_text("<mujoco/>")
+    (tmp_path / "notes.txt").write_text("not a model")
+    monkeypatch.setattr(models_module, "MODELS_DIR", tmp_path)
+    assert model_names() == ["joint", "hand", "alpha", "zeta"]  # defaults in their order, then the rest sorted
+
+
+def test_energy_flag_is_set_in_one_place_without_touching_the_callers_model():
+    bare = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><joint/><geom size="0.1"/></body></worldbody>'
+                                          "</mujoco>")
+    energy = int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    enabled = with_energy(bare)
+    assert enabled.opt.enableflags & energy and not bare.opt.enableflags & energy
+    assert with_energy(enabled) is enabled
+    rk4 = from_xml(load("joint").xml, integrator=mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
+    assert rk4.opt.enableflags & energy and rk4.opt.integrator == int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
+
+
+def test_movable_joints_are_hinges_and_slides():
+    mixed = mujoco.MjModel.from_xml_string("""
+<mujoco><worldbody>
+  <body><joint name="a" type="hinge"/><geom size="0.1"/>
+    <body><joint name="b" type="ball"/><geom size="0.1"/>
+      <body><joint name="c" type="slide"/><geom size="0.1"/></body></body></body>
+</worldbody></mujoco>""")
+    assert movable_joints(mixed).tolist() == [0, 2]
+    assert movable_joints(load("hand").mj).tolist() == list(range(20))
 
 
 def test_loads_by_name_and_by_path(model_name):

@@ -8,16 +8,17 @@ import pytest
 
 from helpers import random_ctrl, random_qpos, satisfy_equalities
 from pipeline import load
+from pipeline.mechanics import Mechanics
 from pipeline.models import couplings, equality_couplings, joint_parameters
-from pipeline.physics import (
-    by_name,
-    kinetic_energy,
-    mass_matrix,
-    momentum,
-    potential_energy,
-    set_state,
-    total_energy,
-)
+
+
+def set_state(mj: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, qvel: np.ndarray) -> None:
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    mujoco.mj_forward(mj, data)
+
+
+def total_energy(data: mujoco.MjData) -> float:
+    return float(data.energy.sum())  # MuJoCo's own potential plus kinetic energy
 
 
 def _damped_oscillator(t, q0, v0, J, B, K, tau=0.0):
@@ -39,7 +40,7 @@ def test_joint_free_response_matches_closed_form(q0, v0):
     data = mujoco.MjData(mj)
     data.qpos[0], data.qvel[0] = q0, v0
     mujoco.mj_forward(mj, data)
-    J = mass_matrix(mj, data)[0, 0]  # armature plus the link's negligible inertia
+    J = Mechanics(mj).masses(data.qpos[None])[0, 0, 0]  # armature plus the link's negligible inertia
     B, K = mj.dof_damping[0], mj.jnt_stiffness[0]
     steps = 10_000
     q = np.empty(steps)
@@ -55,15 +56,23 @@ def test_joint_parameters_are_the_papers():
     np.testing.assert_allclose([p.inertia, p.damping, p.stiffness], [0.523, 0.847, 1.294], rtol=1e-8)
 
 
-def test_joint_constant_torque_settles_at_tau_over_k():
+def test_joint_constant_torque_follows_the_forced_closed_form_and_settles_at_tau_over_k():
     mj = load("joint").mj
     data = mujoco.MjData(mj)
+    J = Mechanics(mj).masses(data.qpos[None])[0, 0, 0]
+    B, K = mj.dof_damping[0], mj.jnt_stiffness[0]
     tau = 0.7
     data.actuator("torque").ctrl = tau
-    for _ in range(40_000):  # 40 s: the envelope exp(-B/2J t) is below 1e-13
+    steps = 40_000  # 40 s: the envelope exp(-B/2J t) is below 1e-13
+    q = np.empty(steps)
+    for i in range(steps):
         mujoco.mj_step(mj, data)
-    np.testing.assert_allclose(data.joint("hinge").qpos[0], tau / mj.jnt_stiffness[0], atol=1e-10)
-    # and along the way it follows the forced closed form
+        q[i] = data.joint("hinge").qpos[0]
+    t = mj.opt.timestep * np.arange(1, steps + 1)
+    # along the way it follows the forced closed form from rest ...
+    np.testing.assert_allclose(q, _damped_oscillator(t, 0.0, 0.0, J, B, K, tau=tau), rtol=0, atol=1e-8)
+    # ... and ends at the static deflection tau / K, at rest
+    np.testing.assert_allclose(q[-1], tau / K, atol=1e-10)
     assert abs(data.joint("hinge").qvel[0]) < 1e-10
 
 
@@ -91,7 +100,7 @@ def test_passive_force_is_springs_dampers_and_eq4_couplings(name):
             tau_ij = c.stiffness * (qj - qi) + c.damping * (vj - vi)  # paper eq. 4, torque on i
             expected[c.joint_i] += tau_ij
             expected[c.joint_j] -= tau_ij
-        got = by_name(mj, data.qfrc_passive)
+        got = Mechanics(mj).by_name(data.qfrc_passive)
         for joint, value in expected.items():
             assert got[joint] == pytest.approx(value, abs=1e-10), joint
 
@@ -121,11 +130,11 @@ def _conservative(mj: mujoco.MjModel) -> mujoco.MjModel:
 def _free_energy(mj: mujoco.MjModel, q0: np.ndarray, v0: np.ndarray, seconds: float) -> np.ndarray:
     data = mujoco.MjData(mj)
     set_state(mj, data, q0, v0)
-    energy = [total_energy(mj, data)]
+    energy = [total_energy(data)]
     for _ in range(round(seconds / mj.opt.timestep)):
         mujoco.mj_step(mj, data)
         mujoco.mj_forward(mj, data)  # mj_step's energy is of the state before the step
-        energy.append(total_energy(mj, data))
+        energy.append(total_energy(data))
     return np.array(energy)
 
 
@@ -210,34 +219,6 @@ def test_hand_size_and_inter_finger_coupling():
         free.tendon_damping[mj.tendon(c.name).id] = 0
     without = _settle(free, "little_flexor").joint("ring_mcp").qpos[0]
     assert with_coupling - without > 0.05
-
-
-def test_momentum_and_energy_helpers_match_independent_computation(model_name):
-    mj = load(model_name).mj
-    rng = np.random.default_rng(5)
-    data = mujoco.MjData(mj)
-    for _ in range(5):
-        q, v = random_qpos(mj, rng), rng.normal(0, 1, mj.nv)
-        set_state(mj, data, q, v)
-        M = mass_matrix(mj, data)
-        np.testing.assert_allclose(M, M.T, atol=1e-15)
-        assert np.all(np.linalg.eigvalsh(M) > 0)
-        np.testing.assert_allclose(np.diag(M) >= mj.dof_armature, True)
-        np.testing.assert_allclose(momentum(mj, data), M @ v, rtol=1e-12, atol=1e-15)
-        assert kinetic_energy(mj, data) == pytest.approx(0.5 * v @ M @ v, rel=1e-12)
-        # potential: joint springs + coupling springs + gravity, from compiled values
-        springs = sum(0.5 * p.stiffness * data.joint(p.name).qpos[0] ** 2 for p in joint_parameters(mj))
-        for c in couplings(mj):
-            springs += 0.5 * c.stiffness * (data.joint(c.joint_j).qpos[0] - data.joint(c.joint_i).qpos[0]) ** 2
-        gravity = -float(np.sum(mj.body_mass[:, None] * data.xipos * mj.opt.gravity))
-        assert potential_energy(mj, data) == pytest.approx(springs + gravity, rel=1e-10, abs=1e-12)
-        assert total_energy(mj, data) == pytest.approx(float(data.energy.sum()), rel=1e-12)
-
-
-def test_by_name_rejects_wrong_shape():
-    mj = load("finger").mj
-    with pytest.raises(ValueError, match=r"shape \(4,\), got \(3,\)"):
-        by_name(mj, np.zeros(3))
 
 
 def test_conservative_variant_has_no_dissipation_and_conserves_energy(model_name):

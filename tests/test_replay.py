@@ -12,16 +12,9 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from pipeline import load, replay
-from pipeline.replay import (
-    TIMELINE,
-    body_names,
-    energies,
-    forward_kinematics,
-    qpos_labels,
-    spatial_tendons,
-    write_recording,
-)
+from pipeline import load, recording
+from pipeline.recording import TIMELINE, body_names, write_recording
+from pipeline.scene import forward_kinematics, qpos_labels, spatial_tendons
 
 STEPS = 40
 SHAPE_COLUMNS = {
@@ -314,20 +307,17 @@ def test_tendon_paths_of_varying_length_are_columns(tmp_path: Path) -> None:
         np.testing.assert_allclose(strip[0], [0, 0, 0.1], atol=1e-7)  # starts at the world site
 
 
-def test_forward_kinematics_and_energies_are_mujocos() -> None:
+def test_forward_kinematics_is_mujocos() -> None:
     mj = load("finger").mj
-    _, qpos, qvel = rollout(mj, steps=5)
+    _, qpos, _ = rollout(mj, steps=5)
     kin = forward_kinematics(mj, qpos)
     assert kin.body_pos.shape == (5, mj.nbody, 3) and kin.body_quat.shape == (5, mj.nbody, 4)
-    energy = energies(mj, qpos, qvel)
     data = mujoco.MjData(mj)
     for k in range(5):
-        data.qpos[:], data.qvel[:] = qpos[k], qvel[k]
+        data.qpos[:] = qpos[k]
         mujoco.mj_forward(mj, data)
         np.testing.assert_allclose(kin.body_pos[k], data.xpos)
-        np.testing.assert_allclose([energy.potential[k], energy.kinetic[k]], data.energy, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(energy.total, energy.potential + energy.kinetic)
-    assert energies(mj, qpos).kinetic is None
+        np.testing.assert_allclose(kin.body_quat[k], data.xquat)
 
 
 def test_diverged_prediction_freezes_the_body_and_gaps_the_plot(tmp_path: Path) -> None:
@@ -391,7 +381,7 @@ def test_error_mid_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.Monk
         raise RuntimeError("disk on fire")
 
     # The 3D data is already in the stream when the plots fail.
-    monkeypatch.setattr(replay, "_log_plots", fail)
+    monkeypatch.setattr(recording, "_log_plots", fail)
     with pytest.raises(RuntimeError, match="disk on fire"):
         write_recording(mj, time, truth, {"nn": truth}, out)
     assert list(tmp_path.iterdir()) == []
@@ -405,7 +395,7 @@ def test_error_mid_write_leaves_no_file(tmp_path: Path, monkeypatch: pytest.Monk
 def test_spawn_streams_to_the_viewer_sink(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # No viewer headless: stand a file in for the viewer's gRPC sink.
     viewer = tmp_path / "viewer.rrd"
-    monkeypatch.setattr(replay, "_viewer_sink", lambda rec, port: rr.FileSink(viewer))
+    monkeypatch.setattr(recording, "_viewer_sink", lambda rec, port: rr.FileSink(viewer))
     mj = load("joint").mj
     time, truth, _ = rollout(mj, steps=5)
     assert write_recording(mj, time, truth, {"nn": truth}, None, spawn=True, title="joint replay") is None

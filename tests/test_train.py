@@ -10,46 +10,15 @@ import torch
 
 from pipeline import dataset, load
 from pipeline.cli import main
-from pipeline.simulate import DataConfig
-from pipeline.train import (
-    CHECKPOINT,
-    LAST,
-    RUN_JSON,
-    TrainConfig,
-    TrainingError,
-    check_compatible,
-    coordinate_keys,
-    load_checkpoint,
-    load_learner,
-    train,
-)
-
-FAST = dict(epochs=3, steps_per_epoch=20, batch_size=256, rollout_steps=4, rollout_batch=16, rollout_every=2,
-            val_trajectories=4, val_horizon_s=0.3, hidden=(32, 32))
+from pipeline.data import generate_file
+from pipeline.dataset import coordinate_keys
+from pipeline.plan import DataConfig
+from pipeline.runs import CHECKPOINT, LAST, RUN_JSON, check_compatible, load_checkpoint, load_learner
+from pipeline.train import TrainConfig, TrainingError, config, cosine_lr, train
 
 
-@pytest.fixture(scope="module")
-def joint_h5(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "joint.h5"
-    return dataset.generate_file(path, load("joint"), DataConfig(trajectories=24, seconds=4.0, seed=1))
-
-
-@pytest.fixture(scope="module")
-def finger_h5(tmp_path_factory):
-    path = tmp_path_factory.mktemp("data") / "finger.h5"
-    return dataset.generate_file(path, load("finger"), DataConfig(trajectories=8, seconds=1.0, seed=2))
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)  # small nets: threads only add noise and contention
-    yield
-    torch.set_num_threads(before)
-
-
-def test_physical_structured_recovers_joint_parameters(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="structured", physical=True, epochs=12, steps_per_epoch=50, rollout_steps=0,
+def test_physical_recovers_joint_parameters(joint_h5, tmp_path):
+    cfg = TrainConfig(kind="physical", epochs=12, steps_per_epoch=50, rollout_steps=0,
                       hidden=(32, 32), val_trajectories=4, val_horizon_s=0.5, seed=0)
     run = train(cfg, joint_h5, tmp_path / "run")
     got = {k: run["identified"][k][0] for k in ("J", "B", "K")}
@@ -63,18 +32,18 @@ def _weights(run_dir):
     return load_checkpoint(run_dir / LAST)["weights"]
 
 
-def test_same_seed_same_weights_and_other_seed_differs(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="phnn", seed=3, **FAST)
+def test_same_seed_same_weights_and_other_seed_differs(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="phnn", seed=3, **fast)
     train(cfg, joint_h5, tmp_path / "a")
     train(cfg, joint_h5, tmp_path / "b")
-    train(TrainConfig(kind="phnn", seed=4, **FAST), joint_h5, tmp_path / "c")
+    train(TrainConfig(kind="phnn", seed=4, **fast), joint_h5, tmp_path / "c")
     a, b, c = _weights(tmp_path / "a"), _weights(tmp_path / "b"), _weights(tmp_path / "c")
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
 
-def test_resume_equals_uninterrupted_run(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="node", seed=5, **FAST)
+def test_resume_equals_uninterrupted_run(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="node", seed=5, **fast)
     train(cfg, joint_h5, tmp_path / "whole")
 
     def interrupt(record):
@@ -91,22 +60,21 @@ def test_resume_equals_uninterrupted_run(joint_h5, tmp_path):
     assert [h["epoch"] for h in history] == [0, 1, 2]
 
 
-def test_resume_on_another_dataset_is_rejected(joint_h5, finger_h5, tmp_path):
-    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+def test_resume_on_another_dataset_is_rejected(joint_h5, finger_h5, tmp_path, fast):
+    train(TrainConfig(kind="nn", **fast), joint_h5, tmp_path / "r")
     with pytest.raises(ValueError, match=r"trained on joint \(n=1, m=1\) does not fit"):
-        train(TrainConfig(kind="nn", **FAST), finger_h5, tmp_path / "r", resume=True)
+        train(TrainConfig(kind="nn", **fast), finger_h5, tmp_path / "r", resume=True)
 
 
-def test_resume_on_a_changed_dataset_is_rejected(joint_h5, tmp_path):
-    other = dataset.generate_file(tmp_path / "other.h5", load("joint"),
-                                  DataConfig(trajectories=24, seconds=4.0, seed=9))
-    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+def test_resume_on_a_changed_dataset_is_rejected(joint_h5, tmp_path, fast):
+    other = generate_file(tmp_path / "other.h5", load("joint"), DataConfig(trajectories=24, seconds=4.0, seed=9))
+    train(TrainConfig(kind="nn", **fast), joint_h5, tmp_path / "r")
     with pytest.raises(ValueError, match="not on this dataset"):
-        train(TrainConfig(kind="nn", **FAST), other, tmp_path / "r", resume=True)
+        train(TrainConfig(kind="nn", **fast), other, tmp_path / "r", resume=True)
 
 
-def test_resuming_a_finished_run_changes_nothing(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="node", **{**FAST, "patience": 1, "epochs": 6})
+def test_resuming_a_finished_run_changes_nothing(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="node", **{**fast, "patience": 1, "epochs": 6})
     first = train(cfg, joint_h5, tmp_path / "r")
     weights = load_checkpoint(tmp_path / "r" / CHECKPOINT)["weights"]
     again = train(cfg, joint_h5, tmp_path / "r", resume=True)
@@ -115,25 +83,25 @@ def test_resuming_a_finished_run_changes_nothing(joint_h5, tmp_path):
     assert all(torch.equal(weights[k], after[k]) for k in weights)
 
 
-def test_a_fresh_run_into_a_used_folder_drops_the_old_record(joint_h5, tmp_path):
-    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+def test_a_fresh_run_into_a_used_folder_drops_the_old_record(joint_h5, tmp_path, fast):
+    train(TrainConfig(kind="nn", **fast), joint_h5, tmp_path / "r")
 
     def interrupt(record):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train(TrainConfig(kind="node", **FAST), joint_h5, tmp_path / "r", progress=interrupt)
+        train(TrainConfig(kind="node", **fast), joint_h5, tmp_path / "r", progress=interrupt)
     assert not (tmp_path / "r" / RUN_JSON).exists()
 
 
-def test_resume_with_another_config_is_rejected(joint_h5, tmp_path):
-    train(TrainConfig(kind="nn", **FAST), joint_h5, tmp_path / "r")
+def test_resume_with_another_config_is_rejected(joint_h5, tmp_path, fast):
+    train(TrainConfig(kind="nn", **fast), joint_h5, tmp_path / "r")
     with pytest.raises(ValueError, match="config differs"):
-        train(TrainConfig(kind="nn", **{**FAST, "epochs": 5}), joint_h5, tmp_path / "r", resume=True)
+        train(TrainConfig(kind="nn", **{**fast, "epochs": 5}), joint_h5, tmp_path / "r", resume=True)
 
 
-def test_checkpoint_loads_weights_only_and_rejects_other_dataset(joint_h5, finger_h5, tmp_path):
-    train(TrainConfig(kind="hnn", **FAST), joint_h5, tmp_path / "r")
+def test_checkpoint_loads_weights_only_and_rejects_other_dataset(joint_h5, finger_h5, tmp_path, fast):
+    train(TrainConfig(kind="hnn", **fast), joint_h5, tmp_path / "r")
     payload = torch.load(tmp_path / "r" / CHECKPOINT, weights_only=True)
     assert payload["dataset"]["sha256"] == dataset.sha256(joint_h5)
     assert payload["dataset"]["schema_version"] == dataset.SCHEMA_VERSION
@@ -145,78 +113,121 @@ def test_checkpoint_loads_weights_only_and_rejects_other_dataset(joint_h5, finge
     assert "\n" not in str(err.value)
 
 
-def test_nan_in_loss_stops_cleanly_and_keeps_last_good_checkpoint(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="structured", **FAST)
+def test_nan_in_loss_stops_cleanly_and_keeps_last_good_checkpoint(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="structured", **fast)
     with pytest.raises(TrainingError, match="diverged at epoch 1.*kept the checkpoint of epoch 0"):
-        train(cfg, joint_h5, tmp_path / "r", fail_at_step=FAST["steps_per_epoch"] + 3)
+        train(cfg, joint_h5, tmp_path / "r", fail_at_step=fast["steps_per_epoch"] + 3)
     payload = load_checkpoint(tmp_path / "r" / CHECKPOINT)
     assert payload["epoch"] == 0
     assert all(torch.isfinite(v).all() for v in payload["weights"].values() if v.is_floating_point())
     assert json.loads((tmp_path / "r" / RUN_JSON).read_text())["stopped"].startswith("diverged")
 
 
-def test_rollout_loss_changes_training(joint_h5, tmp_path):
-    train(TrainConfig(kind="node", seed=0, **FAST), joint_h5, tmp_path / "with")
-    train(TrainConfig(kind="node", seed=0, **{**FAST, "rollout_steps": 0}), joint_h5, tmp_path / "without")
+def test_rollout_loss_changes_training(joint_h5, tmp_path, fast):
+    # The same windows are drawn either way (rollout_steps fixes the sampling); only the weight of
+    # their loss differs, so the weights can differ only through the rollout loss's gradient.
+    with_loss = train(TrainConfig(kind="node", seed=0, **fast), joint_h5, tmp_path / "with")
+    train(TrainConfig(kind="node", seed=0, **{**fast, "rollout_weight": 0.0}), joint_h5, tmp_path / "without")
     a, b = _weights(tmp_path / "with"), _weights(tmp_path / "without")
     assert not all(torch.equal(a[k], b[k]) for k in a)
+    assert all(h["train_rollout_loss"] > 0 for h in with_loss["history"])
 
 
 def test_bad_configs_are_rejected():
-    with pytest.raises(ValueError, match="unknown model 'mlp'"):
+    with pytest.raises(ValueError, match="unknown learner 'mlp'"):
         TrainConfig(kind="mlp")
     with pytest.raises(ValueError, match="nn has no vector field"):
         TrainConfig(kind="nn", loss="derivative")
-    with pytest.raises(ValueError, match="structured model only"):
-        TrainConfig(kind="phnn", physical=True)
+    with pytest.raises(ValueError, match="unknown preset 'fast'"):
+        config("nn", preset="fast")
     with pytest.raises(ValueError, match="epochs must be >= 1"):
         TrainConfig(epochs=0)
+
+
+def test_default_learning_rate_is_the_kinds_own():
+    from pipeline.learners import LEARNERS
+
+    for kind, cls in LEARNERS.items():
+        assert TrainConfig(kind=kind).lr == cls.default_lr
+    assert TrainConfig(kind="physical", lr=0.5).lr == 0.5
+    assert config("hnn", preset="paper").lr == 1e-3 and config("hnn", preset="paper").preset == "paper"
+
+
+def test_cosine_schedule_decays_from_lr_to_lr_final_and_stays():
+    values = [cosine_lr(s, total_steps=100, lr=1e-2, lr_final=1e-4) for s in (0, 50, 100, 150)]
+    assert values == pytest.approx([1e-2, 0.5 * (1e-2 + 1e-4), 1e-4, 1e-4], rel=1e-12)
+
+
+def test_an_older_checkpoint_of_the_physical_model_still_loads(joint_h5, tmp_path, fast):
+    train(TrainConfig(kind="physical", **fast), joint_h5, tmp_path / "r")
+    new, _ = load_learner(tmp_path / "r")
+    payload = load_checkpoint(tmp_path / "r" / CHECKPOINT)
+    # what runs wrote before `physical` was a kind: structured with physical=True, no preset
+    payload["train_config"] = {**payload["train_config"], "kind": "structured", "physical": True}
+    del payload["train_config"]["preset"]
+    payload["learner_config"] = {**payload["learner_config"], "physical": True}
+    torch.save(payload, tmp_path / "r" / CHECKPOINT)
+    old, _ = load_learner(tmp_path / "r")
+    assert old.kind == "physical"
+    x = torch.tensor([[0.3, 0.1]])
+    assert torch.equal(old.step(x, torch.zeros(1, 1), 0.01), new.step(x, torch.zeros(1, 1), 0.01))
+
+
+def test_older_run_records_of_the_physical_model_are_read_as_its_kind():
+    old = {**TrainConfig(kind="structured").to_dict(), "physical": True}
+    del old["preset"]
+    assert TrainConfig.from_dict(old).kind == "physical"
 
 
 FAST_ARGS = ["--epochs", "2", "--steps-per-epoch", "5", "--batch-size", "128", "--hidden", "16,16",
              "--rollout-steps", "3", "--quiet"]
 
 
-@pytest.mark.parametrize("flags", [
-    ["--model", "nn"],
-    ["--model", "node", "--loss", "derivative", "--rollout-weight", "0.5"],
-    ["--model", "hnn", "--integrator", "midpoint", "--rollout-steps", "0"],
-    ["--model", "phnn", "--dtype", "float64", "--lr", "0.001", "--weight-decay", "1e-5"],
-    ["--model", "structured", "--coordinates", "full", "--activation", "softplus", "--seed", "1"],
-    ["--model", "structured", "--physical", "--patience", "1", "--device", "cpu"],
-    ["--model", "nn", "--loss", "next_state", "--rollout-steps", "0"],
+@pytest.mark.parametrize(("flags", "kind"), [
+    (["--learner", "nn"], "nn"),
+    (["--learner", "node", "--loss", "derivative", "--rollout-weight", "0.5"], "node"),
+    (["--learner", "hnn", "--integrator", "midpoint", "--rollout-steps", "0"], "hnn"),
+    (["--learner", "phnn", "--dtype", "float64", "--lr", "0.001", "--weight-decay", "1e-5"], "phnn"),
+    (["--learner", "structured", "--coordinates", "full", "--activation", "softplus", "--seed", "1"], "structured"),
+    (["--learner", "physical", "--patience", "1", "--device", "cpu"], "physical"),
+    (["--model", "structured", "--physical"], "physical"),  # the older spellings
+    (["--model", "nn", "--loss", "next_state", "--rollout-steps", "0"], "nn"),
 ])
-def test_cli_train_flags(finger_h5, tmp_path, capsys, flags):
+def test_cli_train_flags(finger_h5, tmp_path, capsys, flags, kind):
     out = tmp_path / "run"
     assert main(["train", "--data", str(finger_h5), "--out", str(out), *flags, *FAST_ARGS]) == 0
     assert (out / CHECKPOINT).is_file() and (out / RUN_JSON).is_file()
+    assert json.loads((out / RUN_JSON).read_text())["train_config"]["kind"] == kind
     assert "rollout RMSE" in capsys.readouterr().out
 
 
 def test_cli_paper_preset_and_resume(joint_h5, tmp_path, capsys):
     out = tmp_path / "paper"
-    args = ["train", "--data", str(joint_h5), "--model", "hnn", "--out", str(out), "--preset", "paper",
+    args = ["train", "--data", str(joint_h5), "--learner", "hnn", "--out", str(out), "--preset", "paper",
             "--epochs", "3", "--hidden", "16,16", "--quiet"]
     assert main(args) == 0
     cfg = json.loads((out / RUN_JSON).read_text())["train_config"]
     assert (cfg["lr"], cfg["weight_decay"], cfg["batch_size"], cfg["paper_table"]) == (1e-3, 1e-4, 750, True)
+    assert cfg["preset"] == "paper"  # the protocol is recorded, for the evaluation to read
     assert main([*args, "--resume"]) == 0  # already complete: resumes to the same end
 
 
 def test_cli_errors_are_one_line(joint_h5, finger_h5, tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path / "none.h5"), "--model", "nn", "--out", str(tmp_path / "r")]) == 2
     assert "dataset not found" in capsys.readouterr().err
-    assert main(["train", "--data", str(finger_h5), "--model", "nn", "--out", str(tmp_path / "r"),
+    assert main(["train", "--data", str(finger_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
                  "--preset", "paper"]) == 2
     err = capsys.readouterr().err
     assert "no paper_table" in err and err.count("\n") == 1
-    assert main(["train", "--data", str(joint_h5), "--model", "nn", "--out", str(tmp_path / "r"),
+    assert main(["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
                  "--coordinates", "independent"]) == 2
     assert "no independent coordinates" in capsys.readouterr().err
+    assert main(["train", "--data", str(joint_h5), "--learner", "hnn", "--physical", "--out", str(tmp_path / "r")]) == 2
+    assert "older spelling of --learner physical" in capsys.readouterr().err
 
 
-def test_identified_values_are_in_run_json(joint_h5, tmp_path):
-    cfg = TrainConfig(kind="structured", physical=True, **FAST)
+def test_identified_values_are_in_run_json(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="physical", **fast)
     run = train(cfg, joint_h5, tmp_path / "r")
     assert set(run["identified"]) >= {"J", "K", "B", "k", "b"}
     assert np.isfinite(run["identified"]["J"]).all()

@@ -1,20 +1,22 @@
 """Learners of joint dynamics x = (q, p) under controls u: the pure PyTorch core.
 
-Five kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
-neural ODE), ``hnn`` (conservative Hamiltonian network), ``phnn`` (port-Hamiltonian) and
-``structured`` (H = 1/2 p^T Minv(q) p + V(q), optionally with physical parameters). All work in
+Six kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
+neural ODE), ``hnn`` (conservative Hamiltonian network), ``phnn`` (port-Hamiltonian),
+``structured`` (H = 1/2 p^T Minv(q) p + V(q) with neural terms) and ``physical`` (the same form
+with physical parameters J, K, B, k, b). Each kind's metadata lives on its class. All work in
 physical units on the outside and in scaled units inside (``Scales``, ``fit_scales``).
 """
 
 from pipeline.learners.base import Learner
 from pipeline.learners.config import ACTIVATION_NAMES, INTEGRATORS, LearnerConfig
 from pipeline.learners.losses import derivative_loss, next_state_loss, rollout_loss
-from pipeline.learners.registry import LEARNERS, build
+from pipeline.learners.registry import FAMILIES, LEARNERS, build
 from pipeline.learners.rollout import rollout
 from pipeline.learners.scales import Scales, fit_scales
 
 __all__ = [
     "ACTIVATION_NAMES",
+    "FAMILIES",
     "INTEGRATORS",
     "LEARNERS",
     "Learner",

@@ -23,20 +23,26 @@ class Learner(nn.Module):
     Buffers (in ``state_dict``, moved by ``.to()``): ``q_scale`` (n,) rad, ``p_scale`` (n,) N m s,
     ``u_scale`` (m,) N, ``t_scale`` () s, ``q_offset``, ``p_offset``, ``u_offset``.
 
-    Class attributes:
+    Class attributes (each kind's metadata, read by training, evaluation and the benchmarks):
         kind: the name in ``LEARNERS``.
+        family: ``"plain"`` (no physical structure), ``"hamiltonian"`` (a learned energy) or
+            ``"physical"`` (physical parameters in a fixed port-Hamiltonian form).
+        objective: the default one-sample training target: ``"derivative"`` matches the recorded
+            (q', p') (``derivative_loss``), ``"next_state"`` the next recorded state
+            (``next_state_loss``).
+        default_lr: Adam's learning rate when none is given, as measured on the default data.
         has_vector_field: whether ``vector_field`` exists (all but ``nn``).
         has_hamiltonian: whether ``hamiltonian`` exists.
         uses_control: whether u affects the dynamics (``hnn`` ignores it).
-        uses_derivatives: whether the default training target is (q', p') (``derivative_loss``)
-            rather than next states (``next_state_loss``).
     """
 
     kind: ClassVar[str] = ""
+    family: ClassVar[str] = "plain"
+    objective: ClassVar[str] = "derivative"
+    default_lr: ClassVar[float] = 3e-3
     has_vector_field: ClassVar[bool] = True
     has_hamiltonian: ClassVar[bool] = False
     uses_control: ClassVar[bool] = True
-    uses_derivatives: ClassVar[bool] = True
 
     q_scale: torch.Tensor
     p_scale: torch.Tensor

@@ -14,6 +14,8 @@ from pipeline.learners.scales import Scales
 ACTIVATION_NAMES = ("tanh", "softplus", "silu", "gelu")  # smooth only: Hamiltonian models differentiate twice
 INTEGRATORS = ("rk4", "midpoint")
 PHYSICAL_NAMES = ("J", "K", "B", "k", "b", "G")
+# Keys of older checkpoints that carry no information now: ``physical`` became the kind ``physical``.
+_LEGACY_KEYS = ("physical",)
 
 
 def _int_tuple(values: Any, name: str) -> tuple[int, ...]:
@@ -80,13 +82,12 @@ class LearnerConfig:
         midpoint_tol: fixed-point tolerance of implicit midpoint in normalised state units; ``None``
             picks ``100 * eps`` of the state's dtype.
         midpoint_max_iter: fixed-point iterations before implicit midpoint gives up.
-        physical: ``structured`` only: trainable physical parameters (paper section III-B).
-        couplings: physical model: coupled full-joint pairs (i, j), each adding
+        couplings: ``physical``: coupled full-joint pairs (i, j), each adding
             k_ij (e_j - e_i)(e_j - e_i)^T to K and b_ij (...) to D.
-        constraint_matrix: physical model: constant A (n_full, n) with q_full = A q, or ``None``
+        constraint_matrix: ``physical``: constant A (n_full, n) with q_full = A q, or ``None``
             (A = I). Other kinds ignore it and the couplings: they learn in the n coordinates directly.
         constant_g: ``phnn`` and ``structured``: G is a trainable constant (n, m) matrix, not an MLP of q.
-        physical_init: physical model: initial guesses in physical units, name -> values, names among
+        physical_init: ``physical``: initial guesses in physical units, name -> values, names among
             ``J``, ``K``, ``B`` (per full joint), ``k``, ``b`` (per coupling), ``G`` (n*m row-major,
             only with ``constant_g``); one value broadcasts. Missing names start at 1 in scaled units.
         minv_eps: ``structured``: Minv = L L^T + minv_eps I in scaled units (keeps it away from singular).
@@ -102,7 +103,6 @@ class LearnerConfig:
     substeps: int = 1
     midpoint_tol: float | None = None
     midpoint_max_iter: int = 50
-    physical: bool = False
     couplings: tuple[tuple[int, int], ...] = ()
     constraint_matrix: tuple[tuple[float, ...], ...] | None = None
     constant_g: bool = False
@@ -151,7 +151,6 @@ class LearnerConfig:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"expected {name} >= 0, got {value!r}")
             set_(name, value)
-        set_("physical", bool(self.physical))
         set_("constant_g", bool(self.constant_g))
         set_("couplings", _couplings(self.couplings))
         set_("constraint_matrix", _matrix(self.constraint_matrix))
@@ -193,6 +192,7 @@ class LearnerConfig:
         Raises:
             ValueError: unknown keys or invalid values.
         """
+        data = {k: v for k, v in data.items() if k not in _LEGACY_KEYS}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

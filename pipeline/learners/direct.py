@@ -23,8 +23,10 @@ class NextStateMLP(Learner):
     """
 
     kind: ClassVar[str] = "nn"
+    family: ClassVar[str] = "plain"
+    objective: ClassVar[str] = "next_state"
+    default_lr: ClassVar[float] = 3e-3
     has_vector_field: ClassVar[bool] = False
-    uses_derivatives: ClassVar[bool] = False
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
@@ -57,6 +59,8 @@ class NeuralODE(Learner):
     """
 
     kind: ClassVar[str] = "node"
+    family: ClassVar[str] = "plain"
+    default_lr: ClassVar[float] = 3e-3
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)

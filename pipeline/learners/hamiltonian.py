@@ -98,6 +98,10 @@ class HamiltonianLearner(Learner):
     """
 
     has_hamiltonian: ClassVar[bool] = True
+    family: ClassVar[str] = "hamiltonian"
+    # The fields are gradients of one energy and learn slowly at the plain models' rate (joint phnn,
+    # 1 s val rollout: 0.011 rad at 3e-3, 0.0025 at 1e-2).
+    default_lr: ClassVar[float] = 1e-2
 
     def hamiltonian(self, x: torch.Tensor) -> torch.Tensor:
         """H(q, p) (J).

@@ -8,15 +8,14 @@ from pipeline.learners.base import Learner
 from pipeline.learners.config import LearnerConfig
 from pipeline.learners.direct import NeuralODE, NextStateMLP
 from pipeline.learners.hamiltonian import HNN, PHNN
+from pipeline.learners.physical import Physical
 from pipeline.learners.structured import Structured
 
-LEARNERS: dict[str, type[Learner]] = {
-    "nn": NextStateMLP,
-    "node": NeuralODE,
-    "hnn": HNN,
-    "phnn": PHNN,
-    "structured": Structured,
-}
+# Each kind once, with its metadata (family, objective, default learning rate) on its class; this
+# order is the order of tables and figures: plain first, then the learned energies, then physics.
+LEARNERS: dict[str, type[Learner]] = {cls.kind: cls for cls in (NextStateMLP, NeuralODE, HNN, PHNN, Structured,
+                                                               Physical)}
+FAMILIES = ("plain", "hamiltonian", "physical")
 
 
 def build(
@@ -35,15 +34,12 @@ def build(
         device: where the model lives; ``None`` keeps the CPU.
 
     Raises:
-        ValueError: unknown kind, a config that is not a ``LearnerConfig``, or ``physical=True``
-            for a kind other than ``structured``.
+        ValueError: unknown kind, or a config that is not a ``LearnerConfig``.
     """
     if kind not in LEARNERS:
         raise ValueError(f"unknown learner kind {kind!r}; expected one of {', '.join(LEARNERS)}")
     if not isinstance(config, LearnerConfig):
         raise ValueError(f"expected a LearnerConfig, got {type(config).__name__}")
-    if config.physical and kind != "structured":
-        raise ValueError(f"expected physical=True only with kind 'structured', got kind {kind!r}")
     model = LEARNERS[kind](config)
     model.to(device=device, dtype=dtype)
     model.reset_constants()

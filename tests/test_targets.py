@@ -1,0 +1,64 @@
+"""Targets: each is a measured value against a threshold, MET, MISSED or NOT EVALUATED, by its protocol."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline.targets import Target, target_horizons, targets
+
+
+def _dicts(results: dict) -> list[dict]:
+    return [t.to_dict() for t in targets(results)]
+
+
+def _fake_results(values: dict[str, float | None], *, paper: bool) -> dict:
+    kinds = {"nn": "nn", "node": "node", "phnn": "phnn"}
+    models = {n: {"kind": kinds[n], "family": "plain" if n in ("nn", "node") else "hamiltonian"} for n in values}
+    horizon = {"label": "5s", "seconds": 5.0, "clipped": False}
+    split = {"horizons": [horizon], "models": {n: {"horizons": {"5s": {"q_rmse": {"median": v}}}}
+                                               for n, v in values.items()}}
+    return {"models": models, "protocol": {"paper": paper, "conservative": False}, "splits": {"test": split}}
+
+
+def test_targets_state_ratios_and_met_or_missed():
+    met = _dicts(_fake_results({"nn": 0.4, "node": 0.2, "phnn": 0.1}, paper=False))
+    assert met[0]["status"] == "MET" and met[0]["ratio"] == pytest.approx(0.5)
+    assert (met[0]["hamiltonian_model"], met[0]["reference_model"]) == ("phnn", "node")
+    assert met[1] == {**met[1], "split": "test_ood", "status": "NOT EVALUATED", "reason": "split not evaluated"}
+    missed = _dicts(_fake_results({"nn": 0.1, "phnn": None}, paper=True))  # phnn diverged
+    assert missed[0]["status"] == "MISSED" and missed[0]["ratio"] is None
+    paper = [t for t in missed if t["name"] == "paper_hamiltonian_vs_nn" and t["split"] == "test"]
+    assert paper[0]["status"] == "NOT EVALUATED" and paper[0]["reason"] == "horizon not evaluated"  # no 10 s
+    assert _dicts(_fake_results({"nn": 0.1}, paper=False))[0]["reason"] == "no Hamiltonian run"
+
+
+def test_energy_conservation_target_on_conservative_variants():
+    def fake(hnn_error: float) -> dict:
+        h = {"label": "400s", "seconds": 400.0, "requested_s": 400.0, "clipped": False}
+        entry = lambda e: {"horizons": {"400s": {"energy_error": {"median": e}, "q_rmse": {"median": 1.0}}}}  # noqa: E731
+        # the protocol says conservative; the model's name says nothing
+        return {"dataset": {"model_name": "joint"}, "protocol": {"paper": False, "conservative": True},
+                "models": {"nn": {"kind": "nn", "family": "plain"}, "hnn": {"kind": "hnn", "family": "hamiltonian"}},
+                "splits": {"test": {"horizons": [h], "models": {"nn": entry(0.3), "hnn": entry(hnn_error)}}}}
+
+    assert {t["name"] for t in _dicts(fake(4e-4))} == {"hnn_energy_conservation"}
+    met = [t for t in _dicts(fake(4e-4)) if t["name"] == "hnn_energy_conservation"]
+    assert met == [{**met[0], "status": "MET", "energy_error": 4e-4, "plain_energy_error": {"nn": 0.3}}]
+    missed = [t for t in _dicts(fake(2e-3)) if t["name"] == "hnn_energy_conservation"]
+    assert missed[0]["status"] == "MISSED"
+
+
+
+
+def test_met_means_a_finite_value_at_most_the_threshold():
+    assert Target("t", "test", 0.5, "ratio", value=0.5).status == "MET"
+    assert Target("t", "test", 0.5, "ratio", value=0.51).status == "MISSED"
+    assert Target("t", "test", 0.5, "ratio", value=None).status == "MISSED"  # diverged
+    skipped = Target("t", "test", 0.5, "ratio", value=0.1, reason="no hnn run")
+    assert skipped.status == "NOT EVALUATED" and "ratio" not in skipped.to_dict()
+
+
+def test_the_targets_add_the_horizons_their_protocol_needs():
+    assert target_horizons({"paper": False, "conservative": False}, 10.0) == [5.0]
+    assert target_horizons({"paper": True, "conservative": False}, 10.0) == [5.0, 10.0]
+    assert target_horizons({"paper": False, "conservative": True}, 400.0) == [5.0, 400.0]
