@@ -16,6 +16,11 @@ LEARNERS := nn node hnn phnn structured physical
 PAPER_LEARNERS := nn hnn phnn physical
 CONSERVATIVE_LEARNERS := nn node hnn
 
+# Runs, evaluations and recordings are independent and each single-threaded (a run's torch
+# threads are 1 so that it is the same under any load): make runs them side by side, a job per core.
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
+
 .PHONY: all setup test lint models data train evaluate replay bench clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:

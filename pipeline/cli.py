@@ -108,6 +108,7 @@ def _train(args: argparse.Namespace) -> int:
         "hidden": args.hidden, "activation": args.activation, "loss": args.loss, "rollout_steps": args.rollout_steps,
         "rollout_weight": args.rollout_weight, "coordinates": args.coordinates, "integrator": args.integrator,
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
+        "threads": args.threads,
     }.items() if v is not None}
     cfg = train.config(kind, preset=args.preset, **overrides)
     with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
@@ -150,6 +151,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--device", help="cpu, cuda, cuda:1, ...")
     p.add_argument("--dtype", choices=("float32", "float64"))
+    p.add_argument("--threads", type=int, help="torch intra-op threads (default 1: the same result under any load)")
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=_train)

@@ -52,7 +52,7 @@ from pipeline.models import from_xml
 from pipeline.plan import SPLITS
 from pipeline.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, results_markdown
 from pipeline.runs import Run, check_compatible, common_dataset, discover_runs, load_learner, predict
-from pipeline.simulate import annotate, initial_states, rollout_records
+from pipeline.simulate import coordinates, initial_states, rollout_records
 from pipeline.targets import PAPER_TARGET_RATIO, REFERENCE_HORIZON_S, TARGET_RATIO, target_horizons, targets
 
 SCHEMA_VERSION = 1
@@ -101,7 +101,7 @@ def mujoco_floor(xml: str, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndarra
     if perturbation:
         qpos0, qvel0 = perturb(mj, qpos0, qvel0, perturbation)
     states = rollout_records(mj, initial_states(mj, qpos0, qvel0), ctrl, record_every, threads=threads)
-    arrays = annotate(mj, mujoco.MjData(mj), states, ctrl, constraints.reduction(mj))
+    arrays = coordinates(mj, states, constraints.reduction(mj))
     return arrays[keys[0]], arrays[keys[1]]
 
 

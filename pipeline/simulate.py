@@ -18,7 +18,7 @@ from mujoco import rollout as mj_rollout
 
 from pipeline import constraints
 from pipeline.excitation import joint_box
-from pipeline.mechanics import mass_at, mass_is_constant
+from pipeline.mechanics import Mechanics, mass_at, mass_is_constant
 from pipeline.models import Model, joint_names, movable_joints
 from pipeline.plan import DataConfig, Plan, plan, present_splits
 
@@ -153,13 +153,38 @@ def _reduced(mj, red, qpos, qvel, qacc, mass, mass_dot) -> dict[str, np.ndarray]
     qadr, dadr = mj.jnt_qposadr[red.independent], mj.jnt_dofadr[red.independent]
     q_ind, qd_ind, qdd_ind = qpos[:, qadr], qvel[:, dadr], qacc[:, dadr]
     # p_ind(t) = J^T M J q'_ind; d/dt = J'^T M J q' + J^T M' J q' + J^T M (J' q' + J q'')
-    v = np.einsum("nij,nj->ni", jac, qd_ind)  # manifold velocity of all joints
-    mv = np.einsum("nij,nj->ni", mass, v)
-    p_ind = np.einsum("nji,nj->ni", jac, mv)
+    p_ind, v, mv = _reduced_momentum(jac, mass, qd_ind)
     vdot = np.einsum("nij,nj->ni", jac_dot, qd_ind) + np.einsum("nij,nj->ni", jac, qdd_ind)
     force = np.einsum("nij,nj->ni", mass_dot, v) + np.einsum("nij,nj->ni", mass, vdot)
     pdot_ind = np.einsum("nji,nj->ni", jac_dot, mv) + np.einsum("nji,nj->ni", jac, force)
     return {"q_ind": q_ind.copy(), "qdot_ind": qd_ind.copy(), "p_ind": p_ind, "pdot_ind": pdot_ind}
+
+
+def coordinates(mj: mujoco.MjModel, states: np.ndarray, red: constraints.Reduction) -> dict[str, np.ndarray]:
+    """The state alone at each recorded state (B, T, nstate): q, q', p = M(q) q' and, with joint
+    equalities, q_ind, q'_ind, p_ind = J^T M J q'_ind, each (B, T, dim); exactly ``annotate``'s values.
+
+    No forward dynamics, forces or derivatives: what the evaluation's MuJoCo floors compare.
+    """
+    B, T = states.shape[:2]
+    sq, sv, _ = _state_offsets(mj)
+    flat = states.reshape(B * T, -1)
+    qpos, qvel = flat[:, sq], flat[:, sv]
+    mass = Mechanics(mj).masses(qpos)
+    out = {"q": qpos.copy(), "qdot": qvel.copy(), "p": np.einsum("nij,nj->ni", mass, qvel)}
+    if not red.is_trivial:
+        jac, _ = constraints.jacobian(mj, red, qpos, qvel)
+        qadr, dadr = mj.jnt_qposadr[red.independent], mj.jnt_dofadr[red.independent]
+        out.update(q_ind=qpos[:, qadr].copy(), qdot_ind=qvel[:, dadr].copy(),
+                   p_ind=_reduced_momentum(jac, mass, qvel[:, dadr])[0])
+    return {k: v.reshape(B, T, -1) for k, v in out.items()}
+
+
+def _reduced_momentum(jac: np.ndarray, mass: np.ndarray, qd_ind: np.ndarray) -> tuple[np.ndarray, ...]:
+    """p_ind = J^T M J q'_ind (n, n_ind), with the manifold velocity v = J q'_ind and M v it passes through."""
+    v = np.einsum("nij,nj->ni", jac, qd_ind)  # manifold velocity of all joints
+    mv = np.einsum("nij,nj->ni", mass, v)
+    return np.einsum("nji,nj->ni", jac, mv), v, mv
 
 
 def simulate_chunks(

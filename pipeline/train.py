@@ -13,6 +13,7 @@ run folder's format is ``pipeline.runs``'.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -83,6 +84,10 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     dtype: str = "float32"
+    # torch's intra-op threads on the CPU. One makes a run the same on any machine under any load:
+    # multi-threaded reductions split their sums by the threads they get, so a fresh clone's runs
+    # differed from the README's under load. Parallel runs (make -j) use the cores instead.
+    threads: int = 1
     divergence_factor: float = 1e4  # a loss this many times the first epoch's means divergence
     # The preset the values came from (``paper``), recorded so that the evaluation judges a run by
     # its protocol as stored in run.json, never by a folder name.
@@ -104,7 +109,7 @@ class TrainConfig:
         if self.preset is not None and self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}: expected one of {sorted(PRESETS)}")
         for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience",
-                     "val_every"):
+                     "val_every", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "val_horizon_s", "grad_clip", "divergence_factor"):
@@ -230,6 +235,16 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
     return learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
                                   integrator=cfg.integrator, **extra)
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int) -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _device(name: str) -> str:
@@ -456,6 +471,12 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         TrainingError: divergence; the best checkpoint so far is kept.
         ValueError, DatasetError: bad inputs, before anything is written.
     """
+    with _torch_threads(cfg.threads):
+        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step)
+
+
+def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progress: Callable[[dict], None] | None,
+           fail_at_step: int | None) -> dict:
     device, dtype = _device(cfg.device), DTYPES[cfg.dtype]
     data = load_data(cfg, data_path, device, dtype)
     out_dir = Path(out_dir)

@@ -440,3 +440,22 @@ def test_conservative_protocol_is_computed_from_any_model(tmp_path, capsys):
     assert not np.any(ds.read("train", ["ctrl"])["ctrl"])
     with pytest.raises(ValueError, match="no restoring force"):
         conservative_config(mujoco.MjModel.from_xml_string(MASS_SPRING_XML.replace('stiffness="2"', "")))
+
+
+@pytest.mark.parametrize("name", ["joint", "finger"])
+def test_coordinates_are_annotates_values_without_the_dynamics(name):
+    import mujoco as mj_module
+
+    from pipeline import constraints
+    from pipeline.simulate import annotate, coordinates, initial_states
+
+    model = load(name)
+    mj = model.mj
+    p = plan(model, DataConfig(trajectories=2, seconds=0.2, seed=5, split_fractions=(1.0, 0.0, 0.0), ood_fraction=0))
+    states = rollout_records(mj, initial_states(mj, p.qpos0["train"], p.qvel0["train"]), p.ctrl["train"], 10)
+    red = constraints.reduction(mj)
+    full = annotate(mj, mj_module.MjData(mj), states, p.ctrl["train"], red)
+    light = coordinates(mj, states, red)
+    assert set(light) == {"q", "qdot", "p"} | ({"q_ind", "qdot_ind", "p_ind"} if mj.neq else set())
+    for key, value in light.items():
+        np.testing.assert_array_equal(value, full[key], err_msg=key)

@@ -573,3 +573,20 @@ def test_every_kind_carries_its_metadata_on_its_class():
         assert cls.objective == ("derivative" if cls.has_vector_field else "next_state")
     assert {f: [k for k, c in LEARNERS.items() if c.family == f] for f in FAMILIES} == {
         "plain": ["nn", "node"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"]}
+
+
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "silu", "gelu"])
+def test_explicit_mlp_backpropagation_equals_autograd(activation):
+    from pipeline.learners.config import ACTIVATION_NAMES
+    from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
+
+    assert activation in ACTIVATION_NAMES
+    torch.manual_seed(0)
+    net = mlp(3, 4, (8, 8), activation).double()
+    z = (4 * torch.randn(6, 3, dtype=F64)).requires_grad_()  # spans softplus's linear region too
+    cotangent = torch.randn(6, 4, dtype=F64)
+    out, tape = mlp_forward(net, z)
+    torch.testing.assert_close(out, net(z), rtol=0, atol=0)
+    (expected,) = torch.autograd.grad((net(z) * cotangent).sum(), z)
+    torch.testing.assert_close(mlp_vjp(net, tape, cotangent), expected, rtol=1e-12, atol=1e-14)
+    assert torch.autograd.gradcheck(lambda x: mlp_vjp(net, mlp_forward(net, x)[1], cotangent), (z,))

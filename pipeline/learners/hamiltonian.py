@@ -17,7 +17,7 @@ from torch import nn
 from pipeline.learners.base import Learner
 from pipeline.learners.checks import check_coordinates, check_state
 from pipeline.learners.config import LearnerConfig
-from pipeline.learners.mlp import mlp
+from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
 
 Energy = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -94,7 +94,8 @@ class DissipationNet(nn.Module):
 class HamiltonianLearner(Learner):
     """Shared machinery: q' = dH/dp, p' = -dH/dq - D(q) dH/dp + G(q) u, all in physical units.
 
-    Subclasses define ``_energy`` and optionally ``_damping`` and ``_input`` (``None``: absent).
+    Subclasses define ``_energy`` and optionally ``_damping`` and ``_input`` (``None``: absent), and
+    may write out ``_energy_gradient`` (by default autograd of ``_energy``).
     """
 
     has_hamiltonian: ClassVar[bool] = True
@@ -134,6 +135,10 @@ class HamiltonianLearner(Learner):
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
+    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(dH/dq, dH/dp), each (..., n), in physical units."""
+        return energy_gradient(self._energy, q, p)
+
     def _damping(self, q: torch.Tensor) -> torch.Tensor | None:
         return None
 
@@ -142,7 +147,7 @@ class HamiltonianLearner(Learner):
 
     def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         q, p = x[..., : self.n], x[..., self.n :]
-        dh_dq, dh_dp = energy_gradient(self._energy, q, p)
+        dh_dq, dh_dp = self._energy_gradient(q, p)
         qdot, pdot = dh_dp, -dh_dq
         damping = self._damping(q)
         if damping is not None:
@@ -182,6 +187,13 @@ class HNN(HamiltonianLearner):
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         x = torch.cat([q, p], dim=-1)
         return self.energy_scale() * self.energy_net(self.normalised_inputs(x)).squeeze(-1)
+
+    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # H = E net(z) with z = ((q - q_offset) / q_scale, (p - p_offset) / p_scale): dH/dq = E dnet/dz_q / q_scale.
+        z = self.normalised_inputs(torch.cat([q, p], dim=-1))
+        out, tape = mlp_forward(self.energy_net, z)
+        grad = self.energy_scale() * mlp_vjp(self.energy_net, tape, torch.ones_like(out))
+        return grad[..., : self.n] / self.q_scale, grad[..., self.n :] / self.p_scale
 
 
 class PHNN(HNN):

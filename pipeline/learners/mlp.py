@@ -1,7 +1,10 @@
-"""The multilayer perceptron every learner is made of."""
+"""The multilayer perceptron every learner is made of, and its explicit vector-Jacobian product."""
 
 from __future__ import annotations
 
+import math
+
+import torch
 from torch import nn
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "gelu": nn.GELU}
@@ -33,3 +36,52 @@ def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation: str, *, out_
         if not last:
             layers.append(_ACTIVATIONS[activation]())
     return nn.Sequential(*layers)
+
+
+Tape = list[tuple[nn.Module, torch.Tensor, torch.Tensor]]
+
+
+def _slope(activation: nn.Module, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """d activation(x) / dx, elementwise, given its input x and output y."""
+    if isinstance(activation, nn.Tanh):
+        return 1 - y * y
+    if isinstance(activation, nn.Softplus):  # beta 1; linear above its threshold, as torch's own
+        return torch.where(x * activation.beta > activation.threshold, torch.ones_like(x),
+                           torch.sigmoid(x * activation.beta))
+    if isinstance(activation, nn.SiLU):
+        s = torch.sigmoid(x)
+        return s * (1 + x * (1 - s))
+    if isinstance(activation, nn.GELU) and activation.approximate == "none":
+        return 0.5 * (1 + torch.erf(x * math.sqrt(0.5))) + x * torch.exp(-0.5 * x * x) / math.sqrt(2 * math.pi)
+    raise ValueError(f"expected an activation among {tuple(_ACTIVATIONS)}, got {activation!r}")
+
+
+def mlp_forward(net: nn.Sequential, z: torch.Tensor) -> tuple[torch.Tensor, Tape]:
+    """The network's output at z (..., n_in) and the tape ``mlp_vjp`` needs to differentiate it."""
+    tape: Tape = []
+    h = z
+    for layer in net:
+        out = layer(h)
+        if not isinstance(layer, nn.Linear):
+            tape.append((layer, h, out))
+        h = out
+    return h, tape
+
+
+def mlp_vjp(net: nn.Sequential, tape: Tape, cotangent: torch.Tensor) -> torch.Tensor:
+    """cotangent^T d net / d z at the tape's input: explicit backpropagation, (..., n_out) -> (..., n_in).
+
+    The Hamiltonian learners need dH/dx of an MLP energy at every field evaluation. By autograd that
+    is a backward pass per evaluation (and a double backward in training); written out it is a few
+    matrix products, which cost no graph under ``no_grad`` and which autograd differentiates once
+    when training. Linear layers map y = x W^T + b, so the cotangent goes back as g W.
+    """
+    activations = list(tape)
+    g = cotangent
+    for layer in reversed(net):
+        if isinstance(layer, nn.Linear):
+            g = g @ layer.weight
+        else:
+            _, x, y = activations.pop()
+            g = g * _slope(layer, x, y)
+    return g

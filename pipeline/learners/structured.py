@@ -11,7 +11,7 @@ from torch.nn import functional
 from pipeline.learners.checks import check_coordinates
 from pipeline.learners.config import LearnerConfig
 from pipeline.learners.hamiltonian import DissipationNet, HamiltonianLearner, InputMatrix, matvec
-from pipeline.learners.mlp import mlp
+from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
 
 _SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I
 
@@ -44,7 +44,9 @@ class Structured(HamiltonianLearner):
 
     def _cholesky_factor(self, q: torch.Tensor) -> torch.Tensor:
         """L(q), (..., n, n), lower-triangular with positive diagonal (scaled units)."""
-        raw = self.mass_net(self.scaled_q(q))
+        return self._factor_from_raw(self.mass_net(self.scaled_q(q)))
+
+    def _factor_from_raw(self, raw: torch.Tensor) -> torch.Tensor:
         diagonal = self.tril_rows == self.tril_cols
         values = torch.where(diagonal, functional.softplus(raw + _SOFTPLUS_INVERSE_OF_ONE), raw)
         factor = raw.new_zeros(*raw.shape[:-1], self.n, self.n)
@@ -70,6 +72,29 @@ class Structured(HamiltonianLearner):
         kinetic = 0.5 * ((lt_p**2).sum(-1) + self.config.minv_eps * (p_scaled**2).sum(-1))
         potential = self.potential_net(self.scaled_q(q)).squeeze(-1)
         return self.energy_scale() * (kinetic + potential)
+
+    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """dH/dq and dH/dp of ``_energy`` written out (the port-Hamiltonian test checks it against autograd).
+
+        With s = p / p_scale, w = L^T s and z = (q - q_offset) / q_scale: H = E (|w|^2 / 2 + eps |s|^2 / 2
+        + V(z)), so dH/dp = E (L w + eps s) / p_scale and dH/dL_ij = E s_i w_j on the lower triangle,
+        carried back through the softplus diagonal and the mass network, plus E dV/dz, over q_scale.
+        """
+        z = self.scaled_q(q)
+        s = p / self.p_scale
+        raw, mass_tape = mlp_forward(self.mass_net, z)
+        factor = self._factor_from_raw(raw)
+        w = matvec(factor.transpose(-1, -2), s)
+        energy = self.energy_scale()
+        dh_dp = energy * (matvec(factor, w) + self.config.minv_eps * s) / self.p_scale
+        shifted = raw + _SOFTPLUS_INVERSE_OF_ONE
+        slope = torch.where(shifted > 20, torch.ones_like(raw), torch.sigmoid(shifted))  # softplus', as torch's
+        diagonal = self.tril_rows == self.tril_cols
+        d_raw = s[..., self.tril_rows] * w[..., self.tril_cols] * torch.where(diagonal, slope, torch.ones_like(raw))
+        potential, potential_tape = mlp_forward(self.potential_net, z)
+        d_z = mlp_vjp(self.mass_net, mass_tape, d_raw) + mlp_vjp(self.potential_net, potential_tape,
+                                                                torch.ones_like(potential))
+        return energy * d_z / self.q_scale, dh_dp
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
         return self._physical_damping(self.dissipation_net(self.scaled_q(q)))
