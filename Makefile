@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
-DATASETS := $(MODELS:%=data/%.h5) $(CONSERVATIVE:%=data/%_conservative.h5)
+DATASETS := $(CONSERVATIVE:%=data/%_conservative.h5) $(MODELS:%=data/%.h5)
 DATA_CODE := $(addprefix pipeline/,models.py constraints.py mechanics.py excitation.py plan.py simulate.py dataset.py \
              data.py)
 
@@ -26,7 +26,9 @@ MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
 
-all: setup models data train evaluate replay
+# evaluate and replay pull in the data and the runs they need; make starts the longest chains first
+# (FOLDERS' order), so that the 2 cores stay busy to the end.
+all: setup models evaluate replay
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), f"Python >= 3.11 needed, got {sys.version.split()[0]}"'
@@ -80,7 +82,8 @@ $(eval $(call RUNS_FOLDER,finger_conservative,data/finger_conservative.h5,$(CONS
 TRAIN_FLAGS_joint_conservative_hnn := --integrator midpoint
 TRAIN_FLAGS_finger_conservative_hnn := --integrator midpoint
 
-FOLDERS := $(MODELS) joint_paper $(CONSERVATIVE:%=%_conservative)
+# Longest evaluation first: the conservative joint rolls out 400 s trajectories.
+FOLDERS := joint_conservative hand finger finger_conservative joint joint_paper
 train: $(foreach f,$(FOLDERS),$(RUNS_$(f)))
 
 # ---------------------------------------------------------------- evaluation and replay

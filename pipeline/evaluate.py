@@ -219,24 +219,65 @@ class SplitResult:
     figure_data: dict[str, Any]
 
 
-def _rollouts(ds: Dataset, a: Mapping[str, np.ndarray], keys: tuple[str, ...], models: Mapping[str, learners.Learner],
-              steps: int, mechanics: Mechanics) -> tuple[dict[str, Motion], dict[str, Motion], dict[str, float]]:
-    """Every model and both MuJoCo floors rolled out over ``steps`` records: (models, floors, seconds)."""
+@dataclasses.dataclass(frozen=True)
+class SplitInputs:
+    """One split's selected trajectories as read, with its horizons."""
+
+    split: str
+    indices: np.ndarray
+    arrays: dict[str, np.ndarray]  # the runs' coordinates and rates, ctrl, q, qdot, energies: (N, T[, dim])
+    horizons: list[Horizon]
+
+    @property
+    def steps(self) -> int:
+        """Records of the longest horizon: shorter horizons are prefixes of its rollout."""
+        return max(h.steps for h in self.horizons)
+
+
+def _split_inputs(ds: Dataset, split: str, indices: np.ndarray, keys: Sequence[str], horizons_s: Sequence[float],
+                  extra_horizons: Sequence[float]) -> SplitInputs:
+    a = ds.read(split, [*keys, "ctrl", "q", "qdot", "energy_kinetic", "energy_potential"], trajectories=indices)
+    horizons = make_horizons(horizons_s, a[keys[0]].shape[1], ds.dt, extra=extra_horizons)
+    return SplitInputs(split=split, indices=indices, arrays=a, horizons=horizons)
+
+
+Rollouts = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]  # split -> source -> (q, p), each (N, steps + 1, n)
+
+
+def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str],
+             models: Mapping[str, learners.Learner]) -> tuple[Rollouts, Rollouts, dict[str, float]]:
+    """Every model and both MuJoCo floors rolled out from each trajectory's initial state: (models, floors, seconds).
+
+    The splits that share a horizon go through one batched rollout per model (the per-step cost of
+    a learned rollout is Python's, whatever the batch), then are split back.
+    """
     qk, pk = keys[:2]
-    ctrl = a["ctrl"][:, : steps + 1]
-    x0 = np.concatenate([a[qk][:, 0], a[pk][:, 0]], axis=-1)
-    seconds: dict[str, float] = {}
-    sources: dict[str, Motion] = {}
-    for name, model in models.items():
+    learned: Rollouts = {inp.split: {} for inp in inputs}
+    floors: Rollouts = {inp.split: {} for inp in inputs}
+    seconds: dict[str, float] = collections.defaultdict(float)
+    for steps in sorted({inp.steps for inp in inputs}):
+        group = [inp for inp in inputs if inp.steps == steps]
+        cat = {key: np.concatenate([inp.arrays[key][:, : steps + 1] for inp in group])
+               for key in (qk, pk, "q", "qdot", "ctrl")}
+        ctrl = cat["ctrl"]
+        bounds = np.cumsum([0] + [len(inp.indices) for inp in group])
+        x0 = np.concatenate([cat[qk][:, 0], cat[pk][:, 0]], axis=-1)
+        for name, model in models.items():
+            t0 = time.perf_counter()
+            pred = predict(model, x0, ctrl[:, :steps], ds.dt)
+            seconds[name] += time.perf_counter() - t0
+            n = pred.shape[-1] // 2
+            for k, inp in enumerate(group):
+                piece = pred[bounds[k] : bounds[k + 1]]
+                learned[inp.split][name] = (piece[..., :n], piece[..., n:])
         t0 = time.perf_counter()
-        pred = predict(model, x0, ctrl[:, :steps], ds.dt)
-        seconds[name] = time.perf_counter() - t0
-        n = pred.shape[-1] // 2
-        sources[name] = mechanics.motion(pred[..., :n], pred[..., n:], ctrl)
-    t0 = time.perf_counter()
-    floors = floor_rollouts(ds.model_xml, a["q"][:, 0], a["qdot"][:, 0], ctrl, int(ds.attrs["record_every"]), (qk, pk))
-    seconds["floors"] = time.perf_counter() - t0
-    return sources, {name: mechanics.motion(q, p, ctrl) for name, (q, p) in floors.items()}, seconds
+        qpos0, qvel0 = cat["q"][:, 0], cat["qdot"][:, 0]
+        for name, (q, p) in floor_rollouts(ds.model_xml, qpos0, qvel0, ctrl, int(ds.attrs["record_every"]),
+                                           (qk, pk)).items():
+            for k, inp in enumerate(group):
+                floors[inp.split][name] = (q[bounds[k] : bounds[k + 1]], p[bounds[k] : bounds[k + 1]])
+        seconds["floors"] += time.perf_counter() - t0
+    return learned, floors, dict(seconds)
 
 
 def _one_step_errors(a: Mapping[str, np.ndarray], keys: tuple[str, ...],
@@ -276,40 +317,39 @@ def _figure_data(record: Mapping, indices: np.ndarray, truth: Motion, sources: M
     }
 
 
-def evaluate_split(ds: Dataset, split: str, indices: np.ndarray, keys: tuple[str, str, str, str],
-                   models: Mapping[str, learners.Learner], horizons_s: Sequence[float], extra_horizons: Sequence[float],
-                   joints: Sequence[str], mechanics: Mechanics) -> SplitResult:
-    """Rolls every model and the MuJoCo floors out on one split's trajectories and computes every metric.
+def evaluate_split(ds: Dataset, inp: SplitInputs, keys: tuple[str, str, str, str],
+                   models: Mapping[str, learners.Learner], learned: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                   floors: Mapping[str, tuple[np.ndarray, np.ndarray]], joints: Sequence[str],
+                   mechanics: Mechanics) -> SplitResult:
+    """Every metric of one split, from its models' and floors' rollouts (``rollouts``).
 
     Args:
-        ds: the dataset; split: its split; indices: the selected trajectories.
+        ds: the dataset; inp: the split's selected trajectories and horizons.
         keys: the runs' dataset arrays of (q, p, q', p').
-        models: {run folder name: learner}.
-        horizons_s: requested horizons (s); extra_horizons: those the targets add.
+        models: {run folder name: learner}; learned, floors: {name: (q, p)} rolled out over ``inp.steps``.
         joints: coordinate names; mechanics: MuJoCo energy and power in the runs' coordinates.
     """
-    dt = ds.dt
+    dt, a, indices, horizons, steps = ds.dt, inp.arrays, inp.indices, inp.horizons, inp.steps
     qk, pk = keys[:2]
-    a = ds.read(split, [*keys, "ctrl", "q", "qdot", "energy_kinetic", "energy_potential"], trajectories=indices)
     T = a[qk].shape[1]
-    horizons = make_horizons(horizons_s, T, dt, extra=extra_horizons)
-    steps = max(h.steps for h in horizons)  # shorter horizons are prefixes of the longest rollout
     window = slice(0, steps + 1)
-    truth = mechanics.motion(a[qk][:, window], a[pk][:, window], a["ctrl"][:, window])
+    ctrl = a["ctrl"][:, window]
+    truth = mechanics.motion(a[qk][:, window], a[pk][:, window], ctrl)
     recorded = a["energy_kinetic"][:, window] + a["energy_potential"][:, window]
     _, truth_dhdt = power_balance(truth.total, truth.power_in, truth.power_out, dt)
-    sources, floors, seconds = _rollouts(ds, a, keys, models, steps, mechanics)
+    sources = {name: mechanics.motion(q, p, ctrl) for name, (q, p) in learned.items()}
+    floor_motion = {name: mechanics.motion(q, p, ctrl) for name, (q, p) in floors.items()}
 
     record: dict[str, Any] = {
         "trajectories": len(indices), "indices": indices.tolist(),
-        "excitation": dict(collections.Counter(ds.excitation(split)[i]["kind"] for i in indices)),
+        "excitation": dict(collections.Counter(ds.excitation(inp.split)[i]["kind"] for i in indices)),
         "records": T, "duration_s": (T - 1) * dt, "horizons": [h.to_dict() for h in horizons],
         # MuJoCo's energy of the truth mapped through the same (q, p) -> (qpos, qvel) as the models,
         # against the energy recorded at the simulated state: checks the mapping.
         "energy_mapping_mismatch": float(np.max(relative_energy_error(truth.total, recorded))),
-        "truth": {"horizons": {}}, "models": {}, "floors": {}, "seconds": seconds,
+        "truth": {"horizons": {}}, "models": {}, "floors": {},
     }
-    everything = {**sources, **floors}
+    everything = {**sources, **floor_motion}
     energy_err = {name: relative_energy_error(m.total, truth.total) for name, m in everything.items()}
     for h in horizons:
         power = power_summary(truth, truth_dhdt, h.steps, dt)
@@ -489,8 +529,10 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
     duration = (len(ds.time(splits[0])) - 1) * ds.dt
     extra = target_horizons(protocol, duration)
     mechanics = Mechanics(mj, reduced=reduced)
-    split_results = {split: evaluate_split(ds, split, indices, keys, learned, horizons_s, extra, joints, mechanics)
-                     for split, indices in selected.items()}
+    inputs = [_split_inputs(ds, split, indices, keys, horizons_s, extra) for split, indices in selected.items()]
+    predicted, floors, seconds = rollouts(ds, inputs, keys, learned)
+    split_results = {inp.split: evaluate_split(ds, inp, keys, learned, predicted[inp.split], floors[inp.split], joints,
+                                               mechanics) for inp in inputs}
     identified = _identified(runs, ds, mj, reduced)
     results: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
@@ -504,6 +546,7 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
                      "perturbation": PERTURBATION, "energy_floor": ENERGY_FLOOR},
         "models": {r.name: _model_record(r) for r in runs},
         "splits": {s: r.record for s, r in split_results.items()},
+        "rollout_seconds": seconds,
         "identified": identified,
         "notes": _notes(split_results, protocol["paper"], excitation, reduced, identified),
     }

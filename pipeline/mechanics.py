@@ -223,15 +223,23 @@ class Mechanics:
         effective = ctrl.astype(float).copy()
         effective[:, 1:] = 0.5 * (ctrl[:, :-1] + ctrl[:, 1:])
         u = effective.reshape(N * T, -1)
-        out = np.full((4, N * T), np.nan)
         idx = np.flatnonzero(valid)
         qpos, qvel = self.full_state(flat_q[idx], flat_p[idx])
-        data = self.data
+        mj, data, forward = self.mj, self.data, mujoco.mj_forward
+        energy, actuator, damper = np.empty((len(idx), 2)), np.empty((len(idx), mj.nv)), np.empty((len(idx), mj.nv))
+        # Views into data, bound once: this loop runs once per sample of every source.
+        d_qpos, d_qvel, d_ctrl, d_energy = data.qpos, data.qvel, data.ctrl, data.energy
+        d_actuator, d_damper = data.qfrc_actuator, data.qfrc_damper
         for k, s in enumerate(idx):
-            self.set_state(qpos[k], qvel[k], u[s])
-            out[0, s], out[1, s] = data.energy[1], data.energy[0]
-            out[2, s] = qvel[k] @ data.qfrc_actuator
-            out[3, s] = -(qvel[k] @ data.qfrc_damper)
+            d_qpos[:], d_qvel[:] = qpos[k], qvel[k]
+            if mj.nu:
+                d_ctrl[:] = u[s]
+            forward(mj, data)
+            energy[k], actuator[k], damper[k] = d_energy, d_actuator, d_damper
+        out = np.full((4, N * T), np.nan)
+        out[0, idx], out[1, idx] = energy[:, 1], energy[:, 0]
+        out[2, idx] = np.einsum("kj,kj->k", qvel, actuator)
+        out[3, idx] = -np.einsum("kj,kj->k", qvel, damper)
         kin, pot, pin, pout = (row.reshape(N, T) for row in out)
         return Motion(q=q, p=p, kinetic=kin, potential=pot, power_in=pin, power_out=pout)
 
