@@ -125,7 +125,7 @@ def rollout_throughput_ratios(model: Model, *, trajectories: int = 64, records: 
     for kind in learners.LEARNERS:
         learner = learners.build(kind, learners.LearnerConfig(n=n, m=mj.nu))
         t0 = time.perf_counter()
-        with torch.no_grad():
+        with torch.inference_mode():  # as the evaluation rolls out
             learners.rollout(learner, x0, u, record_every * mj.opt.timestep)
         out[kind] = bare / (time.perf_counter() - t0)
     return out

@@ -186,7 +186,7 @@ def _names(text: str) -> list[str]:
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="roll every run of a folder out against MuJoCo: results and figures")
     p.add_argument("--runs", required=True, type=Path, help="runs/<dataset> folder with one subfolder per model")
-    p.add_argument("--models", type=_names, help="subset of run folders, e.g. nn,structured_physical")
+    p.add_argument("--models", type=_names, help="subset of run folders, e.g. nn,physical")
     p.add_argument("--horizons", type=_floats, help="rollout horizons (s), e.g. 1,5,20")
     p.add_argument("--excitation", type=lambda t: tuple(_names(t)), help="only these kinds, e.g. free,free_velocity")
     p.add_argument("--max-trajectories", type=int, help="at most this many trajectories per split")

@@ -58,6 +58,7 @@ from pipeline.targets import PAPER_TARGET_RATIO, REFERENCE_HORIZON_S, TARGET_RAT
 SCHEMA_VERSION = 1
 PERTURBATION = 1e-6  # rad and rad/s added to each independent coordinate for the sensitivity floor
 GROWTH_POINTS = 40  # log-spaced prefix lengths of the error-growth curves in results.json
+FIGURE_POINTS = 4000  # instants drawn per series in the figures (results.json keeps every one)
 
 
 # ----------------------------------------------------------------------------- MuJoCo floors
@@ -130,7 +131,7 @@ def one_step_error(model: learners.Learner, x: np.ndarray, u: np.ndarray, xdot: 
     """
     like = model.q_scale
     parts = []
-    with torch.no_grad():
+    with torch.inference_mode():
         for lo in range(0, len(x), batch):
             xb = torch.as_tensor(x[lo : lo + batch], dtype=like.dtype, device=like.device)
             ub = torch.as_tensor(u[lo : lo + batch], dtype=like.dtype, device=like.device)
@@ -300,8 +301,12 @@ def _figure_data(record: Mapping, indices: np.ndarray, truth: Motion, sources: M
                  joints: Sequence[str], dt: float) -> dict[str, Any]:
     """The arrays the split's figures draw, from the first selected trajectory and the summaries."""
     traj = 0
-    state = lambda m: {"q": m.q[traj], "p": m.p[traj], "kinetic": m.kinetic[traj],  # noqa: E731
-                       "potential": m.potential[traj], "total": m.total[traj]}
+    # Drawn series keep at most FIGURE_POINTS instants (always the first and last): a 400 s
+    # trajectory's 40,001 records are ~10 per pixel column, and cost the figures 10x the time.
+    T = truth.q.shape[1]
+    shown = np.unique(np.linspace(0, T - 1, min(T, FIGURE_POINTS)).round().astype(int))
+    state = lambda m: {"q": m.q[traj, shown], "p": m.p[traj, shown], "kinetic": m.kinetic[traj, shown],  # noqa: E731
+                       "potential": m.potential[traj, shown], "total": m.total[traj, shown]}
     ref = _reference(horizons)
     boxes = {}
     for name, entry in [*record["models"].items(), *record["floors"].items()]:
@@ -309,11 +314,13 @@ def _figure_data(record: Mapping, indices: np.ndarray, truth: Motion, sources: M
         boxes[name] = {stat: np.array([metrics[f"{stat}_joints"][j]["median"] for j in joints])
                        for stat in ("q_rmse", "q_mae", "p_rmse", "p_mae")}
     return {
-        "time": np.arange(truth.q.shape[1]) * dt, "trajectory": int(indices[traj]),
+        "time": shown * dt, "trajectory": int(indices[traj]),
         "joint": int(np.argmax(np.std(truth.q[traj], axis=0))),  # the joint that moves most in it
         "truth": state(truth), "predictions": {name: state(m) for name, m in sources.items()},
-        "energy_error": {name: {"q25": q[0], "median": q[1], "q75": q[2]} for name, q in energy_quantiles.items()},
-        "growth": growth, "boxes": boxes, "reference_horizon": ref, "floors": list(floors),
+        "energy_error": {name: {"q25": q[0][shown], "median": q[1][shown], "q75": q[2][shown]}
+                         for name, q in energy_quantiles.items()},
+        "growth": {name: {k: v[shown[1:] - 1] for k, v in g.items()} for name, g in growth.items()},  # at time[1:]
+        "boxes": boxes, "reference_horizon": ref, "floors": list(floors),
     }
 
 

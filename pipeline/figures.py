@@ -26,10 +26,22 @@ _PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab
             "tab:cyan")
 
 
-def _figure(rows: int, cols: int, *, width: float = 3.6, height: float = 2.8, **kwargs) -> tuple[Figure, np.ndarray]:
-    fig = Figure(figsize=(max(4.0, width * cols), height * rows + 0.6), layout="constrained")
+def _figure(rows: int, cols: int, *, width: float = 3.6, height: float = 2.8, right: float = 0.25,
+            bottom: float = 0.55, hspace: float | None = None, **kwargs) -> tuple[Figure, np.ndarray]:
+    """A figure of rows x cols axes with fixed margins in inches.
+
+    Fixed margins rather than a layout engine: constrained layout measured every tick label of
+    every axes and took more than half of the evaluation's figure time. Axes that share their y
+    (x) axis sit closer, since only the outer ones carry tick labels.
+    """
+    w, h = max(4.0, width * cols), height * rows + 0.6 + (bottom - 0.55)
+    shared_y, shared_x = kwargs.get("sharey") in (True, "row", "all"), kwargs.get("sharex") in (True, "col", "all")
+    gap = (0.12 if shared_x else 0.45) if hspace is None else hspace
+    margins = dict(left=0.85 / w, right=1 - right / w, bottom=bottom / h, top=1 - 0.7 / h,
+                   wspace=0.12 if shared_y else 0.38, hspace=gap)
+    fig = Figure(figsize=(w, h))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, cols, squeeze=False, **kwargs)
+    axes = fig.subplots(rows, cols, squeeze=False, gridspec_kw=margins, **kwargs)
     return fig, axes
 
 
@@ -225,7 +237,7 @@ def error_boxes(values: Mapping[str, Mapping[str, np.ndarray]], joints: Sequence
     """
     names = list(values)
     colors = _colors(names, floors)
-    fig, axes = _figure(2, 2, width=max(3.6, 0.9 * len(names) + 1.5))
+    fig, axes = _figure(2, 2, width=max(3.6, 0.9 * len(names) + 1.5), bottom=1.4, hspace=0.55)  # rotated names
     panels = (("q_rmse", "q RMSE (rad)"), ("q_mae", "q MAE (rad)"), ("p_rmse", "p RMSE (N m s)"),
               ("p_mae", "p MAE (N m s)"))
     for ax, (key, label) in zip(axes.flat, panels, strict=True):

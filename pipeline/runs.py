@@ -120,7 +120,7 @@ def predict(model: learners.Learner, x0: np.ndarray, controls: np.ndarray, dt: f
     like = model.q_scale
     x = torch.as_tensor(x0, dtype=like.dtype, device=like.device)
     u = torch.as_tensor(controls, dtype=like.dtype, device=like.device)
-    with torch.no_grad():  # Hamiltonian fields enable grad locally
+    with torch.inference_mode():
         try:
             out = learners.rollout(model, x, u, dt)
         except RuntimeError:

@@ -294,7 +294,7 @@ def _windows(data: Trajectories, k: int, size: int, gen: torch.Generator) -> tup
 def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: int) -> float:
     """RMSE of q over ``steps`` records, rolled out from each trajectory's first state (rad)."""
     steps = min(steps, data.x.shape[1] - 1)
-    with torch.no_grad():  # Hamiltonian fields enable grad locally
+    with torch.inference_mode():
         pred = learners.rollout(model, data.x[:, 0], data.u[:, :steps], dt)
     err = (pred[:, 1:, : data.n] - data.x[:, 1 : steps + 1, : data.n]).detach()
     value = float(torch.sqrt((err**2).mean()))
@@ -311,7 +311,7 @@ def _validation_loss(model: learners.Learner, cfg: TrainConfig, data: Trajectori
     samples = data.x.shape[0] * data.x.shape[1]
     steps = 0 if samples <= VAL_LOSS_SAMPLES else VAL_LOSS_SAMPLES // batch
     for x, u, target in _one_sample_batches(data, dataclasses.replace(cfg, batch_size=batch), gen, steps):
-        with torch.no_grad():
+        with torch.inference_mode():
             total += float(_objective(model, cfg, x, u, target, dt)) * len(x)
         count += len(x)
     return total / count

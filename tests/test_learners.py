@@ -590,3 +590,25 @@ def test_explicit_mlp_backpropagation_equals_autograd(activation):
     (expected,) = torch.autograd.grad((net(z) * cotangent).sum(), z)
     torch.testing.assert_close(mlp_vjp(net, tape, cotangent), expected, rtol=1e-12, atol=1e-14)
     assert torch.autograd.gradcheck(lambda x: mlp_vjp(net, mlp_forward(net, x)[1], cotangent), (z,))
+
+
+def test_derived_scales_follow_the_buffers_through_moves_and_loads():
+    model = make("phnn")
+    x, u = sample(model)
+    before = model.step(x, u, 0.01)
+    other = make("phnn", seed=1, scales=Scales.unit(2, 3))
+    other.state_scale()  # cached for the unit scales
+    other.load_state_dict(model.state_dict())  # loads the first model's scales too
+    torch.testing.assert_close(other.step(x, u, 0.01), before, rtol=0, atol=0)
+    moved = model.to(torch.float32)
+    assert moved.state_scale().dtype == torch.float32 and moved.energy_scale().dtype == torch.float32
+
+
+def test_learned_energy_gradient_by_autograd_works_in_inference_mode():
+    from pipeline.learners.hamiltonian import energy_gradient
+
+    q, p = torch.randn(4, 2, dtype=F64), torch.randn(4, 2, dtype=F64)
+    with torch.inference_mode():
+        dq, dp = energy_gradient(lambda a, b: (a**2).sum(-1) + 3 * (b**2).sum(-1), q, p)
+    torch.testing.assert_close(dq, 2 * q)
+    torch.testing.assert_close(dp, 6 * p)

@@ -60,6 +60,7 @@ class Learner(nn.Module):
         self.substeps = config.substeps
         for name, value in self._constants().items():
             self.register_buffer(name, value.to(torch.get_default_dtype()))
+        self.register_load_state_dict_post_hook(lambda module, _: module._forget_derived())
 
     # Constants: buffers that depend on the config only.
 
@@ -78,31 +79,55 @@ class Learner(nn.Module):
         like = self.q_scale
         for name, value in self._constants().items():
             setattr(self, name, value.to(dtype=like.dtype, device=like.device))
+        self._forget_derived()
 
-    # Scale helpers (physical units), computed from the buffers so a loaded state_dict stays consistent.
+    # Scale helpers (physical units), derived from the buffers. Learned rollouts are bound by the
+    # per-operation overhead of small tensors, so the derived tensors are computed once and reused
+    # by every field evaluation; they are dropped whenever the buffers may change (``.to()``,
+    # ``load_state_dict``, ``reset_constants``), so a loaded state_dict stays consistent.
+
+    def _derived(self) -> dict[str, torch.Tensor]:
+        cache = self.__dict__.get("_derived_cache")
+        if cache is None:
+            state = torch.cat([self.q_scale, self.p_scale])
+            cache = {
+                "state_scale": state,
+                "rate_scale": state / self.t_scale,
+                "energy_scale": torch.exp(torch.log(self.q_scale * self.p_scale).mean()) / self.t_scale,
+                "state_offset": torch.cat([self.q_offset, self.p_offset]),
+            }
+            self.__dict__["_derived_cache"] = cache
+        return cache
+
+    def _forget_derived(self) -> None:
+        self.__dict__.pop("_derived_cache", None)
+
+    def _apply(self, fn, recurse=True):  # .to(), .double(), .cuda() move the buffers
+        self._forget_derived()
+        return super()._apply(fn, recurse)
 
     def state_scale(self) -> torch.Tensor:
         """(2n,) scale of x = (q, p): rad then N m s."""
-        return torch.cat([self.q_scale, self.p_scale])
+        return self._derived()["state_scale"]
 
     def rate_scale(self) -> torch.Tensor:
         """(2n,) scale of dx/dt: rad/s then N m."""
-        return self.state_scale() / self.t_scale
+        return self._derived()["rate_scale"]
 
     def energy_scale(self) -> torch.Tensor:
         """() energy scale (J): geometric mean over coordinates of q_scale * p_scale, over t_scale.
 
         H = energy_scale * net(...) gives q' = dH/dp ~ q_scale / t_scale with an O(1) network.
         """
-        return torch.exp(torch.log(self.q_scale * self.p_scale).mean()) / self.t_scale
+        return self._derived()["energy_scale"]
 
     def normalised_inputs(self, x: torch.Tensor, u: torch.Tensor | None = None) -> torch.Tensor:
         """(..., 2n[+m]) network inputs ((q - q_offset) / q_scale, (p - p_offset) / p_scale[, u ...])."""
-        q, p = x[..., : self.n], x[..., self.n :]
-        parts = [(q - self.q_offset) / self.q_scale, (p - self.p_offset) / self.p_scale]
-        if u is not None:
-            parts.append((u - self.u_offset) / self.u_scale)
-        return torch.cat(parts, dim=-1)
+        derived = self._derived()
+        z = (x - derived["state_offset"]) / derived["state_scale"]
+        if u is None:
+            return z
+        return torch.cat([z, (u - self.u_offset) / self.u_scale], dim=-1)
 
     # Public, validated interface.
 

@@ -25,11 +25,16 @@ Energy = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 def energy_gradient(energy: Energy, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(dH/dq, dH/dp), each (..., n), of a batched energy (..., n), (..., n) -> (...,).
 
-    Works under ``torch.no_grad`` too (it enables grad locally and returns detached results);
-    with grad enabled it keeps the graph (``create_graph``) so that losses on the field can be
-    back-propagated to the parameters and gradcheck can differentiate it again.
+    Works under ``torch.no_grad`` and ``torch.inference_mode`` too (it enables grad locally and
+    returns detached results); with grad enabled it keeps the graph (``create_graph``) so that
+    losses on the field can be back-propagated to the parameters and gradcheck can differentiate it
+    again.
     """
     keep_graph = torch.is_grad_enabled()
+    if torch.is_inference_mode_enabled():  # inference tensors cannot enter autograd: copy them out
+        with torch.inference_mode(False):
+            dq, dp = energy_gradient(energy, q.clone(), p.clone())
+        return dq, dp
     with torch.enable_grad():
         q = q if q.requires_grad else q.detach().requires_grad_(True)
         p = p if p.requires_grad else p.detach().requires_grad_(True)
@@ -161,12 +166,18 @@ class HamiltonianLearner(Learner):
 
     def _physical_damping(self, d_scaled: torch.Tensor) -> torch.Tensor:
         """S D S with S = diag(sqrt(p_scale / q_scale)): D q' then scales like p_scale / t_scale."""
-        s = torch.sqrt(self.p_scale / self.q_scale)
-        return d_scaled * (s.unsqueeze(-1) * s)
+        derived = self._derived()
+        if "damping_scale" not in derived:
+            s = torch.sqrt(self.p_scale / self.q_scale)
+            derived["damping_scale"] = s.unsqueeze(-1) * s
+        return d_scaled * derived["damping_scale"]
 
     def _physical_input(self, g_scaled: torch.Tensor) -> torch.Tensor:
         """diag(p_scale / t_scale) G diag(1 / u_scale)."""
-        return g_scaled * (self.p_scale / self.t_scale).unsqueeze(-1) / self.u_scale
+        derived = self._derived()
+        if "force_scale" not in derived:
+            derived["force_scale"] = (self.p_scale / self.t_scale).unsqueeze(-1)
+        return g_scaled * derived["force_scale"] / self.u_scale
 
 
 class HNN(HamiltonianLearner):
@@ -192,8 +203,8 @@ class HNN(HamiltonianLearner):
         # H = E net(z) with z = ((q - q_offset) / q_scale, (p - p_offset) / p_scale): dH/dq = E dnet/dz_q / q_scale.
         z = self.normalised_inputs(torch.cat([q, p], dim=-1))
         out, tape = mlp_forward(self.energy_net, z)
-        grad = self.energy_scale() * mlp_vjp(self.energy_net, tape, torch.ones_like(out))
-        return grad[..., : self.n] / self.q_scale, grad[..., self.n :] / self.p_scale
+        grad = self.energy_scale() * mlp_vjp(self.energy_net, tape, torch.ones_like(out)) / self.state_scale()
+        return grad[..., : self.n], grad[..., self.n :]
 
 
 class PHNN(HNN):
