@@ -33,7 +33,10 @@ all: setup models evaluate replay
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), f"Python >= 3.11 needed, got {sys.version.split()[0]}"'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-compile -e '.[dev]'
+	@# pip compiles the bytecode one file at a time; compileall uses every core (third-party files that
+	@# do not compile are skipped, as pip skips them).
+	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $@
 
 setup: $(STAMP)
@@ -64,25 +67,27 @@ data/%_conservative.h5: models/%.xml $(DATA_CODE) | setup
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
-# $(1): runs folder, $(2): its dataset, $(3): its learners, $(4): flags for all its runs.
+# $(1): runs folder, $(2): its dataset, $(3): learners, $(4): their flags. One process trains the
+# group one run after another (torch is imported once, and each run is the same as alone); each
 # runs/<folder>/<learner>/run.json is written last, so an interrupted run is redone. The learner
 # kind and its preset are recorded in run.json; the evaluation reads them from there.
-define RUNS_FOLDER
-RUNS_$(1) := $(3:%=runs/$(1)/%/run.json)
-runs/$(1)/%/run.json: $(2) | setup
-	$$(PY) -m pipeline train --data $(2) --out runs/$(1)/$$* --learner $$* $(4) $$(TRAIN_FLAGS_$(1)_$$*) --quiet
+comma := ,
+space := $(subst ,, )
+define RUNS_GROUP
+RUNS_$(1) += $(3:%=runs/$(1)/%/run.json)
+$(3:%=runs/$(1)/%/run.json) &: $(2) | setup
+	$$(PY) -m pipeline train --data $(2) --runs runs/$(1) --learner $(subst $(space),$(comma),$(strip $(3))) $(4) --quiet
 endef
-$(eval $(call RUNS_FOLDER,joint,data/joint.h5,$(LEARNERS)))
-$(eval $(call RUNS_FOLDER,finger,data/finger.h5,$(LEARNERS)))
-$(eval $(call RUNS_FOLDER,hand,data/hand.h5,$(LEARNERS)))
-$(eval $(call RUNS_FOLDER,joint_paper,data/joint.h5,$(PAPER_LEARNERS),--preset paper))
-$(eval $(call RUNS_FOLDER,joint_conservative,data/joint_conservative.h5,$(CONSERVATIVE_LEARNERS)))
-$(eval $(call RUNS_FOLDER,finger_conservative,data/finger_conservative.h5,$(CONSERVATIVE_LEARNERS)))
+$(eval $(call RUNS_GROUP,joint_conservative,data/joint_conservative.h5,nn node))
+$(eval $(call RUNS_GROUP,finger_conservative,data/finger_conservative.h5,nn node))
 # Without damping, hnn integrates with implicit midpoint: symplectic, so its own energy stays bounded.
-TRAIN_FLAGS_joint_conservative_hnn := --integrator midpoint
-TRAIN_FLAGS_finger_conservative_hnn := --integrator midpoint
+$(eval $(call RUNS_GROUP,joint_conservative,data/joint_conservative.h5,hnn,--integrator midpoint))
+$(eval $(call RUNS_GROUP,finger_conservative,data/finger_conservative.h5,hnn,--integrator midpoint))
+$(eval $(call RUNS_GROUP,hand,data/hand.h5,$(LEARNERS)))
+$(eval $(call RUNS_GROUP,finger,data/finger.h5,$(LEARNERS)))
+$(eval $(call RUNS_GROUP,joint,data/joint.h5,$(LEARNERS)))
+$(eval $(call RUNS_GROUP,joint_paper,data/joint.h5,$(PAPER_LEARNERS),--preset paper))
 
-# Longest evaluation first: the conservative joint rolls out 400 s trajectories.
 FOLDERS := joint_conservative hand finger finger_conservative joint joint_paper
 train: $(foreach f,$(FOLDERS),$(RUNS_$(f)))
 

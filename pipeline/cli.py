@@ -97,11 +97,15 @@ def _train(args: argparse.Namespace) -> int:
 
     from pipeline import train
 
-    kind = args.learner
+    kinds = args.learner
     if args.physical:  # the older spelling of --learner physical
-        if kind not in ("structured", "physical"):
-            raise ValueError(f"--physical is the older spelling of --learner physical, not for {kind!r}")
-        kind = "physical"
+        if kinds not in (["structured"], ["physical"]):
+            raise ValueError(f"--physical is the older spelling of --learner physical, not for {','.join(kinds)}")
+        kinds = ["physical"]
+    if (args.out is None) == (args.runs is None):
+        raise ValueError("give --out RUN_FOLDER (one learner) or --runs FOLDER (one run per learner in FOLDER/<learner>)")
+    if args.out is not None and len(kinds) != 1:
+        raise ValueError(f"--out is one run's folder: give one learner, or --runs for {len(kinds)}")
     overrides = {k: v for k, v in {
         "epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "batch_size": args.batch_size,
         "lr": args.lr, "weight_decay": args.weight_decay,
@@ -110,29 +114,44 @@ def _train(args: argparse.Namespace) -> int:
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
         "threads": args.threads,
     }.items() if v is not None}
-    cfg = train.config(kind, preset=args.preset, **overrides)
-    with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
-        def show(record: dict) -> None:
-            bar.update(1)
-            if "val_loss" in record:
-                bar.set_postfix(loss=f"{record['train_loss']:.3g}", val=f"{record['val_loss']:.3g}",
-                                val_rmse=f"{record['val_rollout_rmse']:.3g}")
+    configs = [train.config(kind, preset=args.preset, **overrides) for kind in kinds]  # every one checked first
+    for cfg in configs:
+        out = args.out if args.out is not None else args.runs / cfg.kind
+        with tqdm(total=cfg.epochs, desc=f"train {cfg.kind}", unit="epoch", disable=args.quiet, leave=False) as bar:
+            def show(record: dict, bar: tqdm = bar) -> None:
+                bar.update(1)
+                if "val_loss" in record:
+                    bar.set_postfix(loss=f"{record['train_loss']:.3g}", val=f"{record['val_loss']:.3g}",
+                                    val_rmse=f"{record['val_rollout_rmse']:.3g}")
 
-        run = train.train(cfg, args.data, args.out, resume=args.resume, progress=show)
-    best = run["best"]
-    print(f"{cfg.kind}: {run['stopped']} after {run['seconds']:.0f} s; best epoch {best['epoch']}, "
-          f"val {cfg.val_horizon_s:g} s rollout RMSE {best['val_rollout_rmse']:.3g} rad -> {args.out}")
+            run = train.train(cfg, args.data, out, resume=args.resume, progress=show)
+        best = run["best"]
+        print(f"{cfg.kind}: {run['stopped']} after {run['seconds']:.0f} s; best epoch {best['epoch']}, "
+              f"val {cfg.val_horizon_s:g} s rollout RMSE {best['val_rollout_rmse']:.3g} rad -> {out}", flush=True)
     return 0
+
+
+def _kinds(text: str) -> list[str]:
+    from pipeline import train
+
+    kinds = _names(text)
+    unknown = [k for k in kinds if k not in train.KINDS]
+    if not kinds or unknown:
+        raise argparse.ArgumentTypeError(f"expected learners among {', '.join(train.KINDS)}, got {text!r}")
+    return list(dict.fromkeys(kinds))
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from pipeline import train
 
-    p = sub.add_parser("train", help="train one learner on a dataset")
+    p = sub.add_parser("train", help="train learners on a dataset")
     p.add_argument("--data", required=True, type=Path, help="HDF5 dataset from the data stage")
-    p.add_argument("--learner", "--model", dest="learner", required=True, choices=train.KINDS,
-                   help="the learner kind (--model is an older spelling)")
-    p.add_argument("--out", required=True, type=Path, help="run folder")
+    p.add_argument("--learner", "--model", dest="learner", required=True, type=_kinds,
+                   help=f"learner kind(s), comma-separated, among {', '.join(train.KINDS)} (--model is an older "
+                        f"spelling)")
+    p.add_argument("--out", type=Path, help="the run folder (one learner)")
+    p.add_argument("--runs", type=Path, help="a folder for one run per learner, RUNS/<learner>; the runs share one "
+                                             "process (torch is imported once) and are the same as run one by one")
     p.add_argument("--preset", choices=sorted(train.PRESETS), help="paper: section IV-A exactly (recorded in run.json)")
     p.add_argument("--physical", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--epochs", type=int)

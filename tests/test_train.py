@@ -231,3 +231,20 @@ def test_identified_values_are_in_run_json(joint_h5, tmp_path, fast):
     run = train(cfg, joint_h5, tmp_path / "r")
     assert set(run["identified"]) >= {"J", "K", "B", "k", "b"}
     assert np.isfinite(run["identified"]["J"]).all()
+
+
+def test_cli_trains_several_learners_into_a_runs_folder_as_if_alone(joint_h5, tmp_path, capsys):
+    args = ["--epochs", "2", "--steps-per-epoch", "5", "--batch-size", "64", "--hidden", "8,8", "--quiet"]
+    assert main(["train", "--data", str(joint_h5), "--learner", "hnn,nn", "--runs", str(tmp_path / "runs"), *args]) == 0
+    assert main(["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(tmp_path / "alone"), *args]) == 0
+    together, alone = _weights(tmp_path / "runs" / "nn"), _weights(tmp_path / "alone")
+    assert all(torch.equal(together[k], alone[k]) for k in alone)  # the earlier run in the process changes nothing
+    assert (tmp_path / "runs" / "hnn" / RUN_JSON).is_file()
+    capsys.readouterr()
+    assert main(["train", "--data", str(joint_h5), "--learner", "nn,node", "--out", str(tmp_path / "x")]) == 2
+    assert "give one learner" in capsys.readouterr().err
+    assert main(["train", "--data", str(joint_h5), "--learner", "nn"]) == 2
+    assert "--out RUN_FOLDER" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--data", str(joint_h5), "--learner", "nn,lstm", "--runs", str(tmp_path / "y")])
+    assert "expected learners among" in capsys.readouterr().err
