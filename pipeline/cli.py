@@ -103,7 +103,7 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError(f"--physical is the older spelling of --learner physical, not for {','.join(kinds)}")
         kinds = ["physical"]
     if (args.out is None) == (args.runs is None):
-        raise ValueError("give --out RUN_FOLDER (one learner) or --runs FOLDER (one run per learner in FOLDER/<learner>)")
+        raise ValueError("give --out RUN_FOLDER (one learner) or --runs FOLDER (a run per learner in FOLDER/<learner>)")
     if args.out is not None and len(kinds) != 1:
         raise ValueError(f"--out is one run's folder: give one learner, or --runs for {len(kinds)}")
     overrides = {k: v for k, v in {
