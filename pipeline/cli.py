@@ -112,7 +112,8 @@ def _train(args: argparse.Namespace) -> int:
         "hidden": args.hidden, "activation": args.activation, "loss": args.loss, "rollout_steps": args.rollout_steps,
         "rollout_weight": args.rollout_weight, "coordinates": args.coordinates, "integrator": args.integrator,
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
-        "threads": args.threads,
+        "threads": args.threads, "rollout_start": args.rollout_start, "rollout_grow_every": args.rollout_grow_every,
+        "constant_g": args.constant_g or None,
     }.items() if v is not None}
     configs = [train.config(kind, preset=args.preset, **overrides) for kind in kinds]  # every one checked first
     for cfg in configs:
@@ -163,7 +164,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--activation", choices=("tanh", "softplus", "silu", "gelu"))
     p.add_argument("--loss", choices=train.LOSSES)
     p.add_argument("--rollout-steps", type=int, help="multi-step loss horizon in records (0: off)")
+    p.add_argument("--rollout-start", type=int, help="curriculum: first window length, doubled every "
+                                                     "--rollout-grow-every epochs up to --rollout-steps (0: off)")
+    p.add_argument("--rollout-grow-every", type=int)
     p.add_argument("--rollout-weight", type=float)
+    p.add_argument("--constant-g", action="store_true", help="a constant input map G instead of an MLP G(q)")
     p.add_argument("--coordinates", choices=train.COORDINATES)
     p.add_argument("--integrator", choices=("rk4", "midpoint"))
     p.add_argument("--patience", type=int)

@@ -38,6 +38,7 @@ from pipeline.mechanics import Mechanics, Motion
 from pipeline.metrics import (
     ENERGY_FLOOR,
     Horizon,
+    exchange_power,
     make_horizons,
     normalised_rms,
     normalised_rmse,
@@ -175,23 +176,25 @@ def _check_arguments(horizons_s, splits, excitation, max_trajectories) -> None:
 # ----------------------------------------------------------------------------- per-split evaluation
 
 
-def power_summary(motion: Motion, truth_dhdt: np.ndarray, steps: int, dt: float) -> dict[str, float | int] | None:
-    """Normalised power-balance residual over instants 1 .. steps - 1, or None below 2 steps."""
+def power_summary(motion: Motion, scale: np.ndarray, steps: int, dt: float) -> dict[str, float | int] | None:
+    """Power-balance residual over instants 1 .. steps - 1, over ``scale`` (the truth's exchange power,
+    ``metrics.exchange_power``); None below 2 steps."""
     if steps < 2:  # a central difference needs instants on both sides
         return None
     window = slice(0, steps + 1)
     residual, _ = power_balance(motion.total[:, window], motion.power_in[:, window], motion.power_out[:, window], dt)
-    return summarize(normalised_rms(residual, truth_dhdt[:, : steps - 1]))
+    return summarize(normalised_rms(residual, scale[:, : steps - 1]))
 
 
-def horizon_metrics(motion: Motion, truth: Motion, energy_error: np.ndarray, truth_dhdt: np.ndarray, h: Horizon,
-                    joints: Sequence[str], dt: float) -> dict[str, Any]:
+def horizon_metrics(motion: Motion, truth: Motion, energy_error: np.ndarray, power_scale: np.ndarray, h: Horizon,
+                    joints: Sequence[str], dt: float, learned_drift: np.ndarray | None = None) -> dict[str, Any]:
     """Every error metric of one source over one horizon (records 1..h.steps), summarised over trajectories.
 
     Args:
         motion, truth: the source's and the truth's states and energies, (N, T[, n]).
         energy_error: (N, T) ``relative_energy_error`` of the source.
-        truth_dhdt: (N, T - 2) the truth's dH/dt, the power residual's normaliser.
+        power_scale: (N, T - 2) the truth's exchange power, the power residual's normaliser.
+        learned_drift: (N, T) the relative change of the model's own H along its rollout, if it has one.
         h: the horizon; joints: coordinate names; dt: record interval (s).
     """
     s = h.steps
@@ -202,9 +205,11 @@ def horizon_metrics(motion: Motion, truth: Motion, energy_error: np.ndarray, tru
             out[f"{name}_{stat}"] = summarize(errs[stat])
             out[f"{name}_{stat}_joints"] = {j: summarize(errs[f"{stat}_joints"][:, k]) for k, j in enumerate(joints)}
     out["energy_error"] = summarize(energy_error[:, s])
-    power = power_summary(motion, truth_dhdt, s, dt)
+    power = power_summary(motion, power_scale, s, dt)
     if power is not None:
         out["power_residual"] = power
+    if learned_drift is not None:
+        out["learned_energy_drift"] = summarize(learned_drift[:, s])
     return out
 
 
@@ -245,15 +250,35 @@ def _split_inputs(ds: Dataset, split: str, indices: np.ndarray, keys: Sequence[s
 Rollouts = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]  # split -> source -> (q, p), each (N, steps + 1, n)
 
 
-def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str],
-             models: Mapping[str, learners.Learner]) -> tuple[Rollouts, Rollouts, dict[str, float]]:
-    """Every model and both MuJoCo floors rolled out from each trajectory's initial state: (models, floors, seconds).
+def learned_energy(model: learners.Learner, states: np.ndarray, batch: int = 65536) -> np.ndarray:
+    """The model's own H (J) at (N, T, 2n) states of its rollout -> (N, T); NaN where not finite."""
+    like = model.q_scale
+    flat = states.reshape(-1, states.shape[-1])
+    out = np.full(len(flat), np.nan)
+    finite = np.flatnonzero(np.isfinite(flat).all(-1))
+    with torch.inference_mode():
+        for lo in range(0, len(finite), batch):
+            idx = finite[lo : lo + batch]
+            x = torch.as_tensor(flat[idx], dtype=like.dtype, device=like.device)
+            out[idx] = model.hamiltonian(x).cpu().double().numpy()
+    return out.reshape(states.shape[:-1])
+
+
+def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], models: Mapping[str, learners.Learner]
+             ) -> tuple[Rollouts, Rollouts, dict[str, dict[str, np.ndarray]], dict[str, float]]:
+    """Every model and both MuJoCo floors rolled out from each trajectory's initial state.
 
     The splits that share a horizon go through one batched rollout per model (the per-step cost of
     a learned rollout is Python's, whatever the batch), then are split back.
+
+    Returns:
+        (models, floors, energies, seconds): {split: {name: (q, p)}} for the models and the floors,
+        {split: {name: (N, steps + 1) the model's own H along its rollout}} for the models that
+        have one, and the wall time of each.
     """
     qk, pk = keys[:2]
     learned: Rollouts = {inp.split: {} for inp in inputs}
+    energies: dict[str, dict[str, np.ndarray]] = {inp.split: {} for inp in inputs}
     floors: Rollouts = {inp.split: {} for inp in inputs}
     seconds: dict[str, float] = collections.defaultdict(float)
     for steps in sorted({inp.steps for inp in inputs}):
@@ -268,9 +293,12 @@ def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str],
             pred = predict(model, x0, ctrl[:, :steps], ds.dt)
             seconds[name] += time.perf_counter() - t0
             n = pred.shape[-1] // 2
+            own = learned_energy(model, pred) if model.has_hamiltonian else None
             for k, inp in enumerate(group):
                 piece = pred[bounds[k] : bounds[k + 1]]
                 learned[inp.split][name] = (piece[..., :n], piece[..., n:])
+                if own is not None:
+                    energies[inp.split][name] = own[bounds[k] : bounds[k + 1]]
         t0 = time.perf_counter()
         qpos0, qvel0 = cat["q"][:, 0], cat["qdot"][:, 0]
         for name, (q, p) in floor_rollouts(ds.model_xml, qpos0, qvel0, ctrl, int(ds.attrs["record_every"]),
@@ -278,7 +306,7 @@ def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str],
             for k, inp in enumerate(group):
                 floors[inp.split][name] = (q[bounds[k] : bounds[k + 1]], p[bounds[k] : bounds[k + 1]])
         seconds["floors"] += time.perf_counter() - t0
-    return learned, floors, dict(seconds)
+    return learned, floors, energies, dict(seconds)
 
 
 def _one_step_errors(a: Mapping[str, np.ndarray], keys: tuple[str, ...],
@@ -326,14 +354,15 @@ def _figure_data(record: Mapping, indices: np.ndarray, truth: Motion, sources: M
 
 def evaluate_split(ds: Dataset, inp: SplitInputs, keys: tuple[str, str, str, str],
                    models: Mapping[str, learners.Learner], learned: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                   floors: Mapping[str, tuple[np.ndarray, np.ndarray]], joints: Sequence[str],
-                   mechanics: Mechanics) -> SplitResult:
+                   floors: Mapping[str, tuple[np.ndarray, np.ndarray]], learned_energy: Mapping[str, np.ndarray],
+                   joints: Sequence[str], mechanics: Mechanics) -> SplitResult:
     """Every metric of one split, from its models' and floors' rollouts (``rollouts``).
 
     Args:
         ds: the dataset; inp: the split's selected trajectories and horizons.
         keys: the runs' dataset arrays of (q, p, q', p').
         models: {run folder name: learner}; learned, floors: {name: (q, p)} rolled out over ``inp.steps``.
+        learned_energy: {name: (N, inp.steps + 1)} the own H of the models that have one.
         joints: coordinate names; mechanics: MuJoCo energy and power in the runs' coordinates.
     """
     dt, a, indices, horizons, steps = ds.dt, inp.arrays, inp.indices, inp.horizons, inp.steps
@@ -343,7 +372,7 @@ def evaluate_split(ds: Dataset, inp: SplitInputs, keys: tuple[str, str, str, str
     ctrl = a["ctrl"][:, window]
     truth = mechanics.motion(a[qk][:, window], a[pk][:, window], ctrl)
     recorded = a["energy_kinetic"][:, window] + a["energy_potential"][:, window]
-    _, truth_dhdt = power_balance(truth.total, truth.power_in, truth.power_out, dt)
+    power_scale = exchange_power(truth.kinetic, truth.potential, dt)
     sources = {name: mechanics.motion(q, p, ctrl) for name, (q, p) in learned.items()}
     floor_motion = {name: mechanics.motion(q, p, ctrl) for name, (q, p) in floors.items()}
 
@@ -359,11 +388,13 @@ def evaluate_split(ds: Dataset, inp: SplitInputs, keys: tuple[str, str, str, str
     everything = {**sources, **floor_motion}
     energy_err = {name: relative_energy_error(m.total, truth.total) for name, m in everything.items()}
     for h in horizons:
-        power = power_summary(truth, truth_dhdt, h.steps, dt)
+        power = power_summary(truth, power_scale, h.steps, dt)
         record["truth"]["horizons"][h.label] = {} if power is None else {"power_residual": power}
     for name, motion in everything.items():
-        entry = {"horizons": {h.label: horizon_metrics(motion, truth, energy_err[name], truth_dhdt, h, joints, dt)
-                              for h in horizons}}
+        drift = None if name not in learned_energy else relative_energy_error(
+            learned_energy[name], np.broadcast_to(learned_energy[name][:, :1], learned_energy[name].shape))
+        entry = {"horizons": {h.label: horizon_metrics(motion, truth, energy_err[name], power_scale, h, joints, dt,
+                                                       drift) for h in horizons}}
         (record["models"] if name in sources else record["floors"])[name] = entry
     for name, errors in _one_step_errors(a, keys, models).items():
         record["models"][name]["one_step"] = errors
@@ -537,9 +568,9 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
     extra = target_horizons(protocol, duration)
     mechanics = Mechanics(mj, reduced=reduced)
     inputs = [_split_inputs(ds, split, indices, keys, horizons_s, extra) for split, indices in selected.items()]
-    predicted, floors, seconds = rollouts(ds, inputs, keys, learned)
-    split_results = {inp.split: evaluate_split(ds, inp, keys, learned, predicted[inp.split], floors[inp.split], joints,
-                                               mechanics) for inp in inputs}
+    predicted, floors, energies, seconds = rollouts(ds, inputs, keys, learned)
+    split_results = {inp.split: evaluate_split(ds, inp, keys, learned, predicted[inp.split], floors[inp.split],
+                                               energies[inp.split], joints, mechanics) for inp in inputs}
     identified = _identified(runs, ds, mj, reduced)
     results: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,

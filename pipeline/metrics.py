@@ -124,6 +124,18 @@ def power_balance(total: np.ndarray, power_in: np.ndarray, power_out: np.ndarray
     return residual, dhdt
 
 
+def exchange_power(kinetic: np.ndarray, potential: np.ndarray, dt: float) -> np.ndarray:
+    """sqrt((dK/dt)^2 + (dV/dt)^2) at the interior record instants, (N, T) -> (N, T - 2) (W).
+
+    The power flowing between kinetic and potential energy: never near zero while a system moves,
+    also when it conserves energy (when dH/dt itself is ~0 and no scale for a residual).
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        dk = (kinetic[:, 2:] - kinetic[:, :-2]) / (2.0 * dt)
+        dv = (potential[:, 2:] - potential[:, :-2]) / (2.0 * dt)
+        return np.sqrt(dk**2 + dv**2)
+
+
 def normalised_rms(residual: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """RMS over time of ``residual`` over RMS of ``reference``, per trajectory (N,); inf if non-finite."""
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):

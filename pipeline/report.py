@@ -59,7 +59,7 @@ def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
     best = best_model(rec, plain, rl) if plain else None
     head = (["model"] + [f"q RMSE {_horizon_head(h)} (rad)" for h in horizons]
             + [f"IQR {rs} (rad)", f"q MAE {rs} (rad)", f"p RMSE {rs} (N m s)", f"energy error {rs}",
-               f"power residual {rs}", "one-step q' / p'"])
+               f"learned H drift {rs}", f"power residual {rs}", "one-step q' / p'"])
     if best is not None:
         head.append(f"ratio vs {best[0]} {rs}")
     lines = [f"## {split}", ""]
@@ -73,7 +73,8 @@ def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
         cells = [f"floor: {name}" if is_floor else name]
         cells += [_cell(entry, "horizons", h["label"], "q_rmse", "median") for h in horizons]
         cells += [_cell(at, "q_rmse", "iqr"), _cell(at, "q_mae", "median"), _cell(at, "p_rmse", "median"),
-                  _cell(at, "energy_error", "median"), _cell(at, "power_residual", "median")]
+                  _cell(at, "energy_error", "median"), _cell(at, "learned_energy_drift", "median"),
+                  _cell(at, "power_residual", "median")]
         cells.append(f"{_cell(entry, 'one_step', 'qdot')} / {_cell(entry, 'one_step', 'pdot')}"
                      if "one_step" in entry else "n/a")
         if best is not None:
@@ -81,7 +82,8 @@ def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
             cells.append("n/a" if best[1] in (None, 0) else _g(None if value is None else value / best[1]))
         lines.append("| " + " | ".join(cells) + " |")
     truth = rec["truth"]["horizons"].get(rl, {})
-    cells = ["MuJoCo (truth)"] + ["0"] * (len(horizons) + 4) + [_cell(truth, "power_residual", "median"), "n/a"]
+    cells = (["MuJoCo (truth)"] + ["0"] * (len(horizons) + 4) + ["n/a", _cell(truth, "power_residual", "median"),
+                                                                  "n/a"])
     if best is not None:
         cells.append("0")
     lines += ["| " + " | ".join(cells) + " |", ""]
@@ -118,8 +120,9 @@ _TARGET_TITLES = {"hamiltonian_vs_plain": "Hamiltonian vs plain", "paper_hamilto
 
 def _energy_target_text(t: Mapping) -> str:
     plain = ", ".join(f"{n} {_g(v)}" for n, v in t["plain_energy_error"].items())
-    return (f"{t['hamiltonian_model']} relative energy error {_g(t['energy_error'])} after {t['horizon_s']:g} s "
-            f"(target <= {t['threshold']:g}); plain models: {plain or 'none'}")
+    own = f", its own H drifts {_g(t['learned_energy_drift'])}" if "learned_energy_drift" in t else ""
+    return (f"{t['hamiltonian_model']} relative energy error {_g(t['energy_error'])} after {t['horizon_s']:g} s"
+            f"{own} (target <= {t['threshold']:g}); plain models: {plain or 'none'}")
 
 
 def _target_line(t: Mapping) -> str:
@@ -169,8 +172,11 @@ def results_markdown(results: Mapping[str, Any]) -> str:
              f"- protocol: {_protocol_text(proto)}", "",
              "Errors are medians over trajectories of each trajectory's RMSE over the horizon; IQR is that "
              "RMSE's interquartile range. Energy error is |H(pred) - H(truth)| / |H(truth)| at the horizon's end, "
-             "with H MuJoCo's total energy. Power residual is the RMS of dH/dt - q'^T tau_ext + q'^T B q' over the "
-             "RMS of the truth's dH/dt; the truth's own row is what soft constraints and finite differences leave. "
+             "with H MuJoCo's total energy. Learned H drift is the same for the model's own energy H_theta along its "
+             "own rollout (conservative models: the integrator's drift; the others also dissipate and take "
+             "input). Power residual is the RMS of dH/dt - q'^T tau_ext + q'^T B q' over the RMS of the truth's "
+             "exchange power sqrt(dK/dt^2 + dV/dt^2), which is not ~0 when the truth conserves energy; the truth's "
+             "own row is what soft constraints and finite differences leave. "
              "One-step is the RMSE of q' and p' over their standard deviation. Floors are MuJoCo itself with another "
              "integrator or a 1e-6 perturbed initial state. ∞: a diverged rollout.", ""]
     for split, rec in results["splits"].items():

@@ -132,7 +132,8 @@ def _energy_target(split: str, rec: Mapping, hnns: Sequence[str], plain: Sequenc
     if not hnns:
         return Target(**base, reason="no hnn run", details=details)
     best = min(hnns, key=lambda n: math.inf if error(n) is None else error(n))
-    details.update(hamiltonian_model=best, plain_energy_error={n: error(n) for n in plain})
+    own = rec["models"][best]["horizons"][horizon["label"]].get("learned_energy_drift", {}).get("median")
+    details.update(hamiltonian_model=best, learned_energy_drift=own, plain_energy_error={n: error(n) for n in plain})
     return Target(**base, value=error(best), details=details)
 
 

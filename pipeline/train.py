@@ -70,10 +70,16 @@ class TrainConfig:
     # the time and did not improve 1 s or 5 s rollouts of node (0.0143 vs 0.0125 rad, 30 epochs);
     # --rollout-steps 8 turns it on for every kind alike.
     rollout_steps: int = 0
+    # A horizon curriculum: windows start at rollout_start records and double every
+    # rollout_grow_every epochs up to rollout_steps (0: rollout_steps from the first epoch). Short
+    # windows first keep the early, poorly trained model from diverging over long ones.
+    rollout_start: int = 0
+    rollout_grow_every: int = 5
     rollout_weight: float = 1.0
     rollout_batch: int = 128  # windows per rollout-loss step (Python overhead, not batch size, dominates)
     rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
     coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
+    constant_g: bool = False  # phnn, structured, physical: a trainable constant input map G, not an MLP of q
     integrator: str = "rk4"
     grad_clip: float = 10.0  # a single bad window must not throw the weights far
     patience: int = 8  # epochs without a better validation rollout before stopping
@@ -109,14 +115,24 @@ class TrainConfig:
         if self.preset is not None and self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}: expected one of {sorted(PRESETS)}")
         for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience",
-                     "val_every", "threads"):
+                     "val_every", "threads", "rollout_grow_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "val_horizon_s", "grad_clip", "divergence_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if min(self.rollout_steps, self.rollout_weight, self.weight_decay, self.lr_final, self.steps_per_epoch) < 0:
-            raise ValueError("rollout_steps, rollout_weight, weight_decay, lr_final and steps_per_epoch must be >= 0")
+        if min(self.rollout_steps, self.rollout_weight, self.weight_decay, self.lr_final, self.steps_per_epoch,
+               self.rollout_start) < 0:
+            raise ValueError("rollout_steps, rollout_start, rollout_weight, weight_decay, lr_final and "
+                             "steps_per_epoch must be >= 0")
+        if self.rollout_start > self.rollout_steps:
+            raise ValueError(f"rollout_start {self.rollout_start} must not exceed rollout_steps {self.rollout_steps}")
+
+    def rollout_horizon(self, epoch: int) -> int:
+        """Records per rollout-loss window in ``epoch`` (the curriculum; 0: no rollout loss)."""
+        if not self.rollout_start:
+            return self.rollout_steps
+        return min(self.rollout_steps, self.rollout_start * 2 ** (epoch // self.rollout_grow_every))
 
     @property
     def objective(self) -> str:
@@ -233,6 +249,8 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
+    if cfg.constant_g:
+        extra["constant_g"] = True
     return learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
                                   integrator=cfg.integrator, **extra)
 
@@ -383,8 +401,9 @@ def _train_epoch(state: TrainState, cfg: TrainConfig, data: TrainingData,
     losses, roll_losses = [], []
     for x, u, target in _one_sample_batches(train, cfg, state.gen, cfg.steps_per_epoch):
         loss = _objective(model, cfg, x, u, target, dt)
-        if cfg.rollout_steps and state.step % cfg.rollout_every == 0:
-            xs, us = _windows(train, cfg.rollout_steps, cfg.rollout_batch, state.gen)
+        horizon = cfg.rollout_horizon(state.epoch)
+        if horizon and state.step % cfg.rollout_every == 0:
+            xs, us = _windows(train, horizon, cfg.rollout_batch, state.gen)
             roll = learners.rollout_loss(model, xs, us, dt)
             roll_losses.append(float(roll.detach()))
             loss = loss + cfg.rollout_weight * roll

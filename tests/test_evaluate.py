@@ -8,6 +8,7 @@ import shutil
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 from pipeline import dataset
 from pipeline.dataset import coordinate_keys
@@ -137,6 +138,9 @@ def test_joint_evaluation_writes_every_output(joint_runs, joint_results):
                                                                          "paper_hamiltonian_vs_nn"}
     assert all(t["status"] in ("MET", "MISSED") for t in r["targets"] if t["split"] == "test")
     assert "one_step" in test["models"]["node"] and "one_step" not in test["models"]["nn"]
+    # the model's own energy along its rollout: only the models that have one
+    assert "learned_energy_drift" in test["models"]["physical"]["horizons"]["1s"]
+    assert "learned_energy_drift" not in test["models"]["nn"]["horizons"]["1s"]
     floors = test["floors"]
     assert set(floors) == {"mujoco_implicitfast", "mujoco_perturbed_1e-06"}
     perturbed = floors["mujoco_perturbed_1e-06"]["horizons"]["1s"]["q_rmse"]["median"]
@@ -256,3 +260,17 @@ def test_readme_summary_and_results_cli(joint_runs, joint_results, tmp_path, cap
     assert readme.read_text() == f"intro\n{begin}\n{summary}<!-- results:end -->\ntail\n"
     assert main(["results", str(tmp_path / "nothing")]) == 2
     assert "run python -m pipeline evaluate" in capsys.readouterr().err
+
+
+def test_learned_energy_is_the_models_own_hamiltonian():
+    from pipeline.evaluate import learned_energy
+    from pipeline.learners import LearnerConfig, build
+
+    model = build("physical", LearnerConfig(n=1, m=1, constant_g=True), dtype=torch.float64)
+    model.set_physical_parameters(J=0.5, K=2.0, B=0.1, G=1.0)
+    states = np.random.default_rng(0).normal(size=(2, 5, 2))
+    states[1, 3] = np.nan  # a diverged state has no energy
+    h = learned_energy(model, states, batch=3)
+    expected = states[..., 1] ** 2 / (2 * 0.5) + 0.5 * 2.0 * states[..., 0] ** 2
+    np.testing.assert_allclose(h[np.isfinite(h)], expected[np.isfinite(h)], rtol=1e-6)
+    assert np.isnan(h[1, 3]) and np.isfinite(h).sum() == 9

@@ -78,3 +78,16 @@ def test_prefix_rmse_and_normalised_rms():
     np.testing.assert_allclose(prefix_rmse(pred, truth), [[1.0, 1.0, math.sqrt(6.0)]])
     np.testing.assert_allclose(normalised_rms(np.array([[3.0, 4.0]]), np.array([[1.0, 1.0]])),
                                [math.sqrt(12.5)])
+
+
+def test_exchange_power_scales_a_conservative_oscillators_residual():
+    # K = cos^2 t, V = sin^2 t: H is constant (dH/dt = 0, no scale), while energy flows at
+    # |dK/dt| = |dV/dt| = |sin 2t|, so the exchange power's RMS over whole periods is 1.
+    from pipeline.metrics import exchange_power
+
+    dt = 1e-3
+    t = np.arange(0, 2 * np.pi + dt / 2, dt)
+    scale = exchange_power(np.cos(t)[None] ** 2, np.sin(t)[None] ** 2, dt)
+    np.testing.assert_allclose(scale[0], np.sqrt(2) * np.abs(np.sin(2 * t[1:-1])), atol=1e-5)
+    drift = np.full((1, len(t) - 2), 0.01)  # a model whose H rises at 0.01 W
+    assert normalised_rms(drift, scale)[0] == pytest.approx(0.01, rel=1e-3)
