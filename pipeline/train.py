@@ -44,6 +44,7 @@ from pipeline.runs import (
 
 KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
+STOPS = ("best", "plateau")
 
 
 class TrainingError(RuntimeError):
@@ -80,9 +81,17 @@ class TrainConfig:
     rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
     coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
     constant_g: bool = False  # phnn, structured, physical: a trainable constant input map G, not an MLP of q
+    quadratic_init: bool = False  # hnn, phnn, structured: the learned energy starts near a quadratic
+    separable: bool = False  # hnn, phnn: H(q, p) = T(p) + V(q)
     integrator: str = "rk4"
     grad_clip: float = 10.0  # a single bad window must not throw the weights far
     patience: int = 8  # epochs without a better validation rollout before stopping
+    # What "better" means: "best" (a new best 1 s validation rollout, the quick default), or
+    # "plateau" (an exponential moving average of it, weight ``smoothing`` on the past, improving by
+    # at least ``min_improvement``): a converged run, not one stopped at a noisy dip.
+    stop: str = "best"
+    smoothing: float = 0.7
+    min_improvement: float = 0.01
     val_horizon_s: float = 1.0  # validation rollout horizon that selects the best checkpoint
     val_trajectories: int = 16  # validation rollouts per epoch (the first of the val split)
     val_every: int = 1  # validate (and maybe checkpoint) every this many epochs, and after the last
@@ -110,6 +119,11 @@ class TrainConfig:
             raise ValueError(f"unknown coordinates {self.coordinates!r}: expected one of {COORDINATES}")
         if self.loss == "derivative" and not learners.LEARNERS[self.kind].has_vector_field:
             raise ValueError(f"{self.kind} has no vector field: it trains on next states (--loss next_state)")
+        if self.stop not in STOPS:
+            raise ValueError(f"unknown stop {self.stop!r}: expected one of {STOPS}")
+        if not (0 <= self.smoothing < 1 and 0 <= self.min_improvement < 1):
+            raise ValueError(f"smoothing and min_improvement must be in [0, 1), got {self.smoothing}, "
+                             f"{self.min_improvement}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
         if self.preset is not None and self.preset not in PRESETS:
@@ -164,6 +178,28 @@ def config(kind: str, *, preset: str | None = None, **overrides: Any) -> TrainCo
     if preset is not None and preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}: expected one of {sorted(PRESETS)}")
     return TrainConfig(kind=kind, preset=preset, **{**PRESETS.get(preset, {}), **overrides})
+
+
+def stale_epochs(history: list[dict], cfg: TrainConfig) -> int:
+    """Epochs since the validation rollout last got better, in the sense of ``cfg.stop``.
+
+    A pure function of the history, so that a resumed run stops where an uninterrupted one would.
+    """
+    validated = [r for r in history if "val_rollout_rmse" in r]
+    if not validated:
+        return 0
+    best, best_epoch, smoothed = math.inf, -1, None
+    for record in validated:
+        value = record["val_rollout_rmse"]
+        if cfg.stop == "plateau":
+            if math.isfinite(value):
+                smoothed = value if smoothed is None else cfg.smoothing * smoothed + (1 - cfg.smoothing) * value
+            value = math.inf if smoothed is None else smoothed
+            if value < best * (1 - cfg.min_improvement):
+                best, best_epoch = value, record["epoch"]
+        elif value < best:
+            best, best_epoch = value, record["epoch"]
+    return history[-1]["epoch"] - best_epoch
 
 
 def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> float:
@@ -249,8 +285,9 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
-    if cfg.constant_g:
-        extra["constant_g"] = True
+    for option in ("constant_g", "quadratic_init", "separable"):
+        if getattr(cfg, option):
+            extra[option] = True
     return learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
                                   integrator=cfg.integrator, **extra)
 
@@ -466,8 +503,9 @@ def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfi
         if progress is not None:
             progress(record)
         state.epoch += 1
-        if epoch - state.best["epoch"] >= cfg.patience:
-            return f"early stop at epoch {epoch} (best epoch {state.best['epoch']})"
+        if stale_epochs(state.history, cfg) >= cfg.patience:
+            kind = "early stop" if cfg.stop == "best" else "plateau"
+            return f"{kind} at epoch {epoch} (best epoch {state.best['epoch']})"
     return "completed"
 
 

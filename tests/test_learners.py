@@ -46,6 +46,9 @@ VARIANTS = {
     "structured": ("structured", SMALL),
     "physical": ("physical", PHYSICAL),
     "physical_constant_g": ("physical", {**PHYSICAL, "constant_g": True}),
+    "hnn_quadratic": ("hnn", {**SMALL, "quadratic_init": True}),
+    "phnn_separable": ("phnn", {**SMALL, "separable": True, "quadratic_init": True}),
+    "structured_quadratic": ("structured", {**SMALL, "quadratic_init": True, "constant_g": True}),
 }
 FIELD_VARIANTS = [name for name in VARIANTS if name != "nn"]
 PORT_VARIANTS = ["phnn", "structured", "physical", "physical_constant_g"]
@@ -93,7 +96,8 @@ def test_nn_step_passes_gradcheck():
     assert torch.autograd.gradcheck(lambda s, c: model.step(s, c, 0.01), (x.requires_grad_(), u.requires_grad_()))
 
 
-@pytest.mark.parametrize("name", ["hnn", "phnn", "structured", "physical", "physical_constant_g"])
+@pytest.mark.parametrize("name", ["hnn", "phnn", "structured", "physical", "physical_constant_g", "hnn_quadratic",
+                                  "phnn_separable", "structured_quadratic"])
 def test_field_is_port_hamiltonian_in_physical_units(name):
     """q' = dH/dp and p' = -dH/dq - D dH/dp + G u exactly, with H differentiated from outside."""
     model = make(name)
@@ -456,7 +460,7 @@ def test_state_losses_are_normalised_and_train(name):
     rollout_loss(model, x_seq, u_seq, 0.01).backward()
     untrained = {n for n, p in model.named_parameters() if p.grad is None or not bool(p.grad.abs().max() > 0)}
     # An energy's additive constant does not enter the dynamics, so only that bias gets no gradient.
-    assert untrained <= {"energy_net.4.bias", "potential_net.4.bias"}
+    assert untrained <= {"energy_net.4.bias", "potential_net.4.bias", "kinetic_net.4.bias"}
 
 
 def test_nn_trains_on_next_states():
@@ -612,3 +616,19 @@ def test_learned_energy_gradient_by_autograd_works_in_inference_mode():
         dq, dp = energy_gradient(lambda a, b: (a**2).sum(-1) + 3 * (b**2).sum(-1), q, p)
     torch.testing.assert_close(dq, 2 * q)
     torch.testing.assert_close(dp, 6 * p)
+
+
+def test_quadratic_init_starts_the_energy_near_a_harmonic_oscillator():
+    model = make("hnn_quadratic")
+    x, _ = sample(model, batch=200)
+    z = model.normalised_inputs(x)
+    quadratic = 0.5 * (z**2).sum(-1) * model.energy_scale()  # S = I at the start
+    h = model.hamiltonian(x).detach()
+    # the MLP's last layer starts small: H is the quadratic form up to a residual well below it
+    assert float(((h - quadratic) ** 2).mean().sqrt()) < 0.2 * float((quadratic**2).mean().sqrt())
+    separable = make("phnn_separable")
+    q, p = sample(separable)[0].split(2, dim=-1)
+    with torch.no_grad():  # H(q, p) = T(p) + V(q): changing p leaves dH/dq alone
+        dq_a, _ = separable._energy_gradient(q, p)
+        dq_b, _ = separable._energy_gradient(q, p + 0.01)
+    torch.testing.assert_close(dq_a, dq_b, rtol=0, atol=0)

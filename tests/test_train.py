@@ -248,3 +248,17 @@ def test_cli_trains_several_learners_into_a_runs_folder_as_if_alone(joint_h5, tm
     with pytest.raises(SystemExit):
         main(["train", "--data", str(joint_h5), "--learner", "nn,lstm", "--runs", str(tmp_path / "y")])
     assert "expected learners among" in capsys.readouterr().err
+
+
+def test_plateau_stopping_ignores_a_noisy_dip_that_best_stopping_takes():
+    from pipeline.train import stale_epochs
+
+    # Falling steadily by 5 % an epoch, with one lucky dip at epoch 2.
+    values = [1.0, 0.95, 0.5, 0.86, 0.81, 0.77, 0.74, 0.70, 0.67, 0.63]
+    history = [{"epoch": k, "val_rollout_rmse": v} for k, v in enumerate(values)]
+    assert stale_epochs(history, TrainConfig(stop="best")) == 7  # nothing beat the dip since epoch 2
+    assert stale_epochs(history, TrainConfig(stop="plateau")) == 0  # the smoothed curve still falls
+    flat = history + [{"epoch": 10 + k, "val_rollout_rmse": 0.63} for k in range(20)]
+    assert stale_epochs(flat, TrainConfig(stop="plateau", min_improvement=0.01)) >= 5  # until it levels off
+    with pytest.raises(ValueError, match="unknown stop"):
+        TrainConfig(stop="never")

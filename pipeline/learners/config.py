@@ -90,6 +90,11 @@ class LearnerConfig:
         physical_init: ``physical``: initial guesses in physical units, name -> values, names among
             ``J``, ``K``, ``B`` (per full joint), ``k``, ``b`` (per coupling), ``G`` (n*m row-major,
             only with ``constant_g``); one value broadcasts. Missing names start at 1 in scaled units.
+        quadratic_init: ``hnn``, ``phnn``, ``structured``: the learned energy (V(q) for ``structured``)
+            is a trainable quadratic form 1/2 z^T S z of the normalised coordinates, S = C C^T starting
+            at I (a harmonic oscillator at the data's own time scale), plus its MLP, whose last layer
+            starts small: H starts near a quadratic rather than at a random surface.
+        separable: ``hnn``, ``phnn``: H(q, p) = T(p) + V(q), two MLPs, instead of one MLP of (q, p).
         minv_eps: ``structured``: Minv = L L^T + minv_eps I in scaled units (keeps it away from singular).
         d_eps: ``phnn`` and ``structured``: D = R R^T + d_eps I in scaled units (0: PSD, > 0: PD).
     """
@@ -106,6 +111,8 @@ class LearnerConfig:
     couplings: tuple[tuple[int, int], ...] = ()
     constraint_matrix: tuple[tuple[float, ...], ...] | None = None
     constant_g: bool = False
+    quadratic_init: bool = False
+    separable: bool = False
     physical_init: tuple[tuple[str, tuple[float, ...]], ...] = ()
     minv_eps: float = 1e-3
     d_eps: float = 0.0
@@ -152,6 +159,8 @@ class LearnerConfig:
                 raise ValueError(f"expected {name} >= 0, got {value!r}")
             set_(name, value)
         set_("constant_g", bool(self.constant_g))
+        set_("quadratic_init", bool(self.quadratic_init))
+        set_("separable", bool(self.separable))
         set_("couplings", _couplings(self.couplings))
         set_("constraint_matrix", _matrix(self.constraint_matrix))
         set_("physical_init", _physical_init(self.physical_init))

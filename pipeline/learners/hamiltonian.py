@@ -96,6 +96,40 @@ class DissipationNet(nn.Module):
         return d
 
 
+class QuadraticForm(nn.Module):
+    """1/2 z^T S z over (..., d) normalised coordinates, S = C C^T positive semidefinite, C starting at I."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.factor = nn.Parameter(torch.eye(dim))
+
+    def matrix(self) -> torch.Tensor:
+        lower = torch.tril(self.factor)
+        return lower @ lower.transpose(-1, -2)
+
+    def value_and_gradient(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(1/2 z^T S z (...,), S z (..., d))."""
+        sz = matvec(self.matrix(), z)
+        return 0.5 * (z * sz).sum(-1), sz
+
+
+def energy_mlp(n_in: int, config: LearnerConfig) -> nn.Sequential:
+    """A learned energy's MLP: a small residual beside the quadratic form with ``quadratic_init``."""
+    return mlp(n_in, 1, config.hidden, config.activation, out_gain=0.1 if config.quadratic_init else 1.0)
+
+
+def mlp_energy(net: nn.Sequential, quadratic: QuadraticForm | None,
+               z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """An MLP energy of z (plus the quadratic form, if any) and its gradient in z: ((...,), (..., d))."""
+    out, tape = mlp_forward(net, z)
+    grad = mlp_vjp(net, tape, torch.ones_like(out))
+    value = out.squeeze(-1)
+    if quadratic is not None:
+        q_value, q_grad = quadratic.value_and_gradient(z)
+        value, grad = value + q_value, grad + q_grad
+    return value, grad
+
+
 class HamiltonianLearner(Learner):
     """Shared machinery: q' = dH/dp, p' = -dH/dq - D(q) dH/dp + G(q) u, all in physical units.
 
@@ -193,17 +227,30 @@ class HNN(HamiltonianLearner):
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
-        self.energy_net = mlp(2 * config.n, 1, config.hidden, config.activation)
+        n = config.n
+        if config.separable:  # H = T(p) + V(q)
+            self.kinetic_net, self.potential_net = energy_mlp(n, config), energy_mlp(n, config)
+            quadratics = (QuadraticForm(n), QuadraticForm(n)) if config.quadratic_init else (None, None)
+            self.kinetic_quadratic, self.potential_quadratic = quadratics
+        else:
+            self.energy_net = energy_mlp(2 * n, config)
+            self.energy_quadratic = QuadraticForm(2 * n) if config.quadratic_init else None
+
+    def _scaled_energy(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """H / energy_scale and its gradient in z = ((q - q_offset) / q_scale, (p - p_offset) / p_scale)."""
+        z = self.normalised_inputs(torch.cat([q, p], dim=-1))
+        if not self.config.separable:
+            return mlp_energy(self.energy_net, self.energy_quadratic, z)
+        t_value, t_grad = mlp_energy(self.kinetic_net, self.kinetic_quadratic, z[..., self.n :])
+        v_value, v_grad = mlp_energy(self.potential_net, self.potential_quadratic, z[..., : self.n])
+        return t_value + v_value, torch.cat([v_grad, t_grad], dim=-1)
 
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([q, p], dim=-1)
-        return self.energy_scale() * self.energy_net(self.normalised_inputs(x)).squeeze(-1)
+        return self.energy_scale() * self._scaled_energy(q, p)[0]
 
     def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        # H = E net(z) with z = ((q - q_offset) / q_scale, (p - p_offset) / p_scale): dH/dq = E dnet/dz_q / q_scale.
-        z = self.normalised_inputs(torch.cat([q, p], dim=-1))
-        out, tape = mlp_forward(self.energy_net, z)
-        grad = self.energy_scale() * mlp_vjp(self.energy_net, tape, torch.ones_like(out)) / self.state_scale()
+        # H = E h(z): dH/dq = E dh/dz_q / q_scale, dH/dp = E dh/dz_p / p_scale.
+        grad = self.energy_scale() * self._scaled_energy(q, p)[1] / self.state_scale()
         return grad[..., : self.n], grad[..., self.n :]
 
 

@@ -10,7 +10,15 @@ from torch.nn import functional
 
 from pipeline.learners.checks import check_coordinates
 from pipeline.learners.config import LearnerConfig
-from pipeline.learners.hamiltonian import DissipationNet, HamiltonianLearner, InputMatrix, matvec
+from pipeline.learners.hamiltonian import (
+    DissipationNet,
+    HamiltonianLearner,
+    InputMatrix,
+    QuadraticForm,
+    energy_mlp,
+    matvec,
+    mlp_energy,
+)
 from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
 
 _SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I
@@ -36,7 +44,8 @@ class Structured(HamiltonianLearner):
         # Small output layer: L starts near the identity (see _cholesky_factor), so Minv starts
         # isotropic in scaled units instead of with random eigenvalues up to ~n that make it stiff.
         self.mass_net = mlp(n, n * (n + 1) // 2, config.hidden, config.activation, out_gain=0.1)
-        self.potential_net = mlp(n, 1, config.hidden, config.activation)
+        self.potential_net = energy_mlp(n, config)
+        self.potential_quadratic = QuadraticForm(n) if config.quadratic_init else None
         self.dissipation_net = DissipationNet(config)
         rows, cols = torch.tril_indices(n, n)
         self.register_buffer("tril_rows", rows, persistent=False)
@@ -70,7 +79,7 @@ class Structured(HamiltonianLearner):
         p_scaled = p / self.p_scale  # no offset: kinetic energy must vanish at p = 0
         lt_p = matvec(self._cholesky_factor(q).transpose(-1, -2), p_scaled)
         kinetic = 0.5 * ((lt_p**2).sum(-1) + self.config.minv_eps * (p_scaled**2).sum(-1))
-        potential = self.potential_net(self.scaled_q(q)).squeeze(-1)
+        potential, _ = mlp_energy(self.potential_net, self.potential_quadratic, self.scaled_q(q))
         return self.energy_scale() * (kinetic + potential)
 
     def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -91,9 +100,8 @@ class Structured(HamiltonianLearner):
         slope = torch.where(shifted > 20, torch.ones_like(raw), torch.sigmoid(shifted))  # softplus', as torch's
         diagonal = self.tril_rows == self.tril_cols
         d_raw = s[..., self.tril_rows] * w[..., self.tril_cols] * torch.where(diagonal, slope, torch.ones_like(raw))
-        potential, potential_tape = mlp_forward(self.potential_net, z)
-        d_z = mlp_vjp(self.mass_net, mass_tape, d_raw) + mlp_vjp(self.potential_net, potential_tape,
-                                                                torch.ones_like(potential))
+        _, d_potential = mlp_energy(self.potential_net, self.potential_quadratic, z)
+        d_z = mlp_vjp(self.mass_net, mass_tape, d_raw) + d_potential
         return energy * d_z / self.q_scale, dh_dp
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
