@@ -37,7 +37,8 @@ SPLIT_ARRAYS = (
     "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
     "energy_kinetic", "energy_potential",
 )
-REDUCED_ARRAYS = ("q_ind", "qdot_ind", "p_ind", "pdot_ind")
+REDUCED_ARRAYS = ("q_ind", "qdot_ind", "qacc_ind", "p_ind", "pdot_ind")
+STATES = ("momentum", "velocity")  # a learner's second coordinate: p (or p_ind), or q' (or q'_ind)
 
 
 COORDINATES = ("auto", "independent", "full")
@@ -299,26 +300,40 @@ class Dataset:
         return out if dtype is None else {k: v.astype(dtype) for k, v in out.items()}
 
 
-def coordinate_keys(ds: Dataset, coordinates: str = "auto") -> tuple[str, str, str, str]:
-    """The arrays holding (q, p, q', p') in the requested coordinates.
+def coordinate_keys(ds: Dataset, coordinates: str = "auto", state: str = "momentum") -> tuple[str, str, str, str]:
+    """The arrays holding a learner's state (q, s) and its rate (q', s') in the requested coordinates.
 
     Args:
         ds: the dataset.
-        coordinates: ``independent`` (q_ind, p_ind: the joints no equality determines, with the
-            reduced momentum), ``full`` (every joint, p = M q'), or ``auto``: independent where the
-            model has joint equalities, else full.
+        coordinates: ``independent`` (q_ind: the joints no equality determines), ``full`` (every
+            joint), or ``auto``: independent where the model has joint equalities, else full.
+        state: ``momentum`` (s = p = M q', or the reduced p_ind) or ``velocity`` (s = q').
 
     Raises:
-        DatasetError: independent coordinates asked of a dataset without joint equalities.
+        DatasetError: independent coordinates asked of a dataset without joint equalities, or a file
+            without the independent accelerations (made before they were stored).
     """
     if coordinates not in COORDINATES:
         raise ValueError(f"unknown coordinates {coordinates!r}: expected one of {COORDINATES}")
-    reduced = "p_ind" in ds.arrays_in[ds.splits[0]]
+    if state not in STATES:
+        raise ValueError(f"unknown state {state!r}: expected one of {STATES}")
+    arrays = ds.arrays_in[ds.splits[0]]
+    reduced = "p_ind" in arrays
     if coordinates == "independent" and not reduced:
         raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
-    if coordinates == "independent" or (coordinates == "auto" and reduced):
-        return "q_ind", "p_ind", "qdot_ind", "pdot_ind"
-    return "q", "p", "qdot", "pdot"
+    suffix = "_ind" if coordinates == "independent" or (coordinates == "auto" and reduced) else ""
+    if state == "velocity" and f"qacc{suffix}" not in arrays:
+        raise DatasetError(f"{ds.path} has no qacc{suffix} (written before it was stored): regenerate it with "
+                           f"python -m pipeline data")
+    return state_keys(f"q{suffix}", state)
+
+
+def state_keys(q_key: str, state: str) -> tuple[str, str, str, str]:
+    """The arrays of (q, s, q', s') for a configuration key (``q`` or ``q_ind``) and a state kind."""
+    suffix = q_key.removeprefix("q")
+    if state == "velocity":
+        return f"q{suffix}", f"qdot{suffix}", f"qdot{suffix}", f"qacc{suffix}"
+    return f"q{suffix}", f"p{suffix}", f"qdot{suffix}", f"pdot{suffix}"
 
 
 def _np_dtype(dtype):

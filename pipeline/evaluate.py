@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from pipeline import constraints, figures, learners
-from pipeline.dataset import Dataset
+from pipeline.dataset import Dataset, state_keys
 from pipeline.excitation import KINDS as EXCITATION_KINDS
 from pipeline.files import atomic_write_text
 from pipeline.identification import parameter_comparison
@@ -242,7 +242,9 @@ class SplitInputs:
 
 def _split_inputs(ds: Dataset, split: str, indices: np.ndarray, keys: Sequence[str], horizons_s: Sequence[float],
                   extra_horizons: Sequence[float]) -> SplitInputs:
-    a = ds.read(split, [*keys, "ctrl", "q", "qdot", "energy_kinetic", "energy_potential"], trajectories=indices)
+    """``keys``: every array the models' states and rates and the comparison's (q, p) need."""
+    names = list(dict.fromkeys([*keys, "ctrl", "q", "qdot", "energy_kinetic", "energy_potential"]))
+    a = ds.read(split, names, trajectories=indices)
     horizons = make_horizons(horizons_s, a[keys[0]].shape[1], ds.dt, extra=extra_horizons)
     return SplitInputs(split=split, indices=indices, arrays=a, horizons=horizons)
 
@@ -264,12 +266,14 @@ def learned_energy(model: learners.Learner, states: np.ndarray, batch: int = 655
     return out.reshape(states.shape[:-1])
 
 
-def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], models: Mapping[str, learners.Learner]
-             ) -> tuple[Rollouts, Rollouts, dict[str, dict[str, np.ndarray]], dict[str, float]]:
-    """Every model and both MuJoCo floors rolled out from each trajectory's initial state.
+def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], models: Mapping[str, learners.Learner],
+             mechanics: Mechanics) -> tuple[Rollouts, Rollouts, dict[str, dict[str, np.ndarray]], dict[str, float]]:
+    """Every model and both MuJoCo floors rolled out from each trajectory's initial state, in (q, p).
 
     The splits that share a horizon go through one batched rollout per model (the per-step cost of
-    a learned rollout is Python's, whatever the batch), then are split back.
+    a learned rollout is Python's, whatever the batch), then are split back. A model whose state is
+    (q, q') starts from the recorded velocities and its predictions are mapped to momenta by
+    MuJoCo's M(q) (``Mechanics.momenta``), so that every model is compared in ``keys``.
 
     Returns:
         (models, floors, energies, seconds): {split: {name: (q, p)}} for the models and the floors,
@@ -283,17 +287,23 @@ def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], mo
     seconds: dict[str, float] = collections.defaultdict(float)
     for steps in sorted({inp.steps for inp in inputs}):
         group = [inp for inp in inputs if inp.steps == steps]
-        cat = {key: np.concatenate([inp.arrays[key][:, : steps + 1] for inp in group])
-               for key in (qk, pk, "q", "qdot", "ctrl")}
+        cat = {key: np.concatenate([inp.arrays[key][:, : steps + 1] for inp in group]) for key in group[0].arrays}
         ctrl = cat["ctrl"]
         bounds = np.cumsum([0] + [len(inp.indices) for inp in group])
-        x0 = np.concatenate([cat[qk][:, 0], cat[pk][:, 0]], axis=-1)
         for name, model in models.items():
+            sk = state_keys(qk, model.state)[1]
+            x0 = np.concatenate([cat[qk][:, 0], cat[sk][:, 0]], axis=-1)
             t0 = time.perf_counter()
             pred = predict(model, x0, ctrl[:, :steps], ds.dt)
             seconds[name] += time.perf_counter() - t0
             n = pred.shape[-1] // 2
             own = learned_energy(model, pred) if model.has_hamiltonian else None
+            if model.state == "velocity":
+                flat = pred.reshape(-1, 2 * n)
+                finite = np.isfinite(flat).all(-1)
+                momenta = np.full((len(flat), n), np.nan)
+                momenta[finite] = mechanics.momenta(flat[finite, :n], flat[finite, n:])
+                pred = np.concatenate([pred[..., :n], momenta.reshape(*pred.shape[:-1], n)], axis=-1)
             for k, inp in enumerate(group):
                 piece = pred[bounds[k] : bounds[k + 1]]
                 learned[inp.split][name] = (piece[..., :n], piece[..., n:])
@@ -311,13 +321,18 @@ def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], mo
 
 def _one_step_errors(a: Mapping[str, np.ndarray], keys: tuple[str, ...],
                      models: Mapping[str, learners.Learner]) -> dict[str, dict[str, float]]:
-    """``one_step_error`` on every recorded sample of the selected trajectories, for models with a field."""
+    """``one_step_error`` on every recorded sample of the selected trajectories, for models with a field,
+    each in its own state (q, p) or (q, q')."""
     flat = lambda v: v.reshape(-1, v.shape[-1])  # noqa: E731
-    qk, pk, qdk, pdk = keys
-    x = flat(np.concatenate([a[qk], a[pk]], axis=-1))
-    xdot = flat(np.concatenate([a[qdk], a[pdk]], axis=-1))
-    return {name: one_step_error(model, x, flat(a["ctrl"]), xdot) for name, model in models.items()
-            if model.has_vector_field}
+    out = {}
+    for name, model in models.items():
+        if not model.has_vector_field:
+            continue
+        qk, sk, qdk, sdk = state_keys(keys[0], model.state)
+        x = flat(np.concatenate([a[qk], a[sk]], axis=-1))
+        xdot = flat(np.concatenate([a[qdk], a[sdk]], axis=-1))
+        out[name] = one_step_error(model, x, flat(a["ctrl"]), xdot)
+    return out
 
 
 def _reference(horizons: Sequence[Horizon]) -> Horizon:
@@ -559,7 +574,7 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
         raise ValueError(f"dataset {ds.path}: record_every {ds.attrs['record_every']} does not match dt / timestep")
     selected = {split: select_trajectories([e["kind"] for e in ds.excitation(split)], excitation, max_trajectories,
                                            split) for split in splits}  # every selection checked before any work
-    keys = tuple(provenance["coordinates"])
+    keys = state_keys(provenance["coordinates"][0], "momentum")  # every model is compared in (q, p)
     reduced = keys[0] == "q_ind"
     joints = list(ds.attrs["independent_joints"] if reduced else ds.attrs["joint_names"])
     learned = _load_models(runs, ds, keys, device)
@@ -567,8 +582,10 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
     duration = (len(ds.time(splits[0])) - 1) * ds.dt
     extra = target_horizons(protocol, duration)
     mechanics = Mechanics(mj, reduced=reduced)
-    inputs = [_split_inputs(ds, split, indices, keys, horizons_s, extra) for split, indices in selected.items()]
-    predicted, floors, energies, seconds = rollouts(ds, inputs, keys, learned)
+    needed = [k for m in learned.values() for k in state_keys(keys[0], m.state)]
+    inputs = [_split_inputs(ds, split, indices, [*keys, *needed], horizons_s, extra)
+              for split, indices in selected.items()]
+    predicted, floors, energies, seconds = rollouts(ds, inputs, keys, learned, mechanics)
     split_results = {inp.split: evaluate_split(ds, inp, keys, learned, predicted[inp.split], floors[inp.split],
                                                energies[inp.split], joints, mechanics) for inp in inputs}
     identified = _identified(runs, ds, mj, reduced)

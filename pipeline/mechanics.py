@@ -208,6 +208,23 @@ class Mechanics:
         v_ind = np.linalg.solve(reduced_mass, p[..., None])
         return qpos, (jac @ v_ind)[..., 0]
 
+    def velocity_state(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S, n) coordinates and their velocities -> (S, nq) qpos and (S, nv) qvel: qvel = J v."""
+        qpos = self.qpos(q)
+        if not self.reduced:
+            return qpos, np.array(v, dtype=float)
+        jac, _ = constraints.jacobian(self.mj, self.red, qpos, np.zeros((len(qpos), self.mj.nv)))
+        return qpos, np.einsum("sij,sj->si", jac, v)
+
+    def momenta(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(S, n) coordinates and their velocities -> (S, n) momenta: M(q) v, or J^T M J v reduced."""
+        qpos, qvel = self.velocity_state(q, v)
+        p = np.einsum("sij,sj->si", self.masses(qpos), qvel)
+        if not self.reduced:
+            return p
+        jac, _ = constraints.jacobian(self.mj, self.red, qpos, np.zeros((len(qpos), self.mj.nv)))
+        return np.einsum("sji,sj->si", jac, p)
+
     def motion(self, q: np.ndarray, p: np.ndarray, ctrl: np.ndarray) -> Motion:
         """Energies and port powers along (N, T, n) states under (N, T, m) recorded controls.
 

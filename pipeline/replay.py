@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.dataset import Dataset
+from pipeline.dataset import Dataset, state_keys
 from pipeline.mechanics import Mechanics
 from pipeline.models import from_xml
 from pipeline.recording import write_recording
@@ -40,17 +40,20 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
         n_traj = ds.trajectories(split)
         if not 0 <= trajectory < n_traj:
             raise ValueError(f"trajectory must be in [0, {n_traj}) for split {split!r}, got {trajectory}")
-        keys = tuple(provenance["coordinates"])
-        mechanics = Mechanics(from_xml(ds.model_xml), reduced=keys[0] == "q_ind")
+        q_key = provenance["coordinates"][0]
+        mechanics = Mechanics(from_xml(ds.model_xml), reduced=q_key == "q_ind")
         steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1)
-        a = ds.read(split, ["q", "qdot", keys[0], keys[1], "ctrl"], trajectories=slice(trajectory, trajectory + 1))
+        second = {state_keys(q_key, state)[1] for state in ("momentum", "velocity")}
+        a = ds.read(split, ["q", "qdot", "ctrl", q_key, *sorted(second)],
+                    trajectories=slice(trajectory, trajectory + 1))
         time, dt = ds.time(split)[: steps + 1], ds.dt
-    x0 = np.concatenate([a[keys[0]][:, 0], a[keys[1]][:, 0]], axis=-1)
     predictions, velocities = {}, {}
     for run in runs:
         model, _ = load_learner(run.path)
+        x0 = np.concatenate([a[q_key][:, 0], a[state_keys(q_key, model.state)[1]][:, 0]], axis=-1)
         x = predict(model, x0, a["ctrl"][:, :steps], dt)[0]
-        predictions[run.name], velocities[run.name] = mechanics.full_state(x[:, : model.n], x[:, model.n :])
+        to_mujoco = mechanics.velocity_state if model.state == "velocity" else mechanics.full_state
+        predictions[run.name], velocities[run.name] = to_mujoco(x[:, : model.n], x[:, model.n :])
     title = f"{Path(runs_dir).name}: {split} trajectory {trajectory}"
     return write_recording(mechanics.mj, time, a["q"][0, : steps + 1], predictions, out,
                            truth_qvel=a["qdot"][0, : steps + 1], predicted_qvel=velocities, spawn=spawn, title=title)

@@ -213,7 +213,7 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
                            for sha, rs in by_sha.items())
         raise ValueError(f"runs in {runs_dir} were trained on different datasets ({groups}): "
                          f"evaluate each dataset's runs in its own folder or pass --models")
-    coords = {tuple(r.record["dataset"]["coordinates"]) for r in runs}
+    coords = {r.record["dataset"]["coordinates"][0] for r in runs}  # each run's state may differ, not its q
     if len(coords) > 1:
         raise ValueError(f"runs in {runs_dir} use different coordinates {sorted(coords)}: "
                          f"their errors are not comparable")

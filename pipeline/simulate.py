@@ -157,7 +157,8 @@ def _reduced(mj, red, qpos, qvel, qacc, mass, mass_dot) -> dict[str, np.ndarray]
     vdot = np.einsum("nij,nj->ni", jac_dot, qd_ind) + np.einsum("nij,nj->ni", jac, qdd_ind)
     force = np.einsum("nij,nj->ni", mass_dot, v) + np.einsum("nij,nj->ni", mass, vdot)
     pdot_ind = np.einsum("nji,nj->ni", jac_dot, mv) + np.einsum("nji,nj->ni", jac, force)
-    return {"q_ind": q_ind.copy(), "qdot_ind": qd_ind.copy(), "p_ind": p_ind, "pdot_ind": pdot_ind}
+    return {"q_ind": q_ind.copy(), "qdot_ind": qd_ind.copy(), "qacc_ind": qdd_ind.copy(), "p_ind": p_ind,
+            "pdot_ind": pdot_ind}
 
 
 def coordinates(mj: mujoco.MjModel, states: np.ndarray, red: constraints.Reduction) -> dict[str, np.ndarray]:
@@ -249,7 +250,7 @@ def simulate(
     Returns:
         Arrays (B, T, dim) or (B, T): q, qdot, qacc, p, pdot, ctrl, qfrc_passive, qfrc_actuator,
         qfrc_bias, qfrc_constraint, energy_kinetic, energy_potential, and for models with joint
-        equalities q_ind, qdot_ind, p_ind, pdot_ind.
+        equalities q_ind, qdot_ind, qacc_ind, p_ind, pdot_ind.
 
     Raises:
         ValueError: shapes that do not match the model.

@@ -257,7 +257,11 @@ class TrainingData:
 def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype) -> TrainingData:
     """The training and validation splits in the config's coordinates, checked before anything is written."""
     ds = Dataset(data_path)
-    keys = coordinate_keys(ds, cfg.coordinates)
+    state = learners.LEARNERS[cfg.kind].state
+    if cfg.paper_table and state != "momentum":
+        raise ValueError(f"the paper table holds [q, p, q', p']: {cfg.kind}'s state is (q, q'), train it on the "
+                         f"trajectories instead")
+    keys = coordinate_keys(ds, cfg.coordinates, state)
     train = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
     val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
     if cfg.rollout_steps >= train.x.shape[1]:

@@ -19,13 +19,15 @@ from pipeline.models import from_xml
 from pipeline.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, readme_summary, results_markdown
 from pipeline.train import config, train
 
-KINDS = ("nn", "node", "physical")
+KINDS = ("nn", "node", "accel", "physical")
 SPLIT_FIGURES = ("trajectory", "phase_portrait", "phase_comparison", "energy", "error_boxes", "error_growth",
                  "energy_error")
 
 
 def _train_runs(h5, runs_dir, fast, preset=None):
     for kind in KINDS:
+        if preset == "paper" and kind == "accel":  # the paper's table has no q''
+            continue
         train(config(kind, preset=preset, **fast), h5, runs_dir / kind)
     return runs_dir
 
@@ -161,6 +163,8 @@ def test_finger_evaluation_writes_every_output(finger_runs, finger_results):
     assert all(s["trajectories"] == 3 for s in r["splits"].values())
     assert r["dataset"]["coordinates"][:2] == ["q_ind", "p_ind"]
     assert r["dataset"]["joints"] == ["mcp_abd", "mcp", "pip"]
+    assert "accel" in r["models"] and r["models"]["accel"]["family"] == "plain"  # compared in (q, p) like all
+    assert r["splits"]["test"]["models"]["accel"]["horizons"]["1s"]["p_rmse"]["median"] is not None
     entry = r["splits"]["test"]["models"]["physical"]["horizons"]["1s"]
     assert set(entry["q_rmse_joints"]) == {"mcp_abd", "mcp", "pip"}
     rows = r["identified"]["physical"]["parameters"]

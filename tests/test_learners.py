@@ -41,6 +41,7 @@ PHYSICAL = {**SMALL, "couplings": ((0, 1), (1, 2)), "constraint_matrix": CONSTRA
 VARIANTS = {
     "nn": ("nn", SMALL),
     "node": ("node", SMALL),
+    "accel": ("accel", SMALL),
     "hnn": ("hnn", SMALL),
     "phnn": ("phnn", SMALL),
     "structured": ("structured", SMALL),
@@ -537,10 +538,10 @@ def test_bad_inputs_are_rejected_with_clear_messages():
 
 
 def test_bad_configs_are_rejected_with_clear_messages():
-    known = "expected one of nn, node, hnn, phnn, structured, physical"
+    known = "expected one of nn, node, accel, hnn, phnn, structured, physical"
     with pytest.raises(ValueError, match=f"unknown learner kind 'lstm'; {known}"):
         build("lstm", LearnerConfig(n=1, m=1))
-    assert list(LEARNERS) == ["nn", "node", "hnn", "phnn", "structured", "physical"]
+    assert list(LEARNERS) == ["nn", "node", "accel", "hnn", "phnn", "structured", "physical"]
     with pytest.raises(ValueError, match="integrator 'rk4' for nn"):
         build("nn", LearnerConfig(n=1, m=1, integrator="midpoint"))
     with pytest.raises(ValueError, match="n \\(degrees of freedom\\) >= 1"):
@@ -576,7 +577,7 @@ def test_every_kind_carries_its_metadata_on_its_class():
         assert cls.kind == kind and cls.family in FAMILIES and cls.default_lr > 0
         assert cls.objective == ("derivative" if cls.has_vector_field else "next_state")
     assert {f: [k for k, c in LEARNERS.items() if c.family == f] for f in FAMILIES} == {
-        "plain": ["nn", "node"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"]}
+        "plain": ["nn", "node", "accel"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"]}
 
 
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "silu", "gelu"])
@@ -632,3 +633,13 @@ def test_quadratic_init_starts_the_energy_near_a_harmonic_oscillator():
         dq_a, _ = separable._energy_gradient(q, p)
         dq_b, _ = separable._energy_gradient(q, p + 0.01)
     torch.testing.assert_close(dq_a, dq_b, rtol=0, atol=0)
+
+
+def test_accel_is_second_order_with_the_velocity_exact():
+    model = make("accel")
+    assert model.state == "velocity" and model.family == "plain" and not model.has_hamiltonian
+    x, u = sample(model)
+    field = model.vector_field(x, u)
+    torch.testing.assert_close(field[:, :2], x[:, 2:], rtol=0, atol=0)  # q' is the state's velocity itself
+    pushed = model.vector_field(x, u + model.u_scale)
+    assert not torch.equal(pushed[:, 2:], field[:, 2:])  # the controls drive the acceleration

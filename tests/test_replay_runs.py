@@ -17,6 +17,7 @@ def finger_runs(finger_h5, tmp_path_factory, fast):
     runs = tmp_path_factory.mktemp("replay") / "runs" / "finger"
     train(TrainConfig(kind="nn", **fast), finger_h5, runs / "nn")
     train(TrainConfig(kind="physical", **fast), finger_h5, runs / "physical")
+    train(TrainConfig(kind="accel", **fast), finger_h5, runs / "accel")  # its state is (q, q')
     return finger_h5, runs
 
 
@@ -25,7 +26,7 @@ def test_replay_runs_records_every_model_and_the_truth(finger_runs, tmp_path):
     out = replay_runs(runs, 0, tmp_path / "finger.rrd", split="val", horizon_s=0.5)
     entities = {str(c.entity_path) for c in RrdReader(out).stream()}
     mj = load("finger").mj
-    for root in ("/truth", "/nn", "/physical"):
+    for root in ("/truth", "/nn", "/physical", "/accel"):
         for body in body_names(mj):
             assert f"{root}/bodies/{body}" in entities
 

@@ -185,6 +185,7 @@ FAST_ARGS = ["--epochs", "2", "--steps-per-epoch", "5", "--batch-size", "128", "
 
 @pytest.mark.parametrize(("flags", "kind"), [
     (["--learner", "nn"], "nn"),
+    (["--learner", "accel", "--rollout-start", "1", "--rollout-grow-every", "1"], "accel"),
     (["--learner", "node", "--loss", "derivative", "--rollout-weight", "0.5"], "node"),
     (["--learner", "hnn", "--integrator", "midpoint", "--rollout-steps", "0"], "hnn"),
     (["--learner", "phnn", "--dtype", "float64", "--lr", "0.001", "--weight-decay", "1e-5"], "phnn"),

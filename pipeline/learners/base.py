@@ -31,6 +31,8 @@ class Learner(nn.Module):
             (q', p') (``derivative_loss``), ``"next_state"`` the next recorded state
             (``next_state_loss``).
         default_lr: Adam's learning rate when none is given, as measured on the default data.
+        state: the second half of x: ``"momentum"`` (x = (q, p), the Hamiltonian family's canonical
+            coordinates) or ``"velocity"`` (x = (q, q'), second-order models).
         has_vector_field: whether ``vector_field`` exists (all but ``nn``).
         has_hamiltonian: whether ``hamiltonian`` exists.
         uses_control: whether u affects the dynamics (``hnn`` ignores it).
@@ -40,6 +42,7 @@ class Learner(nn.Module):
     family: ClassVar[str] = "plain"
     objective: ClassVar[str] = "derivative"
     default_lr: ClassVar[float] = 3e-3
+    state: ClassVar[str] = "momentum"
     has_vector_field: ClassVar[bool] = True
     has_hamiltonian: ClassVar[bool] = False
     uses_control: ClassVar[bool] = True

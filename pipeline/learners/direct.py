@@ -1,4 +1,4 @@
-"""Learners without physical structure: the paper's next-state baseline and a neural ODE."""
+"""Learners without physical structure: the paper's next-state baseline, a neural ODE and a second-order MLP."""
 
 from __future__ import annotations
 
@@ -68,3 +68,28 @@ class NeuralODE(Learner):
 
     def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.rate_scale() * self.net(self.normalised_inputs(x, u))
+
+
+class Accel(Learner):
+    """``accel``: the second-order plain baseline: x = (q, q'), q' exact, q'' = MLP(q, q', u).
+
+    Gruver et al. (2022) find that most of what Hamiltonian networks gain comes from this
+    second-order structure rather than from symplecticity, so a fair comparison includes it. The
+    state's second half is the velocity (``state = "velocity"``): the scales' "p" entries are
+    velocity scales, and the evaluation maps q' to MuJoCo's momentum. q'' = a_scale * net, with
+    a_scale = v_scale / t_scale, keeps the network's output O(1).
+    """
+
+    kind: ClassVar[str] = "accel"
+    family: ClassVar[str] = "plain"
+    state: ClassVar[str] = "velocity"
+    default_lr: ClassVar[float] = 3e-3
+
+    def __init__(self, config: LearnerConfig) -> None:
+        super().__init__(config)
+        self.net = mlp(2 * config.n + config.m, config.n, config.hidden, config.activation)
+
+    def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        velocity = x[..., self.n :]
+        acceleration = self.rate_scale()[self.n :] * self.net(self.normalised_inputs(x, u))
+        return torch.cat([velocity, acceleration], dim=-1)

@@ -6,15 +6,15 @@ import torch
 
 from pipeline.learners.base import Learner
 from pipeline.learners.config import LearnerConfig
-from pipeline.learners.direct import NeuralODE, NextStateMLP
+from pipeline.learners.direct import Accel, NeuralODE, NextStateMLP
 from pipeline.learners.hamiltonian import HNN, PHNN
 from pipeline.learners.physical import Physical
 from pipeline.learners.structured import Structured
 
 # Each kind once, with its metadata (family, objective, default learning rate) on its class; this
 # order is the order of tables and figures: plain first, then the learned energies, then physics.
-LEARNERS: dict[str, type[Learner]] = {cls.kind: cls for cls in (NextStateMLP, NeuralODE, HNN, PHNN, Structured,
-                                                               Physical)}
+LEARNERS: dict[str, type[Learner]] = {cls.kind: cls for cls in (NextStateMLP, NeuralODE, Accel, HNN, PHNN,
+                                                               Structured, Physical)}
 FAMILIES = ("plain", "hamiltonian", "physical")
 
 
