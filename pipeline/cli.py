@@ -113,8 +113,8 @@ def _train(args: argparse.Namespace) -> int:
         "rollout_weight": args.rollout_weight, "coordinates": args.coordinates, "integrator": args.integrator,
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
         "threads": args.threads, "rollout_start": args.rollout_start, "rollout_grow_every": args.rollout_grow_every,
-        "constant_g": args.constant_g or None, "quadratic_init": args.quadratic_init or None,
-        "separable": args.separable or None,
+        "constant_g": args.constant_g or None, "quadratic_init": args.quadratic_init,
+        "separable": args.separable,
     }.items() if v is not None}
     configs = [train.config(kind, preset=args.preset, **overrides) for kind in kinds]  # every one checked first
     for cfg in configs:
@@ -170,8 +170,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rollout-grow-every", type=int)
     p.add_argument("--rollout-weight", type=float)
     p.add_argument("--constant-g", action="store_true", help="a constant input map G instead of an MLP G(q)")
-    p.add_argument("--quadratic-init", action="store_true", help="the learned energy starts near a quadratic")
-    p.add_argument("--separable", action="store_true", help="hnn, phnn: H(q, p) = T(p) + V(q)")
+    p.add_argument("--quadratic-init", action=argparse.BooleanOptionalAction,
+                   help="the learned energy starts near a quadratic (default: the kind's own)")
+    p.add_argument("--separable", action=argparse.BooleanOptionalAction,
+                   help="hnn, phnn: H(q, p) = T(p) + V(q) (default: the kind's own)")
     p.add_argument("--coordinates", choices=train.COORDINATES)
     p.add_argument("--integrator", choices=("rk4", "midpoint"))
     p.add_argument("--patience", type=int)

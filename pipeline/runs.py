@@ -42,6 +42,8 @@ def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(raw)
     if out.pop("physical", False):
         out["kind"] = "physical"
+    for option in ("quadratic_init", "separable"):  # off in every run written before they existed
+        out.setdefault(option, False)
     return out
 
 

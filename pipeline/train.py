@@ -81,8 +81,9 @@ class TrainConfig:
     rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
     coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
     constant_g: bool = False  # phnn, structured, physical: a trainable constant input map G, not an MLP of q
-    quadratic_init: bool = False  # hnn, phnn, structured: the learned energy starts near a quadratic
-    separable: bool = False  # hnn, phnn: H(q, p) = T(p) + V(q)
+    # None takes the kind's own default (``Learner.default_options``, on its class), else off.
+    quadratic_init: bool | None = None  # hnn, phnn, structured: the learned energy starts near a quadratic
+    separable: bool | None = None  # hnn, phnn: H(q, p) = T(p) + V(q)
     integrator: str = "rk4"
     grad_clip: float = 10.0  # a single bad window must not throw the weights far
     patience: int = 8  # epochs without a better validation rollout before stopping
@@ -111,8 +112,12 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"unknown learner {self.kind!r}: expected one of {KINDS}")
+        cls = learners.LEARNERS[self.kind]
         if self.lr is None:
-            object.__setattr__(self, "lr", learners.LEARNERS[self.kind].default_lr)
+            object.__setattr__(self, "lr", cls.default_lr)
+        for name in ("quadratic_init", "separable"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, bool(cls.default_options.get(name, False)))
         if self.loss not in LOSSES:
             raise ValueError(f"unknown loss {self.loss!r}: expected one of {LOSSES}")
         if self.coordinates not in COORDINATES:
@@ -168,7 +173,7 @@ class TrainConfig:
 # the 750-row [q, p, q', p'] table, one-sample objectives only, no early stopping.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(epochs=300, steps_per_epoch=0, batch_size=750, lr=1e-3, lr_final=1e-3, weight_decay=1e-4,
-                  activation="tanh",
+                  activation="tanh", quadratic_init=False, separable=False,  # the paper's own networks
                   rollout_steps=0, paper_table=True, patience=10**6, grad_clip=1e6, val_every=10),
 }
 

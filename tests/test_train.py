@@ -153,6 +153,18 @@ def test_default_learning_rate_is_the_kinds_own():
     assert config("hnn", preset="paper").lr == 1e-3 and config("hnn", preset="paper").preset == "paper"
 
 
+def test_default_options_are_the_kinds_own_and_the_paper_preset_keeps_its_networks():
+    from pipeline.learners import LEARNERS
+
+    for kind, cls in LEARNERS.items():
+        cfg = TrainConfig(kind=kind)
+        assert cfg.quadratic_init == cls.default_options.get("quadratic_init", False), kind
+        assert cfg.separable == cls.default_options.get("separable", False), kind
+    assert TrainConfig(kind="phnn").separable and TrainConfig(kind="phnn").quadratic_init
+    assert not TrainConfig(kind="phnn", separable=False).separable
+    assert not config("phnn", preset="paper").quadratic_init and not config("hnn", preset="paper").separable
+
+
 def test_cosine_schedule_decays_from_lr_to_lr_final_and_stays():
     values = [cosine_lr(s, total_steps=100, lr=1e-2, lr_final=1e-4) for s in (0, 50, 100, 150)]
     assert values == pytest.approx([1e-2, 0.5 * (1e-2 + 1e-4), 1e-4, 1e-4], rel=1e-12)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -31,6 +31,8 @@ class Learner(nn.Module):
             (q', p') (``derivative_loss``), ``"next_state"`` the next recorded state
             (``next_state_loss``).
         default_lr: Adam's learning rate when none is given, as measured on the default data.
+        default_options: training options (``TrainConfig`` fields) this kind uses unless told
+            otherwise, each measured to help it on the default data's validation split.
         state: the second half of x: ``"momentum"`` (x = (q, p), the Hamiltonian family's canonical
             coordinates) or ``"velocity"`` (x = (q, q'), second-order models).
         has_vector_field: whether ``vector_field`` exists (all but ``nn``).
@@ -43,6 +45,7 @@ class Learner(nn.Module):
     objective: ClassVar[str] = "derivative"
     default_lr: ClassVar[float] = 3e-3
     state: ClassVar[str] = "momentum"
+    default_options: ClassVar[dict[str, Any]] = {}
     has_vector_field: ClassVar[bool] = True
     has_hamiltonian: ClassVar[bool] = False
     uses_control: ClassVar[bool] = True

@@ -224,6 +224,10 @@ class HNN(HamiltonianLearner):
 
     kind: ClassVar[str] = "hnn"
     uses_control: ClassVar[bool] = False
+    # A free-form H(q, p) starts as a random surface with random minima: on the conservative finger
+    # (1 s validation rollout) hnn reached 0.032 rad as one MLP, 0.0098 as T(p) + V(q) started near
+    # a quadratic; the same two made phnn learn the finger at all (0.451 -> 0.0156 rad).
+    default_options: ClassVar[dict] = {"quadratic_init": True, "separable": True}
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)

@@ -36,6 +36,9 @@ class Structured(HamiltonianLearner):
     kind: ClassVar[str] = "structured"
     family: ClassVar[str] = "hamiltonian"
     default_lr: ClassVar[float] = 1e-2
+    # V(q) started near a quadratic: finger, 1 s validation rollout 0.159 -> 0.064 rad (0.0173 in
+    # float64, at twice the time, so float64 stays an option).
+    default_options: ClassVar[dict] = {"quadratic_init": True}
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
