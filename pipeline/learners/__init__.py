@@ -1,7 +1,8 @@
 """Learners of joint dynamics x = (q, p) under controls u: the pure PyTorch core.
 
-Six kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
-neural ODE), ``hnn`` (conservative Hamiltonian network), ``phnn`` (port-Hamiltonian),
+Seven kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
+neural ODE), ``accel`` (a second-order MLP on (q, q')), ``hnn`` (conservative Hamiltonian network),
+``phnn`` (port-Hamiltonian),
 ``structured`` (H = 1/2 p^T Minv(q) p + V(q) with neural terms) and ``physical`` (the same form
 with physical parameters J, K, B, k, b). Each kind's metadata lives on its class. All work in
 physical units on the outside and in scaled units inside (``Scales``, ``fit_scales``).
