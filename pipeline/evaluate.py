@@ -27,7 +27,6 @@ from typing import Any
 
 import mujoco
 import numpy as np
-import torch
 
 from pipeline import constraints, figures, learners
 from pipeline.dataset import Dataset, state_keys
@@ -41,7 +40,6 @@ from pipeline.metrics import (
     exchange_power,
     make_horizons,
     normalised_rms,
-    normalised_rmse,
     per_trajectory_errors,
     power_balance,
     prefix_rmse,
@@ -51,8 +49,9 @@ from pipeline.metrics import (
 )
 from pipeline.models import from_xml
 from pipeline.plan import SPLITS
+from pipeline.predictions import learned_energy, one_step_error, predict
 from pipeline.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, results_markdown
-from pipeline.runs import Run, check_compatible, common_dataset, discover_runs, load_learner, predict
+from pipeline.runs import Run, check_compatible, common_dataset, discover_runs, load_learner
 from pipeline.simulate import coordinates, initial_states, rollout_records
 from pipeline.targets import PAPER_TARGET_RATIO, REFERENCE_HORIZON_S, TARGET_RATIO, target_horizons, targets
 
@@ -115,31 +114,6 @@ def floor_rollouts(xml: str, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndar
     args = (xml, qpos0, qvel0, ctrl, record_every, keys)
     return {f"mujoco_{alt.name.removeprefix('mjINT_').lower()}": mujoco_floor(*args, integrator=alt),
             f"mujoco_perturbed_{PERTURBATION:g}": mujoco_floor(*args, perturbation=PERTURBATION)}
-
-
-# ----------------------------------------------------------------------------- learned models
-
-
-def one_step_error(model: learners.Learner, x: np.ndarray, u: np.ndarray, xdot: np.ndarray,
-                   batch: int = 8192) -> dict[str, float]:
-    """Eq. 11's terms: normalised RMSE of the predicted q' and p' against the recorded ones.
-
-    Args:
-        x: (S, 2n) states; u: (S, m) controls; xdot: (S, 2n) recorded (q', p').
-
-    Returns:
-        ``qdot`` and ``pdot``: sqrt(mean over coordinates of MSE_j / Var_j), dimensionless.
-    """
-    like = model.q_scale
-    parts = []
-    with torch.inference_mode():
-        for lo in range(0, len(x), batch):
-            xb = torch.as_tensor(x[lo : lo + batch], dtype=like.dtype, device=like.device)
-            ub = torch.as_tensor(u[lo : lo + batch], dtype=like.dtype, device=like.device)
-            parts.append(model.vector_field(xb, ub).detach().cpu().double().numpy())
-    pred = np.concatenate(parts)
-    n = x.shape[1] // 2
-    return {"qdot": normalised_rmse(pred[:, :n], xdot[:, :n]), "pdot": normalised_rmse(pred[:, n:], xdot[:, n:])}
 
 
 # ----------------------------------------------------------------------------- selection
@@ -250,20 +224,6 @@ def _split_inputs(ds: Dataset, split: str, indices: np.ndarray, keys: Sequence[s
 
 
 Rollouts = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]  # split -> source -> (q, p), each (N, steps + 1, n)
-
-
-def learned_energy(model: learners.Learner, states: np.ndarray, batch: int = 65536) -> np.ndarray:
-    """The model's own H (J) at (N, T, 2n) states of its rollout -> (N, T); NaN where not finite."""
-    like = model.q_scale
-    flat = states.reshape(-1, states.shape[-1])
-    out = np.full(len(flat), np.nan)
-    finite = np.flatnonzero(np.isfinite(flat).all(-1))
-    with torch.inference_mode():
-        for lo in range(0, len(finite), batch):
-            idx = finite[lo : lo + batch]
-            x = torch.as_tensor(flat[idx], dtype=like.dtype, device=like.device)
-            out[idx] = model.hamiltonian(x).cpu().double().numpy()
-    return out.reshape(states.shape[:-1])
 
 
 def rollouts(ds: Dataset, inputs: Sequence[SplitInputs], keys: Sequence[str], models: Mapping[str, learners.Learner],

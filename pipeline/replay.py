@@ -14,8 +14,9 @@ import numpy as np
 from pipeline.dataset import Dataset, state_keys
 from pipeline.mechanics import Mechanics
 from pipeline.models import from_xml
+from pipeline.predictions import predict
 from pipeline.recording import write_recording
-from pipeline.runs import common_dataset, discover_runs, load_learner, predict
+from pipeline.runs import common_dataset, discover_runs, load_learner
 
 
 def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: list[str] | None = None,

@@ -12,12 +12,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from pipeline import learners
@@ -92,42 +90,6 @@ def check_compatible(payload: Mapping[str, Any], ds: Dataset, keys: Sequence[str
             f"checkpoint trained on {payload['dataset']['model_name']} (n={lcfg['n']}, m={lcfg['m']}) does not fit "
             f"{ds.path} ({ds.attrs['model_name']}: n={q_dim}, m={m})"
         )
-
-
-# ----------------------------------------------------------------------------- predictions
-
-
-def _rollout_each(model: learners.Learner, x0: torch.Tensor, controls: torch.Tensor, dt: float) -> torch.Tensor:
-    """Per-trajectory rollouts that keep what was predicted before a step fails (NaN after it)."""
-    B, T = controls.shape[:2]
-    out = torch.full((B, T + 1, x0.shape[1]), math.nan, dtype=x0.dtype, device=x0.device)
-    for b in range(B):
-        x = x0[b : b + 1]
-        out[b, 0] = x[0]
-        for t in range(T):
-            try:
-                x = model.step(x, controls[b : b + 1, t], dt)
-            except RuntimeError:  # implicit midpoint's fixed point fails on a diverged state
-                break
-            out[b, t + 1] = x[0]
-    return out
-
-
-def predict(model: learners.Learner, x0: np.ndarray, controls: np.ndarray, dt: float) -> np.ndarray:
-    """A learner rolled out from (N, 2n) states under (N, T, m) recorded controls -> (N, T + 1, 2n) float64.
-
-    All trajectories go through one batched rollout; only if a step fails (implicit midpoint on
-    a diverged state) are they redone one by one, each keeping what it predicted before failing.
-    """
-    like = model.q_scale
-    x = torch.as_tensor(x0, dtype=like.dtype, device=like.device)
-    u = torch.as_tensor(controls, dtype=like.dtype, device=like.device)
-    with torch.inference_mode():
-        try:
-            out = learners.rollout(model, x, u, dt)
-        except RuntimeError:
-            out = _rollout_each(model, x, u, dt)
-    return out.detach().cpu().double().numpy()
 
 
 # ----------------------------------------------------------------------------- run folders

@@ -267,8 +267,8 @@ def test_readme_summary_and_results_cli(joint_runs, joint_results, tmp_path, cap
 
 
 def test_learned_energy_is_the_models_own_hamiltonian():
-    from pipeline.evaluate import learned_energy
     from pipeline.learners import LearnerConfig, build
+    from pipeline.predictions import learned_energy
 
     model = build("physical", LearnerConfig(n=1, m=1, constant_g=True), dtype=torch.float64)
     model.set_physical_parameters(J=0.5, K=2.0, B=0.1, G=1.0)

@@ -21,7 +21,7 @@ LAYERS = [
     {"learners"},  # pure torch
     {"runs"},  # the checkpoint format, which training writes and the evaluation and replay read
     {"metrics"},
-    {"targets", "identification", "figures", "scene"},
+    {"targets", "identification", "figures", "scene", "predictions"},
     {"report", "recording"},
     {"train", "evaluate", "replay", "bench"},  # siblings: none imports another
     {"cli"},
