@@ -21,7 +21,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data train evaluate replay bench clean
+.PHONY: all setup test lint models data train evaluate replay bench benchmark clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -112,6 +112,19 @@ recordings/%.rrd: $$(RUNS_$$*)
 
 bench: setup
 	$(PY) -m pipeline bench
+
+# The protocol behind the README's headline (pipeline/benchmark.py): every learner tuned by the
+# same search on val, 3 seeds, one budget, plateau stopping; benchmark/<dataset>/results.json.
+# Each dataset's runs use every core; a finished run is never redone, so an interrupted benchmark
+# resumes. The conservative variants compare hnn (implicit midpoint) with the plain learners.
+BENCHMARK_CONSERVATIVE := --learners nn,node,accel,hnn --set hnn:integrator=midpoint --max-trajectories 3
+
+benchmark: $(DATASETS) | setup
+	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --data data/finger.h5 --data data/joint.h5
+	$(PY) -m pipeline benchmark --out benchmark --data data/joint_conservative.h5 \
+	    --data data/finger_conservative.h5 $(BENCHMARK_CONSERVATIVE)
+	$(PY) -m pipeline results --readme README.md benchmark/finger benchmark/hand benchmark/joint \
+	    benchmark/joint_conservative benchmark/finger_conservative
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

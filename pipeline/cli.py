@@ -16,6 +16,8 @@ from pipeline.tables import parameter_tables
 README_BEGIN, README_END = "<!-- models:begin (python -m pipeline models --readme README.md) -->", "<!-- models:end -->"
 RESULTS_BEGIN = "<!-- results:begin (python -m pipeline results --readme README.md RUNS...) -->"
 RESULTS_END = "<!-- results:end -->"
+BENCHMARK_BEGIN = "<!-- benchmark:begin (python -m pipeline results --readme README.md BENCHMARK...) -->"
+BENCHMARK_END = "<!-- benchmark:end -->"
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -228,23 +230,30 @@ def _results(args: argparse.Namespace) -> int:
 
     from pipeline import report
 
-    blocks = []
+    loaded = []
     for folder in args.runs:
         path = folder / report.RESULTS_JSON
         if not path.is_file():
-            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} first")
-        blocks.append(report.readme_summary(json.loads(path.read_text())))
-    text = "\n".join(blocks)
+            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} (or benchmark) first")
+        loaded.append(json.loads(path.read_text()))
+    kinds = {report.is_benchmark(r) for r in loaded}
+    if len(kinds) > 1:
+        raise ValueError("give either evaluated runs folders or benchmark folders, not both")
+    benchmark = kinds.pop()
+    summary = report.benchmark_summary if benchmark else report.readme_summary
+    text = "\n".join(summary(r) for r in loaded)
     if args.readme is None:
         print(text, end="")
+    elif benchmark:
+        replace_block(args.readme, BENCHMARK_BEGIN, BENCHMARK_END, text)
     else:
         replace_block(args.readme, RESULTS_BEGIN, RESULTS_END, text)
     return 0
 
 
 def _add_results(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("results", help="summaries of evaluated run folders (for the README)")
-    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders")
+    p = sub.add_parser("results", help="summaries of evaluated run folders or benchmarks (for the README)")
+    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders, or benchmark/<dataset> ones")
     p.add_argument("--readme", type=Path, help="rewrite the block between the results markers in this file")
     p.set_defaults(run=_results)
 
@@ -273,6 +282,56 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--horizon", type=float, default=5.0, help="seconds to roll out (clipped to the trajectory)")
     p.add_argument("--spawn", action="store_true", help="stream to a live viewer")
     p.set_defaults(run=_replay)
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    import json
+
+    from pipeline import benchmark
+
+    overrides: dict[str, dict[str, object]] = {}
+    for item in args.set or []:
+        kind, _, assignment = item.partition(":")
+        key, _, value = assignment.partition("=")
+        if not (kind and key and value):
+            raise ValueError(f"--set takes LEARNER:FIELD=VALUE, got {item!r}")
+        try:
+            parsed = json.loads(value)  # numbers and booleans; anything else is a string
+        except json.JSONDecodeError:
+            parsed = value
+        overrides.setdefault(kind, {})[key.replace("-", "_")] = parsed
+    protocol = benchmark.Protocol(**{k: v for k, v in {
+        "learners": tuple(args.learners) if args.learners else None, "seeds": args.seeds,
+        "lr_factors": args.lr_factors, "rollout_steps": args.rollout_steps, "search_epochs": args.search_epochs,
+        "epochs": args.epochs, "steps_per_epoch": args.steps_per_epoch, "patience": args.patience,
+        "horizons_s": args.horizons, "workers": args.workers,
+        "evaluate_kwargs": (("max_trajectories", args.max_trajectories),) if args.max_trajectories else None,
+        "overrides": tuple((k, tuple(v.items())) for k, v in overrides.items()) or None,
+    }.items() if v is not None})
+    for data in args.data:
+        out = args.out / data.stem
+        results = benchmark.run_dataset(data, out, protocol, progress=lambda text: print(text, flush=True))
+        print(f"wrote {out / 'results.json'} ({results['seconds']:.0f} s)", flush=True)
+    return 0
+
+
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("benchmark", help="every learner tuned on val, trained from several seeds, evaluated")
+    p.add_argument("--data", required=True, type=Path, action="append", help="a dataset (repeat for several)")
+    p.add_argument("--out", required=True, type=Path, help="folder for <dataset>/ (search, seed<k>, results.json)")
+    p.add_argument("--learners", type=_kinds, help="comma-separated (default: every learner)")
+    p.add_argument("--seeds", type=int)
+    p.add_argument("--lr-factors", type=_floats, help="the search: the kind's default learning rate times these")
+    p.add_argument("--rollout-steps", type=int, help="the search's multi-step candidate (0: none)")
+    p.add_argument("--search-epochs", type=int)
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--steps-per-epoch", type=int)
+    p.add_argument("--patience", type=int)
+    p.add_argument("--horizons", type=_floats)
+    p.add_argument("--max-trajectories", type=int, help="evaluate at most this many trajectories per split")
+    p.add_argument("--set", action="append", help="LEARNER:FIELD=VALUE, e.g. hnn:integrator=midpoint")
+    p.add_argument("--workers", type=int, help="parallel runs (0: one per core)")
+    p.set_defaults(run=_benchmark)
 
 
 BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare rollout each on 2 cores
@@ -307,7 +366,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_models, _add_data, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench,
+    _add_models, _add_data, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench, _add_benchmark,
 ]
 
 

@@ -10,6 +10,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.files import atomic_write_text
 from pipeline.targets import PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
 
@@ -244,3 +246,38 @@ def replace_block(path: Path, begin: str, end: str, text: str) -> None:
     head, rest = content.split(begin, 1)
     _, tail = rest.split(end, 1)
     atomic_write_text(path, f"{head}{begin}\n{text}{end}{tail}")
+
+
+def is_benchmark(results: Mapping[str, Any]) -> bool:
+    """Whether a results.json is a benchmark's (``pipeline.benchmark``) rather than one evaluation's."""
+    return "seed_results" in results
+
+
+def _range(spread: Mapping[str, Any]) -> str:
+    return f"{_g(spread['median'])} [{_g(spread['min'])}, {_g(spread['max'])}]"
+
+
+def benchmark_summary(results: Mapping[str, Any], *, horizon: str = f"{REFERENCE_HORIZON_S:g}s",
+                      references: tuple[str, ...] = ("nn", "node")) -> str:
+    """The README's headline block for one dataset's benchmark: every learner's median q RMSE at
+    ``horizon`` over its seeds (with their range), and its ratio to the best of ``references``."""
+    proto, models = results["protocol"], results["models"]
+    lines = [f"**{results['dataset']}** (benchmark: {proto['seeds']} seeds per learner, setting chosen on val among "
+             f"{len(proto['lr_factors'])} learning rates and the multi-step loss; at most "
+             f"{proto['epochs'] * proto['steps_per_epoch']} steps, plateau stopping)", ""]
+    head = ["learner", "setting", "steps", "train s"]
+    for split in results["splits"]:
+        head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best of {', '.join(references)}"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    best = {}
+    for split in results["splits"]:
+        values = [models[r]["q_rmse"][split][horizon]["median"] for r in references if r in models]
+        best[split] = min(values) if values else None
+    for name, m in models.items():
+        cells = [name, m["setting"], f"{int(np.median(m['steps']))}", f"{np.median(m['seconds']):.0f}"]
+        for split in results["splits"]:
+            spread = m["q_rmse"][split][horizon]
+            ratio = None if not best[split] else spread["median"] / best[split]
+            cells += [_range(spread), _g(ratio)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

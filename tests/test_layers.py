@@ -24,6 +24,7 @@ LAYERS = [
     {"targets", "identification", "figures", "scene", "predictions"},
     {"report", "recording"},
     {"train", "evaluate", "replay", "bench"},  # siblings: none imports another
+    {"benchmark"},  # trains and evaluates
     {"cli"},
     {"__main__"},
 ]
