@@ -203,10 +203,18 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], see
     """The benchmark's results.json for one dataset (docs/results.md, "Benchmark")."""
     splits = list(evaluations[0]["splits"])
     labels = [h["label"] for h in evaluations[0]["splits"][splits[0]]["horizons"]]
+    def over_seeds(kind: str, metric: str) -> dict[str, dict[str, Any]]:
+        """{split: {horizon: spread over the seeds of each seed's median ``metric``}}."""
+        out: dict[str, dict[str, Any]] = {}
+        for split in splits:
+            for label in labels:
+                entries = [e["splits"][split]["models"][kind]["horizons"][label].get(metric) for e in evaluations]
+                if all(x is not None for x in entries):
+                    out.setdefault(split, {})[label] = _spread([x["median"] for x in entries])
+        return out
+
     models = {}
     for kind, records in seeds.items():
-        q_rmse = {split: {label: _spread([e["splits"][split]["models"][kind]["horizons"][label]["q_rmse"]["median"]
-                                          for e in evaluations]) for label in labels} for split in splits}
         models[kind] = {
             "family": learners.LEARNERS[kind].family,
             "setting": searched[kind]["chosen"], "search": searched[kind]["candidates"],
@@ -214,8 +222,17 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], see
             "seconds": [r["seconds"] for r in records],
             "val_rollout_rmse": [_finite(r["best"]["val_rollout_rmse"]) for r in records],
             "stopped": [r["stopped"] for r in records],
-            "q_rmse": q_rmse,
+            "q_rmse": over_seeds(kind, "q_rmse"),
+            "energy_error": over_seeds(kind, "energy_error"),
         }
+        drift = over_seeds(kind, "learned_energy_drift")
+        if drift:
+            models[kind]["learned_energy_drift"] = drift
+        identified = [e["identified"][kind] for e in evaluations if kind in e.get("identified", {})]
+        if identified:
+            models[kind]["identified_worst_pct"] = _spread([max(
+                (abs(r["error_pct"]) for r in ident["parameters"] if r["error_pct"] is not None and not r["dependent"]),
+                default=None) for ident in identified])
     return {"schema_version": SCHEMA_VERSION, "dataset": dataset, "protocol": protocol.to_dict(),
             "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "seconds": seconds,
             "splits": splits, "horizons": labels, "models": models,

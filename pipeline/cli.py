@@ -242,6 +242,8 @@ def _results(args: argparse.Namespace) -> int:
     benchmark = kinds.pop()
     summary = report.benchmark_summary if benchmark else report.readme_summary
     text = "\n".join(summary(r) for r in loaded)
+    if benchmark:
+        text += "\n" + report.benchmark_targets_summary(loaded)
     if args.readme is None:
         print(text, end="")
     elif benchmark:

@@ -6,7 +6,7 @@ Nothing here computes a metric: every number comes from the results dict exactly
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -280,4 +280,23 @@ def benchmark_summary(results: Mapping[str, Any], *, horizon: str = f"{REFERENCE
             ratio = None if not best[split] else spread["median"] / best[split]
             cells += [_range(spread), _g(ratio)]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def benchmark_targets_summary(results: Sequence[Mapping[str, Any]]) -> str:
+    """The benchmark's targets (``targets.benchmark_targets``) as README lines."""
+    from pipeline.targets import benchmark_targets
+
+    lines = ["Targets (median over seeds; ratios against the best of nn and node at 5 s):", ""]
+    for t in benchmark_targets({r["dataset"]: r for r in results}):
+        d = t.details
+        where = ", ".join(str(x) for x in (d.get("dataset"), t.split) if x)
+        if t.status == "NOT EVALUATED":
+            lines.append(f"- {t.name} ({where}): NOT EVALUATED ({t.reason})")
+        elif t.measure == "ratio":
+            lines.append(f"- {t.name} ({where}): **{t.status}**, {d['model']} / {d['reference_model']} = "
+                         f"{_g(t.value)} (target <= {t.threshold:g})")
+        else:
+            lines.append(f"- {t.name} ({where}): **{t.status}**, {t.measure} {_g(t.value)} "
+                         f"(target <= {t.threshold:g})")
     return "\n".join(lines) + "\n"

@@ -158,3 +158,58 @@ def targets(results: Mapping[str, Any]) -> list[Target]:
         hnns = [n for n, m in models.items() if m["kind"] == "hnn"]
         out += [_energy_target(split, rec, hnns, plain) for split, rec in results["splits"].items()]
     return out
+
+
+# Issue 10's targets, judged on the benchmark (every learner tuned on val, median over seeds):
+# (name, learner, split, threshold) against the best of nn and node at 5 s, on the finger and the hand.
+BENCHMARK_RATIO_TARGETS = (
+    ("structured_vs_plain", "structured", "test", 1.0), ("structured_vs_plain", "structured", "test_ood", 0.5),
+    ("phnn_vs_plain", "phnn", "test", 2.0),
+    ("physical_vs_plain", "physical", "test", 0.2), ("physical_vs_plain", "physical", "test_ood", 0.2),
+)
+BENCHMARK_DATASETS = ("finger", "hand")
+BENCHMARK_REFERENCES = ("nn", "node")
+IDENTIFIED_TARGET_PCT = 5.0  # the hand's separately identifiable parameters, physical model
+BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after ~100 periods
+
+
+def benchmark_targets(results: Mapping[str, Mapping[str, Any]]) -> list[Target]:
+    """Issue 10's targets from benchmark results by dataset name (``benchmark/<dataset>/results.json``)."""
+    label = horizon_label(REFERENCE_HORIZON_S)
+    out = []
+    for dataset in BENCHMARK_DATASETS:
+        rec = results.get(dataset)
+        for name, kind, split, threshold in BENCHMARK_RATIO_TARGETS:
+            base = dict(name=name, split=split, threshold=threshold, measure="ratio")
+            details: dict[str, Any] = {"dataset": dataset, "model": kind, "horizon_s": REFERENCE_HORIZON_S}
+            if rec is None or kind not in rec["models"]:
+                out.append(Target(**base, reason="not benchmarked", details=details))
+                continue
+            refs = {r: rec["models"][r]["q_rmse"][split][label]["median"] for r in BENCHMARK_REFERENCES
+                    if r in rec["models"]}
+            value = rec["models"][kind]["q_rmse"][split][label]["median"]
+            best = min(refs, key=refs.get) if refs else None
+            ratio = None if best is None or not math.isfinite(value) else value / refs[best]
+            details.update(q_rmse=value, reference_model=best, reference_q_rmse=refs.get(best))
+            out.append(Target(**base, value=ratio, details=details))
+    hand = results.get("hand", {}).get("models", {}).get("physical", {})
+    worst = hand.get("identified_worst_pct")
+    out.append(Target("physical_identified", "train", IDENTIFIED_TARGET_PCT, "error_pct",
+                      value=None if worst is None else worst["median"],
+                      reason=None if worst is not None else "not benchmarked", details={"dataset": "hand"}))
+    for dataset in ("joint_conservative", "finger_conservative"):
+        rec = results.get(dataset)
+        details = {"dataset": dataset, "model": "hnn"}
+        if rec is None or "hnn" not in rec["models"]:
+            out.append(Target("hnn_energy_100_periods", "test", BENCHMARK_ENERGY_TARGET, "energy_error",
+                              reason="not benchmarked", details=details))
+            continue
+        longest = rec["horizons"][-1]
+        value = rec["models"]["hnn"]["energy_error"]["test"][longest]["median"]
+        details.update(horizon=longest, plain={k: m["energy_error"]["test"][longest]["median"]
+                                               for k, m in rec["models"].items() if m["family"] == "plain"})
+        out.append(Target("hnn_energy_100_periods", "test", BENCHMARK_ENERGY_TARGET, "energy_error",
+                          value=value if math.isfinite(value) else None, details=details))
+    out.append(Target("hnn_vs_plain_mass_spring", "test", 0.01, "ratio",
+                      reason="the ideal mass-spring dataset is not part of the benchmark yet"))
+    return out

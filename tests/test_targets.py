@@ -62,3 +62,33 @@ def test_the_targets_add_the_horizons_their_protocol_needs():
     assert target_horizons({"paper": False, "conservative": False}, 10.0) == [5.0]
     assert target_horizons({"paper": True, "conservative": False}, 10.0) == [5.0, 10.0]
     assert target_horizons({"paper": False, "conservative": True}, 400.0) == [5.0, 400.0]
+
+
+def _bench(models: dict, horizons=("5s",)) -> dict:
+    def entry(test, ood=None, energy=None, family="plain"):
+        spread = lambda v: {"median": v}  # noqa: E731
+        out = {"family": family, "q_rmse": {"test": {h: spread(test) for h in horizons},
+                                            "test_ood": {h: spread(ood if ood is not None else test) for h in horizons}}}
+        if energy is not None:
+            out["energy_error"] = {"test": {horizons[-1]: spread(energy)}}
+        return out
+    return {"horizons": list(horizons), "models": {k: entry(*v) for k, v in models.items()}}
+
+
+def test_benchmark_targets_judge_the_median_over_seeds_against_the_best_of_nn_and_node():
+    from pipeline.targets import benchmark_targets
+
+    finger = _bench({"nn": (0.02,), "node": (0.01,), "accel": (0.001,), "structured": (0.009, 0.006),
+                     "phnn": (0.03,), "physical": (0.001,)})
+    finger["models"]["physical"]["identified_worst_pct"] = {"median": 1.0}
+    got = {(t.name, t.details.get("dataset"), t.split): t for t in benchmark_targets({"finger": finger})}
+    s = got[("structured_vs_plain", "finger", "test")]
+    assert s.status == "MET" and s.value == pytest.approx(0.9) and s.details["reference_model"] == "node"  # not accel
+    assert got[("structured_vs_plain", "finger", "test_ood")].status == "MISSED"  # 0.6 > 0.5
+    assert got[("phnn_vs_plain", "finger", "test")].status == "MISSED"  # 3x > 2x
+    assert got[("physical_vs_plain", "finger", "test")].status == "MET"
+    assert got[("structured_vs_plain", "hand", "test")].status == "NOT EVALUATED"
+    conservative = _bench({"nn": (0.1, None, 0.5), "hnn": (0.1, None, 5e-5, "hamiltonian")}, ("1s", "400s"))
+    energy = [t for t in benchmark_targets({"joint_conservative": conservative}) if t.name == "hnn_energy_100_periods"]
+    assert energy[0].status == "MET" and energy[0].details["plain"] == {"nn": 0.5}
+    assert energy[1].status == "NOT EVALUATED"  # the finger's was not benchmarked
