@@ -56,6 +56,7 @@ models: setup
 # trajectories are 400 s (100 of its 4 s periods), so it takes half the conservative default of 40.
 DATA_FLAGS_hand := --trajectories 60
 DATA_FLAGS_joint_conservative := --trajectories 20
+DATA_FLAGS_mass_spring_conservative := --trajectories 20
 
 data: $(DATASETS)
 
@@ -116,15 +117,17 @@ bench: setup
 # The protocol behind the README's headline (pipeline/benchmark.py): every learner tuned by the
 # same search on val, 3 seeds, one budget, plateau stopping; benchmark/<dataset>/results.json.
 # Each dataset's runs use every core; a finished run is never redone, so an interrupted benchmark
-# resumes. The conservative variants compare hnn (implicit midpoint) with the plain learners.
+# resumes. The conservative variants, and the HNN paper's ideal mass-spring (models/mass_spring.xml,
+# H = q^2 + p^2, benchmark only), compare hnn (implicit midpoint) with the plain learners.
 BENCHMARK_CONSERVATIVE := --learners nn,node,accel,hnn --set hnn:integrator=midpoint --max-trajectories 3
 
-benchmark: $(DATASETS) | setup
+BENCHMARK_DATASETS := $(DATASETS) data/mass_spring_conservative.h5
+benchmark: $(BENCHMARK_DATASETS) | setup
 	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --data data/finger.h5 --data data/joint.h5
 	$(PY) -m pipeline benchmark --out benchmark --data data/joint_conservative.h5 \
-	    --data data/finger_conservative.h5 $(BENCHMARK_CONSERVATIVE)
+	    --data data/finger_conservative.h5 --data data/mass_spring_conservative.h5 $(BENCHMARK_CONSERVATIVE)
 	$(PY) -m pipeline results --readme README.md benchmark/finger benchmark/hand benchmark/joint \
-	    benchmark/joint_conservative benchmark/finger_conservative
+	    benchmark/joint_conservative benchmark/finger_conservative benchmark/mass_spring_conservative
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

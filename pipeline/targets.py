@@ -171,6 +171,7 @@ BENCHMARK_DATASETS = ("finger", "hand")
 BENCHMARK_REFERENCES = ("nn", "node")
 IDENTIFIED_TARGET_PCT = 5.0  # the hand's separately identifiable parameters, physical model
 BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after ~100 periods
+MASS_SPRING_ENERGY_RATIO = 0.01  # hnn's energy error at least 100x below the best plain learner's
 
 
 def benchmark_targets(results: Mapping[str, Mapping[str, Any]]) -> list[Target]:
@@ -210,6 +211,23 @@ def benchmark_targets(results: Mapping[str, Mapping[str, Any]]) -> list[Target]:
                                                for k, m in rec["models"].items() if m["family"] == "plain"})
         out.append(Target("hnn_energy_100_periods", "test", BENCHMARK_ENERGY_TARGET, "energy_error",
                           value=value if math.isfinite(value) else None, details=details))
-    out.append(Target("hnn_vs_plain_mass_spring", "test", 0.01, "ratio",
-                      reason="the ideal mass-spring dataset is not part of the benchmark yet"))
+    out.append(_mass_spring_target(results.get("mass_spring_conservative")))
     return out
+
+
+def _mass_spring_target(rec: Mapping[str, Any] | None) -> Target:
+    """hnn's energy error after ~100 periods of the ideal mass-spring, over the best plain learner's."""
+    base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=MASS_SPRING_ENERGY_RATIO, measure="ratio")
+    details: dict[str, Any] = {"dataset": "mass_spring_conservative", "model": "hnn"}
+    if rec is None or "hnn" not in rec["models"]:
+        return Target(**base, reason="not benchmarked", details=details)
+    longest = rec["horizons"][-1]
+    errors = {k: m["energy_error"]["test"][longest]["median"] for k, m in rec["models"].items()}
+    plain = {k: v for k, v in errors.items() if rec["models"][k]["family"] == "plain" and math.isfinite(v)}
+    if not plain:
+        return Target(**base, reason="no plain learner benchmarked", details=details)
+    best = min(plain, key=plain.get)
+    value = errors["hnn"] / plain[best] if math.isfinite(errors["hnn"]) and plain[best] > 0 else None
+    details.update(horizon=longest, energy_error=errors["hnn"], reference_model=best,
+                   reference_energy_error=plain[best])
+    return Target(**base, value=value, details=details)
