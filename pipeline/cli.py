@@ -116,7 +116,8 @@ def _train(args: argparse.Namespace) -> int:
         "patience": args.patience, "seed": args.seed, "device": args.device, "dtype": args.dtype,
         "threads": args.threads, "rollout_start": args.rollout_start, "rollout_grow_every": args.rollout_grow_every,
         "constant_g": args.constant_g or None, "quadratic_init": args.quadratic_init,
-        "separable": args.separable,
+        "separable": args.separable, "init": args.init, "constant_force": args.constant_force,
+        "hold": args.hold,
     }.items() if v is not None}
     configs = [train.config(kind, preset=args.preset, **overrides) for kind in kinds]  # every one checked first
     for cfg in configs:
@@ -176,6 +177,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="the learned energy starts near a quadratic (default: the kind's own)")
     p.add_argument("--separable", action=argparse.BooleanOptionalAction,
                    help="hnn, phnn: H(q, p) = T(p) + V(q) (default: the kind's own)")
+    p.add_argument("--init", choices=train.INITS,
+                   help="physical: least_squares fits J, K, B, k, b to the training data first (default: the kind's own)")
+    p.add_argument("--constant-force", action=argparse.BooleanOptionalAction,
+                   help="physical: a trainable constant generalised force, e.g. gravity (default: the kind's own)")
+    p.add_argument("--hold", type=lambda t: tuple(x for x in t.split(",") if x),
+                   help="physical: parameters held at their start, e.g. J,K,B,k,b ('' for none; default: the kind's own)")
     p.add_argument("--coordinates", choices=train.COORDINATES)
     p.add_argument("--integrator", choices=("rk4", "midpoint"))
     p.add_argument("--patience", type=int)

@@ -40,8 +40,10 @@ def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(raw)
     if out.pop("physical", False):
         out["kind"] = "physical"
-    for option in ("quadratic_init", "separable"):  # off in every run written before they existed
+    for option in ("quadratic_init", "separable", "constant_force"):  # off in every run written before they existed
         out.setdefault(option, False)
+    out.setdefault("init", "random")
+    out.setdefault("hold", [])
     return out
 
 

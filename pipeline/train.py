@@ -45,6 +45,8 @@ from pipeline.runs import (
 KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
 STOPS = ("best", "plateau")
+INITS = ("random", "least_squares")
+HOLDABLE = ("J", "K", "B", "k", "b")
 
 
 class TrainingError(RuntimeError):
@@ -82,6 +84,13 @@ class TrainConfig:
     coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
     constant_g: bool = False  # phnn, structured, physical: a trainable constant input map G, not an MLP of q
     # None takes the kind's own default (``Learner.default_options``, on its class), else off.
+    # physical: "least_squares" starts J, K, B, k, b (and f) at a linear fit of its own equations to
+    # the training split (learners.least_squares), "random" at 1 in scaled units.
+    init: str | None = None
+    constant_force: bool | None = None  # physical: a trainable constant generalised force (gravity)
+    # physical: parameters held at their start (names among J, K, B, k, b): with the least-squares
+    # start, the passive mechanics stay as the free responses identified them while G(q) is learned.
+    hold: tuple[str, ...] | None = None
     quadratic_init: bool | None = None  # hnn, phnn, structured: the learned energy starts near a quadratic
     separable: bool | None = None  # hnn, phnn: H(q, p) = T(p) + V(q)
     integrator: str = "rk4"
@@ -115,9 +124,21 @@ class TrainConfig:
         cls = learners.LEARNERS[self.kind]
         if self.lr is None:
             object.__setattr__(self, "lr", cls.default_lr)
-        for name in ("quadratic_init", "separable"):
+        for name in ("quadratic_init", "separable", "constant_force"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, bool(cls.default_options.get(name, False)))
+        if self.init is None:
+            object.__setattr__(self, "init", cls.default_options.get("init", "random"))
+        if self.hold is None:
+            object.__setattr__(self, "hold", tuple(cls.default_options.get("hold", ())))
+        object.__setattr__(self, "hold", tuple(self.hold))
+        if not set(self.hold) <= set(HOLDABLE):
+            raise ValueError(f"hold names physical parameters among {HOLDABLE}, got {list(self.hold)}")
+        if self.init not in INITS:
+            raise ValueError(f"unknown init {self.init!r}: expected one of {INITS}")
+        if cls.family != "physical" and (self.init != "random" or self.constant_force or self.hold):
+            raise ValueError(f"--init least_squares, --constant-force and --hold are the physical model's, "
+                             f"not {self.kind}'s")
         if self.loss not in LOSSES:
             raise ValueError(f"unknown loss {self.loss!r}: expected one of {LOSSES}")
         if self.coordinates not in COORDINATES:
@@ -159,7 +180,7 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        out["hidden"] = list(self.hidden)
+        out["hidden"], out["hold"] = list(self.hidden), list(self.hold)
         return out
 
     @classmethod
@@ -174,6 +195,7 @@ class TrainConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(epochs=300, steps_per_epoch=0, batch_size=750, lr=1e-3, lr_final=1e-3, weight_decay=1e-4,
                   activation="tanh", quadratic_init=False, separable=False,  # the paper's own networks
+                  init="random", constant_force=False, hold=(),  # and its physical model, trained end to end
                   rollout_steps=0, paper_table=True, patience=10**6, grad_clip=1e6, val_every=10),
 }
 
@@ -294,11 +316,14 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
-    for option in ("constant_g", "quadratic_init", "separable"):
+    for option in ("constant_g", "constant_force", "quadratic_init", "separable"):
         if getattr(cfg, option):
             extra[option] = True
-    return learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
+    lcfg = learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
                                   integrator=cfg.integrator, **extra)
+    if cfg.init == "least_squares":  # the fit is recorded in the config, as any initial guess
+        lcfg = dataclasses.replace(lcfg, physical_init=learners.least_squares_init(lcfg, x, xd, u))
+    return lcfg
 
 
 @contextlib.contextmanager
@@ -408,7 +433,10 @@ def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, d
            dtype: torch.dtype) -> TrainState:
     """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
     model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    for name in cfg.hold:
+        getattr(model, f"log_{name}").requires_grad_(False)
+    trained = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     train = data.train
     batches = cfg.steps_per_epoch or math.ceil(train.x.shape[0] * train.x.shape[1] / cfg.batch_size)
     total = cfg.epochs * batches

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 
@@ -47,12 +48,14 @@ VARIANTS = {
     "structured": ("structured", SMALL),
     "physical": ("physical", PHYSICAL),
     "physical_constant_g": ("physical", {**PHYSICAL, "constant_g": True}),
+    # a nonzero constant force (as gravity), so that its energy term -f^T q is checked too
+    "physical_force": ("physical", {**PHYSICAL, "constant_force": True, "physical_init": {"f": (0.3, -0.2)}}),
     "hnn_quadratic": ("hnn", {**SMALL, "quadratic_init": True}),
     "phnn_separable": ("phnn", {**SMALL, "separable": True, "quadratic_init": True}),
     "structured_quadratic": ("structured", {**SMALL, "quadratic_init": True, "constant_g": True}),
 }
 FIELD_VARIANTS = [name for name in VARIANTS if name != "nn"]
-PORT_VARIANTS = ["phnn", "structured", "physical", "physical_constant_g"]
+PORT_VARIANTS = ["phnn", "structured", "physical", "physical_constant_g", "physical_force"]
 
 
 def make(name: str, seed: int = 0, dtype: torch.dtype = F64, **overrides):
@@ -97,8 +100,8 @@ def test_nn_step_passes_gradcheck():
     assert torch.autograd.gradcheck(lambda s, c: model.step(s, c, 0.01), (x.requires_grad_(), u.requires_grad_()))
 
 
-@pytest.mark.parametrize("name", ["hnn", "phnn", "structured", "physical", "physical_constant_g", "hnn_quadratic",
-                                  "phnn_separable", "structured_quadratic"])
+@pytest.mark.parametrize("name", ["hnn", "phnn", "structured", "physical", "physical_constant_g", "physical_force",
+                                  "hnn_quadratic", "phnn_separable", "structured_quadratic"])
 def test_field_is_port_hamiltonian_in_physical_units(name):
     """q' = dH/dp and p' = -dH/dq - D dH/dp + G u exactly, with H differentiated from outside."""
     model = make(name)
@@ -643,3 +646,48 @@ def test_accel_is_second_order_with_the_velocity_exact():
     torch.testing.assert_close(field[:, :2], x[:, 2:], rtol=0, atol=0)  # q' is the state's velocity itself
     pushed = model.vector_field(x, u + model.u_scale)
     assert not torch.equal(pushed[:, 2:], field[:, 2:])  # the controls drive the acceleration
+
+
+# The least-squares start of the physical model.
+
+
+def test_least_squares_init_recovers_known_parameters_exactly():
+    """Samples of the model's own equations (u = 0, a constant force) give back its parameters."""
+    from pipeline.learners import least_squares_init
+
+    config = LearnerConfig(**{**PHYSICAL, "constant_force": True})
+    true = {"J": [0.5, 0.2, 0.05], "K": [1.5, 0.8, 0.3], "B": [0.1, 0.05, 0.02], "k": [0.3, 0.2], "b": [0.02, 0.01],
+            "f": [0.1, -0.05]}
+    model = build("physical", dataclasses.replace(config, physical_init=true), dtype=F64)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(400, 4, generator=g, dtype=F64)
+    u = torch.zeros(400, 3, dtype=F64)
+    xdot = model.vector_field(x, u).detach()
+    got = least_squares_init(config, x.numpy(), xdot.numpy(), u.numpy())
+    # the guesses were applied in float32 (LearnerConfig.physical_init): the data's truth is the model's
+    true = {name: value.detach().reshape(-1).tolist() for name, value in model.physical_parameters().items()}
+    # q3 = 0.7 q2 ties joints 2 and 3: only their reduced combination is identifiable, so compare
+    # the model built from the fit, and the separately identifiable joint 1 and coupling (0, 1).
+    from pipeline.learners.physical import coupled_matrix, incidence_matrix, reduce
+
+    a, c = torch.tensor(CONSTRAINT, dtype=F64), incidence_matrix(config.couplings, 3)
+    for diagonal, weights in (("J", None), ("K", "k"), ("B", "b")):
+        def reduced(values):
+            w = torch.tensor(values[weights], dtype=F64) if weights else torch.zeros(2, dtype=F64)
+            return reduce(coupled_matrix(torch.tensor(values[diagonal], dtype=F64), w, c), a)
+        torch.testing.assert_close(reduced(got), reduced(true), rtol=1e-9, atol=1e-12)
+    for name in ("J", "K", "B"):
+        assert got[name][0] == pytest.approx(true[name][0], rel=1e-9)
+    assert got["k"][0] == pytest.approx(true["k"][0], rel=1e-9) and got["b"][0] == pytest.approx(true["b"][0], rel=1e-9)
+    assert got["f"] == pytest.approx(true["f"], rel=1e-9)
+
+
+def test_least_squares_init_needs_unforced_samples():
+    from pipeline.learners import least_squares_init
+
+    config = LearnerConfig(**PHYSICAL)
+    x, xdot, u = np.ones((500, 4)), np.ones((500, 4)), np.ones((500, 3))
+    with pytest.raises(ValueError, match="at least 100 unforced samples .* has 0: train with --init random"):
+        least_squares_init(config, x, xdot, u)
+    with pytest.raises(ValueError, match="finite training data"):
+        least_squares_init(config, x * np.nan, xdot, u)

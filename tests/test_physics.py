@@ -151,6 +151,10 @@ def test_energy_never_increases_with_damping(model_name):
     rng = np.random.default_rng(3)
     q0 = satisfy_equalities(mj, random_qpos(mj, rng, fraction=0.5))
     energy = _free_energy(mj, q0, np.zeros(mj.nv), seconds=3.0)
+    if not (np.any(mj.dof_damping) or np.any(mj.tendon_damping)):  # the ideal mass-spring: it conserves instead
+        drift = np.abs(energy - energy[0]).max() / abs(energy[0])
+        assert drift < 1e-6, f"an undamped model's energy drifted by {drift:.2e}"
+        return
     steps = np.diff(energy)
     assert steps.max() <= 1e-12 * abs(energy[0]), f"energy rose by {steps.max():.2e} J in one step"
     assert energy[-1] < 0.5 * energy[0]

@@ -275,3 +275,42 @@ def test_plateau_stopping_ignores_a_noisy_dip_that_best_stopping_takes():
     assert stale_epochs(flat, TrainConfig(stop="plateau", min_improvement=0.01)) >= 5  # until it levels off
     with pytest.raises(ValueError, match="unknown stop"):
         TrainConfig(stop="never")
+
+
+def test_least_squares_start_identifies_the_finger_from_mujoco_data(finger_h5):
+    """The equation-error fit of the training split alone gives every separately identifiable J, K,
+    B, k, b of the finger's MJCF within 2 % (MuJoCo's own data, nothing read from the model)."""
+    from pipeline.identification import parameter_comparison
+    from pipeline.train import learner_config, load_data
+
+    cfg = TrainConfig(kind="physical", init="least_squares", constant_force=True)
+    data = load_data(cfg, finger_h5, "cpu", torch.float32)
+    init = dict(learner_config(cfg, data.ds, data.train).physical_init)
+    rows = parameter_comparison({k: init[k] for k in "JKBkb"}, load("finger").mj, [],
+                                data.ds.root("constraint_matrix"))["parameters"]
+    worst = max((r for r in rows if not r["dependent"]), key=lambda r: abs(r["error_pct"]))
+    assert abs(worst["error_pct"]) < 2.0, worst
+
+
+def test_least_squares_start_and_constant_force_are_the_physical_models_only():
+    with pytest.raises(ValueError, match="physical model's, not phnn's"):
+        TrainConfig(kind="phnn", init="least_squares")
+    with pytest.raises(ValueError, match="unknown init 'zeros'"):
+        TrainConfig(kind="physical", init="zeros")
+    # runs written before these options existed read back as what they were
+    from pipeline.runs import upgrade_train_config
+
+    old = {k: v for k, v in TrainConfig(kind="physical").to_dict().items() if k not in ("init", "constant_force")}
+    upgraded = TrainConfig.from_dict(upgrade_train_config(old))
+    assert (upgraded.init, upgraded.constant_force) == ("random", False)
+
+
+def test_held_parameters_stay_at_their_least_squares_start(joint_h5, tmp_path, fast):
+    cfg = TrainConfig(kind="physical", init="least_squares", constant_force=True, hold=("J", "K", "B"), **fast)
+    run = train(cfg, joint_h5, tmp_path / "r")
+    start = dict(load_learner(tmp_path / "r")[0].config.physical_init)
+    for name in ("J", "K", "B"):  # held exactly (to the float32 the guesses are applied in)
+        assert run["identified"][name] == pytest.approx(start[name], rel=1e-6)
+    assert run["identified"]["f"] != pytest.approx(start["f"], rel=1e-6)  # the rest trains
+    with pytest.raises(ValueError, match="hold names physical parameters among"):
+        TrainConfig(kind="physical", hold=("G",))

@@ -13,7 +13,7 @@ from pipeline.learners.scales import Scales
 
 ACTIVATION_NAMES = ("tanh", "softplus", "silu", "gelu")  # smooth only: Hamiltonian models differentiate twice
 INTEGRATORS = ("rk4", "midpoint")
-PHYSICAL_NAMES = ("J", "K", "B", "k", "b", "G")
+PHYSICAL_NAMES = ("J", "K", "B", "k", "b", "G", "f")
 # Keys of older checkpoints that carry no information now: ``physical`` became the kind ``physical``.
 _LEGACY_KEYS = ("physical",)
 
@@ -57,7 +57,7 @@ def _physical_init(values: Any) -> tuple[tuple[str, tuple[float, ...]], ...]:
         flat = np.asarray(value, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(flat)):
             raise ValueError(f"expected finite physical_init[{name!r}], got {value!r}")
-        if name != "G" and not np.all(flat > 0):
+        if name not in ("G", "f") and not np.all(flat > 0):
             raise ValueError(f"expected positive physical_init[{name!r}] (physical parameters are), got {value!r}")
         out[name] = tuple(float(v) for v in flat)
     return tuple(sorted(out.items()))
@@ -89,7 +89,10 @@ class LearnerConfig:
         constant_g: ``phnn`` and ``structured``: G is a trainable constant (n, m) matrix, not an MLP of q.
         physical_init: ``physical``: initial guesses in physical units, name -> values, names among
             ``J``, ``K``, ``B`` (per full joint), ``k``, ``b`` (per coupling), ``G`` (n*m row-major,
-            only with ``constant_g``); one value broadcasts. Missing names start at 1 in scaled units.
+            only with ``constant_g``), ``f`` (n, only with ``constant_force``); one value broadcasts.
+            Missing names start at 1 in scaled units (``f`` at 0).
+        constant_force: ``physical``: a trainable constant generalised force f in p' (V gains -f^T q):
+            a mechanism's gravity about its operating range, which the springs alone cannot hold.
         quadratic_init: ``hnn``, ``phnn``, ``structured``: the learned energy (V(q) for ``structured``)
             is a trainable quadratic form 1/2 z^T S z of the normalised coordinates, S = C C^T starting
             at I (a harmonic oscillator at the data's own time scale), plus its MLP, whose last layer
@@ -111,6 +114,7 @@ class LearnerConfig:
     couplings: tuple[tuple[int, int], ...] = ()
     constraint_matrix: tuple[tuple[float, ...], ...] | None = None
     constant_g: bool = False
+    constant_force: bool = False
     quadratic_init: bool = False
     separable: bool = False
     physical_init: tuple[tuple[str, tuple[float, ...]], ...] = ()
@@ -159,6 +163,7 @@ class LearnerConfig:
                 raise ValueError(f"expected {name} >= 0, got {value!r}")
             set_(name, value)
         set_("constant_g", bool(self.constant_g))
+        set_("constant_force", bool(self.constant_force))
         set_("quadratic_init", bool(self.quadratic_init))
         set_("separable", bool(self.separable))
         set_("couplings", _couplings(self.couplings))

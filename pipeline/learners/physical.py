@@ -76,8 +76,14 @@ class Physical(HamiltonianLearner):
 
     kind: ClassVar[str] = "physical"
     family: ClassVar[str] = "physical"
-    # Its few log-parameters (J, K, B, k, b) must travel decades from their start.
+    # Its few log-parameters (J, K, B, k, b) must travel decades from a random start.
     default_lr: ClassVar[float] = 3e-2
+    # Measured on make all's hand data (val 1 s rollout, 30 epochs): the passive mechanics fitted by
+    # least squares to the free responses and held there while G(q) and the force train, 0.0165 rad
+    # and every separately identifiable parameter within 4 %, against 0.0194 rad and 56 % trained
+    # end to end from 1 (learners.least_squares).
+    default_options: ClassVar[dict] = {"init": "least_squares", "constant_force": True,
+                                       "hold": ("J", "K", "B", "k", "b")}
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
@@ -87,6 +93,8 @@ class Physical(HamiltonianLearner):
         n_full, n_couplings = config.n_full, len(config.couplings)
         for name, size in zip(_LOG_NAMES, (n_full, n_full, n_full, n_couplings, n_couplings), strict=True):
             self.register_parameter(f"log_{name}", nn.Parameter(torch.zeros(size)))
+        # A constant generalised force in units of p_scale / t_scale, as G's output (starts at 0).
+        self.force = nn.Parameter(torch.zeros(config.n)) if config.constant_force else None
         if config.physical_init:
             self.set_physical_parameters(**dict(config.physical_init))
 
@@ -111,7 +119,13 @@ class Physical(HamiltonianLearner):
 
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         matrices = self.reduced_matrices()
-        return 0.5 * _quadratic(torch.linalg.inv(matrices["M"]), p) + 0.5 * _quadratic(matrices["K"], q)
+        energy = 0.5 * _quadratic(torch.linalg.inv(matrices["M"]), p) + 0.5 * _quadratic(matrices["K"], q)
+        if self.force is not None:
+            energy = energy - (self._physical_force() * q).sum(-1)
+        return energy
+
+    def _physical_force(self) -> torch.Tensor:
+        return self.force * self.p_scale / self.t_scale
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
         return self.reduced_matrices()["D"].expand(*q.shape[:-1], self.n, self.n)
@@ -133,15 +147,19 @@ class Physical(HamiltonianLearner):
         terms = {"Minv": torch.linalg.inv(matrices["M"]), "K": matrices["K"], "D": matrices["D"]}
         if self.config.constant_g:
             terms["G"] = self._physical_input(self.input_net.constant)
+        if self.force is not None:
+            terms["f"] = self._physical_force()
         return terms
 
     def _physical_field(self, terms: dict[str, torch.Tensor], x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """H = 1/2 p^T M^-1 p + 1/2 q^T K q with constant M, K, so q' = dH/dp = M^-1 p and
-        p' = -dH/dq - D q' + G u = -K q - D q' + G u: autograd of ``_energy`` gives the same (tested)."""
+        """H = 1/2 p^T M^-1 p + 1/2 q^T K q (- f^T q) with constant M, K, so q' = dH/dp = M^-1 p and
+        p' = -dH/dq - D q' + G u = -K q (+ f) - D q' + G u: autograd of ``_energy`` gives the same (tested)."""
         q, p = x[..., : self.n], x[..., self.n :]
         qdot = matvec(terms["Minv"], p)
         gain = terms["G"] if "G" in terms else self._input(q)
         pdot = matvec(gain, u) - matvec(terms["K"], q) - matvec(terms["D"], qdot)
+        if "f" in terms:
+            pdot = pdot + terms["f"]
         return torch.cat([qdot, pdot], dim=-1)
 
     # Physical parameters.
@@ -152,12 +170,15 @@ class Physical(HamiltonianLearner):
         Returns:
             ``J`` (n_full,) kg m^2, ``K`` (n_full,) N m/rad, ``B`` (n_full,) N m s/rad per full joint;
             ``k`` (n_couplings,) N m/rad, ``b`` (n_couplings,) N m s/rad per coupling, in
-            ``config.couplings`` order; with ``constant_g`` also ``G`` (n, m).
+            ``config.couplings`` order; with ``constant_g`` also ``G`` (n, m); with ``constant_force``
+            also ``f`` (n,) N m.
         """
         refs = reference_values(self.q_scale, self.p_scale, self.t_scale)
         out = {name: refs[name] * torch.exp(getattr(self, f"log_{name}")) for name in _LOG_NAMES}
         if self.config.constant_g:
             out["G"] = self._physical_input(self.input_net.constant)
+        if self.force is not None:
+            out["f"] = self._physical_force()
         return out
 
     @torch.no_grad()
@@ -165,15 +186,19 @@ class Physical(HamiltonianLearner):
         """Sets parameters from physical units; names as ``physical_parameters``, one value broadcasts.
 
         Raises:
-            ValueError: unknown name, wrong size, non-positive J/K/B/k/b, or G without ``constant_g``.
+            ValueError: unknown name, wrong size, non-positive J/K/B/k/b, G without ``constant_g`` or f
+                without ``constant_force``.
         """
         refs = reference_values(self.q_scale, self.p_scale, self.t_scale)
         for name, value in values.items():
             if name == "G":
                 self._set_constant_g(value)
                 continue
+            if name == "f":
+                self._set_force(value)
+                continue
             if name not in _LOG_NAMES:
-                raise ValueError(f"expected physical parameter names among {(*_LOG_NAMES, 'G')}, got {name!r}")
+                raise ValueError(f"expected physical parameter names among {(*_LOG_NAMES, 'G', 'f')}, got {name!r}")
             target = getattr(self, f"log_{name}")
             tensor = torch.as_tensor(value, dtype=target.dtype, device=target.device).reshape(-1)
             if tensor.numel() not in (1, target.numel()):
@@ -191,6 +216,14 @@ class Physical(HamiltonianLearner):
             raise ValueError(f"expected {self.n * self.m} values (n x m, row-major) for G, got {tensor.numel()}")
         gain = tensor.reshape(self.n, self.m)
         target.copy_(gain * self.u_scale / (self.p_scale / self.t_scale).unsqueeze(-1))
+
+    def _set_force(self, value: float | Sequence[float] | torch.Tensor) -> None:
+        if self.force is None:
+            raise ValueError("expected constant_force=True to set f")
+        tensor = torch.as_tensor(value, dtype=self.force.dtype, device=self.force.device).reshape(-1)
+        if tensor.numel() not in (1, self.n) or not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"expected {self.n} finite values (or one) for f, got {tensor.tolist()}")
+        self.force.copy_((tensor / (self.p_scale / self.t_scale)).expand_as(self.force))
 
     def full_matrices(self) -> dict[str, torch.Tensor]:
         """M = diag(J), K and D of the full joints, each (n_full, n_full), physical units."""

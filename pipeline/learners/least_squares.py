@@ -1,0 +1,91 @@
+"""A starting point for ``physical`` fitted to the training data by linear least squares.
+
+The physical model is linear in its parameters, so its equations, written on the recorded
+samples, are a linear regression (equation-error identification, as for rigid-body inverse
+dynamics: Atkeson, An and Hollerbach 1986):
+
+- p = A^T diag(J) A q' on every sample gives J;
+- p' = -A^T K A q - A^T D A q' (+ f) on the unforced samples (every control 0) gives K, B, k, b
+  (and the constant force f): the unknown input map G(q) u drops out there, where its moment arms
+  would otherwise trade off against the springs (the data's u and q are correlated).
+
+Only the training split's states, rates and controls enter; no value comes from the MJCF.
+Parameters the data cannot separate (those an equality ties together) come out at the
+least-norm solution, and a value at or below zero is raised to a small positive floor, since
+the model keeps them positive; gradient training then refines all of them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.learners.config import LearnerConfig
+from pipeline.learners.physical import incidence_matrix
+
+MIN_UNFORCED = 100  # unforced samples needed to fit the springs and dampers without G
+_MAX_ROWS = 20_000  # samples per regression (evenly spaced): the design stays a few hundred MB at most
+_FLOOR = 1e-3  # non-positive values start at this fraction of the largest of their kind
+
+
+def _design(v: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(N * n, D): column d holds directions[d] * (directions[d] . v) for each sample (row-major)."""
+    return (np.einsum("sn,dn->sd", v, directions)[:, None, :] * directions.T[None]).reshape(-1, len(directions))
+
+
+def _thin(rows: np.ndarray) -> np.ndarray:
+    step = max(1, int(np.ceil(len(rows) / _MAX_ROWS)))
+    return rows[::step]
+
+
+def _positive(values: np.ndarray) -> list[float]:
+    floor = _FLOOR * float(np.max(np.abs(values))) if values.size and np.any(values != 0) else 1e-6
+    return [float(v) for v in np.maximum(values, floor)]
+
+
+def least_squares_init(config: LearnerConfig, x: np.ndarray, xdot: np.ndarray, u: np.ndarray) -> dict[str, list[float]]:
+    """Initial physical parameters (``LearnerConfig.physical_init`` form) from training samples.
+
+    Args:
+        config: the physical learner's config (its constraint matrix, couplings, ``constant_force``).
+        x: (N, 2n) states (q, p) in the learner's coordinates (rad, N m s/rad).
+        xdot: (N, 2n) their rates (q', p').
+        u: (N, m) controls.
+
+    Returns:
+        ``J``, ``K``, ``B`` per full joint, ``k``, ``b`` per coupling, and ``f`` (n) with
+        ``constant_force``, in physical units.
+
+    Raises:
+        ValueError: fewer than ``MIN_UNFORCED`` unforced samples, or non-finite data.
+    """
+    n, n_full = config.n, config.n_full
+    x, xdot, u = (np.asarray(a, dtype=np.float64) for a in (x, xdot, u))
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xdot)) and np.all(np.isfinite(u))):
+        raise ValueError("least-squares initialisation needs finite training data")
+    a = np.eye(n) if config.constraint_matrix is None else np.asarray(config.constraint_matrix, dtype=np.float64)
+    c = incidence_matrix(config.couplings, n_full).numpy()
+    joints, stretches = a, c @ a  # (n_full, n) rows A_i, (n_couplings, n) rows (e_j - e_i)^T A
+    q, p, qdot, pdot = x[:, :n], x[:, n:], xdot[:, :n], xdot[:, n:]
+
+    every = _thin(np.arange(len(x)))
+    inertia, *_ = np.linalg.lstsq(_design(qdot[every], joints), p[every].reshape(-1), rcond=None)
+
+    unforced = np.flatnonzero(np.all(u == 0, axis=-1))
+    if len(unforced) < MIN_UNFORCED:
+        raise ValueError(f"least-squares initialisation needs at least {MIN_UNFORCED} unforced samples (every "
+                         f"control 0, as in free responses) to fit the springs without the input map; the "
+                         f"training split has {len(unforced)}: train with --init random")
+    rows = _thin(unforced)
+    directions = np.concatenate([joints, stretches])
+    columns = [_design(q[rows], directions), _design(qdot[rows], directions)]
+    if config.constant_force:  # p' = ... + f: an intercept per coordinate (minus sign: the columns fit -p')
+        columns.append(-np.tile(np.eye(n), (len(rows), 1)))
+    solution, *_ = np.linalg.lstsq(np.concatenate(columns, axis=1), -pdot[rows].reshape(-1), rcond=None)
+    d = len(directions)
+    stiffness, damping = solution[:d], solution[d:2 * d]
+    out = {"J": _positive(inertia), "K": _positive(stiffness[:n_full]), "B": _positive(damping[:n_full])}
+    if config.couplings:
+        out |= {"k": _positive(stiffness[n_full:]), "b": _positive(damping[n_full:])}
+    if config.constant_force:
+        out["f"] = [float(v) for v in solution[2 * d:]]
+    return out
