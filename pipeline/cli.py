@@ -178,11 +178,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--separable", action=argparse.BooleanOptionalAction,
                    help="hnn, phnn: H(q, p) = T(p) + V(q) (default: the kind's own)")
     p.add_argument("--init", choices=train.INITS,
-                   help="physical: least_squares fits J, K, B, k, b to the training data first (default: the kind's own)")
+                   help="physical: least_squares fits J, K, B, k, b to the training data first "
+                        "(default: the kind's own)")
     p.add_argument("--constant-force", action=argparse.BooleanOptionalAction,
                    help="physical: a trainable constant generalised force, e.g. gravity (default: the kind's own)")
     p.add_argument("--hold", type=lambda t: tuple(x for x in t.split(",") if x),
-                   help="physical: parameters held at their start, e.g. J,K,B,k,b ('' for none; default: the kind's own)")
+                   help="physical: parameters held at their start, e.g. J,K,B,k,b ('' for none; "
+                        "default: the kind's own)")
     p.add_argument("--coordinates", choices=train.COORDINATES)
     p.add_argument("--integrator", choices=("rk4", "midpoint"))
     p.add_argument("--patience", type=int)

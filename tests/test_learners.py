@@ -671,11 +671,13 @@ def test_least_squares_init_recovers_known_parameters_exactly():
     from pipeline.learners.physical import coupled_matrix, incidence_matrix, reduce
 
     a, c = torch.tensor(CONSTRAINT, dtype=F64), incidence_matrix(config.couplings, 3)
+    def reduced(values, diagonal, weights):
+        w = torch.tensor(values[weights], dtype=F64) if weights else torch.zeros(2, dtype=F64)
+        return reduce(coupled_matrix(torch.tensor(values[diagonal], dtype=F64), w, c), a)
+
     for diagonal, weights in (("J", None), ("K", "k"), ("B", "b")):
-        def reduced(values):
-            w = torch.tensor(values[weights], dtype=F64) if weights else torch.zeros(2, dtype=F64)
-            return reduce(coupled_matrix(torch.tensor(values[diagonal], dtype=F64), w, c), a)
-        torch.testing.assert_close(reduced(got), reduced(true), rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(reduced(got, diagonal, weights), reduced(true, diagonal, weights),
+                                   rtol=1e-9, atol=1e-12)
     for name in ("J", "K", "B"):
         assert got[name][0] == pytest.approx(true[name][0], rel=1e-9)
     assert got["k"][0] == pytest.approx(true["k"][0], rel=1e-9) and got["b"][0] == pytest.approx(true["b"][0], rel=1e-9)

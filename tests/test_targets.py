@@ -68,7 +68,8 @@ def _bench(models: dict, horizons=("5s",)) -> dict:
     def entry(test, ood=None, energy=None, family="plain"):
         spread = lambda v: {"median": v}  # noqa: E731
         out = {"family": family, "q_rmse": {"test": {h: spread(test) for h in horizons},
-                                            "test_ood": {h: spread(ood if ood is not None else test) for h in horizons}}}
+                                            "test_ood": {h: spread(ood if ood is not None else test)
+                                                         for h in horizons}}}
         if energy is not None:
             out["energy_error"] = {"test": {horizons[-1]: spread(energy)}}
         return out
@@ -92,3 +93,11 @@ def test_benchmark_targets_judge_the_median_over_seeds_against_the_best_of_nn_an
     energy = [t for t in benchmark_targets({"joint_conservative": conservative}) if t.name == "hnn_energy_100_periods"]
     assert energy[0].status == "MET" and energy[0].details["plain"] == {"nn": 0.5}
     assert energy[1].status == "NOT EVALUATED"  # the finger's was not benchmarked
+    spring = _bench({"nn": (0.1, None, 0.2), "node": (0.1, None, 0.05), "hnn": (0.1, None, 4e-4, "hamiltonian")},
+                    ("1s", "320s"))
+    ratio = [t for t in benchmark_targets({"mass_spring_conservative": spring}) if t.name == "hnn_vs_plain_mass_spring"]
+    assert ratio[0].value == pytest.approx(4e-4 / 0.05) and ratio[0].details["reference_model"] == "node"
+    assert ratio[0].status == "MET"  # 125x below the best plain learner's
+    spring["models"]["hnn"]["energy_error"]["test"]["320s"]["median"] = 1e-3  # only 50x
+    assert [t for t in benchmark_targets({"mass_spring_conservative": spring})
+            if t.name == "hnn_vs_plain_mass_spring"][0].status == "MISSED"
