@@ -20,6 +20,7 @@ LAYERS = [
     {"data"},
     {"learners"},  # pure torch
     {"runs"},  # the checkpoint format, which training writes and the evaluation and replay read
+    {"train_config"},  # a run's config: read by training, the benchmark and the CLI
     {"metrics"},
     {"targets", "identification", "figures", "scene", "predictions"},
     {"report", "recording"},
