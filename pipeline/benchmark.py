@@ -106,8 +106,16 @@ def _map(fn: Callable, items: Sequence, workers: int) -> list:
     if workers == 1 or len(items) <= 1:
         return [fn(item) for item in items]
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context) as pool:
-        return list(pool.map(fn, items))
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context)
+    try:
+        out = list(pool.map(fn, items))
+    except BaseException:  # Ctrl-C, SIGTERM or a failed run: stop the others now, not after their runs
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()  # a killed run's temporaries are removed by the next write of its files
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    return out
 
 
 def _setting_name(lr_factor: float, rollout: int) -> str:

@@ -14,7 +14,7 @@ from typing import Any
 
 from pipeline import simulate
 from pipeline.dataset import Writer, check_output
-from pipeline.models import Model, conservative
+from pipeline.models import Model, check_supported, conservative
 from pipeline.plan import DataConfig, conservative_config, plan
 
 
@@ -30,7 +30,9 @@ def prepare(model: Model, *, conservative_protocol: bool = False, **overrides: A
 
     Raises:
         ValueError: invalid config values, or a conservative model without a natural period.
+        ModelError: a free or ball joint.
     """
+    check_supported(model.mj, model.name)
     if not conservative_protocol:
         return model, DataConfig(**overrides)
     variant = conservative(model)

@@ -270,6 +270,21 @@ class Dataset:
     def excitation(self, split: str) -> list[dict]:
         return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
 
+    def check_finite(self, split: str, arrays: Mapping[str, np.ndarray], first: int = 0) -> None:
+        """Refuses NaN or Inf in ``arrays`` (of ``split``, trajectories from ``first`` on), naming where.
+
+        Raises:
+            DatasetError: the split, array, trajectory and sample of the first non-finite value.
+        """
+        for key, values in arrays.items():
+            bad = ~np.isfinite(np.asarray(values))
+            if bad.any():
+                where = np.argwhere(bad)[0]
+                value = np.asarray(values)[tuple(where)]
+                raise DatasetError(f"{self.path}: {split}/{key} holds {value} at trajectory {first + int(where[0])}"
+                                   + (f", sample {int(where[1])}" if len(where) > 1 else "")
+                                   + ": non-finite values cannot be trained on; regenerate or repair the file")
+
     def read(self, split: str, keys: tuple[str, ...] | list[str] | None = None, *,
              trajectories: slice | np.ndarray | None = None, torch: bool = False, dtype=None) -> dict:
         """Arrays of one split, as numpy arrays or torch tensors.

@@ -149,6 +149,22 @@ def movable_joints(mj: mujoco.MjModel) -> np.ndarray:
     return np.array([j for j in range(mj.njnt) if int(mj.jnt_type[j]) in MOVABLE], dtype=int)
 
 
+def check_supported(mj: mujoco.MjModel, name: str) -> None:
+    """Refuses joints this project cannot learn: free and ball joints move in quaternion
+    coordinates (nq != nv), which its data, learners and replay do not handle.
+
+    Raises:
+        ModelError: naming the first such joint.
+    """
+    for j in range(mj.njnt):
+        kind = int(mj.jnt_type[j])
+        if kind not in MOVABLE:
+            label = "free" if kind == int(mujoco.mjtJoint.mjJNT_FREE) else "ball"
+            joint = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j) or f"#{j}"
+            raise ModelError(f"model {name!r} has a {label} joint {joint!r}: only hinge and slide joints are "
+                             f"supported (quaternion coordinates are not)")
+
+
 def names(mj: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
     """Names of ``count`` objects of one type, in index order (empty string when unnamed)."""
     return [mujoco.mj_id2name(mj, obj, i) or "" for i in range(count)]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,10 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 # ----------------------------------------------------------------------------- checkpoint format
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded safely (one-line message naming the file)."""
 
 
 def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -57,7 +62,13 @@ def load_checkpoint(path: Path) -> dict:
     """A checkpoint's payload, loaded with ``weights_only=True`` (tensors and plain containers only)."""
     if not Path(path).is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:  # weights_only refused it: nothing in it was executed
+        raise CheckpointError(f"{path}: refused, it holds pickled objects beyond tensors and plain containers "
+                              f"(this project's checkpoints load with torch.load(weights_only=True))") from err
+    except (EOFError, RuntimeError) as err:  # truncated or not a torch file at all
+        raise CheckpointError(f"{path}: not a readable checkpoint ({' '.join(str(err).split())[:120]})") from err
 
 
 def write_record(run_dir: Path, record: Mapping[str, Any]) -> None:

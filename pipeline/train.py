@@ -104,6 +104,7 @@ class Trajectories:
 def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: torch.dtype,
                device: str, trajectories: slice | None = None) -> Trajectories:
     a = ds.read(split, [*keys, "ctrl"], trajectories=trajectories)
+    ds.check_finite(split, a, first=0 if trajectories is None else trajectories.start or 0)
     q, p, qd, pd = (torch.as_tensor(a[k], dtype=dtype, device=device) for k in keys)
     u = torch.as_tensor(a["ctrl"], dtype=dtype, device=device)
     return Trajectories(x=torch.cat([q, p], -1), xdot=torch.cat([qd, pd], -1), u=u)
