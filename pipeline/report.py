@@ -268,6 +268,11 @@ def benchmark_summary(results: Mapping[str, Any], *, horizon: str = f"{REFERENCE
     head = ["learner", "setting", "steps", "train s"]
     for split in results["splits"]:
         head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best of {', '.join(references)}"]
+    # Free responses of a conservative system are judged on energy after their whole length.
+    longest = results["horizons"][-1]
+    energy = any("energy_error" in m for m in models.values())
+    if energy:
+        head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     best = {}
     for split in results["splits"]:
@@ -279,6 +284,10 @@ def benchmark_summary(results: Mapping[str, Any], *, horizon: str = f"{REFERENCE
             spread = m["q_rmse"][split][horizon]
             ratio = None if not best[split] else spread["median"] / best[split]
             cells += [_range(spread), _g(ratio)]
+        if energy:
+            drift = m.get("learned_energy_drift", {}).get("test", {}).get(longest)
+            cells += [_range(m["energy_error"]["test"][longest]) if "energy_error" in m else "-",
+                      _range(drift) if drift else "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
