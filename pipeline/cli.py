@@ -119,7 +119,7 @@ def _train(args: argparse.Namespace) -> int:
         "threads": args.threads, "rollout_start": args.rollout_start, "rollout_grow_every": args.rollout_grow_every,
         "constant_g": args.constant_g or None, "quadratic_init": args.quadratic_init,
         "separable": args.separable, "init": args.init, "constant_force": args.constant_force,
-        "hold": args.hold,
+        "hold": args.hold, "tensorboard": args.tensorboard or None,
     }.items() if v is not None}
     configs = [train.config(kind, preset=args.preset, **overrides) for kind in kinds]  # every one checked first
     for cfg in configs:
@@ -187,6 +187,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=lambda t: tuple(x for x in t.split(",") if x),
                    help="physical: parameters held at their start, e.g. J,K,B,k,b ('' for none; "
                         "default: the kind's own)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write the training curves as TensorBoard events into the run's tensorboard/ folder")
     p.add_argument("--coordinates", choices=train.COORDINATES)
     p.add_argument("--integrator", choices=("rk4", "midpoint"))
     p.add_argument("--patience", type=int)

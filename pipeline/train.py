@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,6 +27,7 @@ import numpy as np
 import torch
 
 from pipeline import learners
+from pipeline.curves import CURVES, Curves
 from pipeline.dataset import Dataset, DatasetError, coordinate_keys, sha256
 from pipeline.models import couplings as model_couplings
 from pipeline.models import from_xml, joint_names
@@ -433,10 +435,23 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
         if _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
             return json.loads((out_dir / RUN_JSON).read_text())  # nothing left to do
     else:
-        # A fresh run into a used folder: the old record must not outlive the old weights.
+        # A fresh run into a used folder: the old record and curves must not outlive the old weights.
         (out_dir / RUN_JSON).unlink(missing_ok=True)
+        shutil.rmtree(out_dir / CURVES, ignore_errors=True)
+    curves = Curves(out_dir / CURVES, first_epoch=state.epoch) if cfg.tensorboard else None
+
+    def report(record: dict) -> None:
+        if curves is not None:
+            curves.add(record)
+        if progress is not None:
+            progress(record)
+
     t_start = time.perf_counter()
-    stopped = _run_epochs(state, cfg, lcfg, data, out_dir, progress, fail_at_step)
+    try:
+        stopped = _run_epochs(state, cfg, lcfg, data, out_dir, report, fail_at_step)
+    finally:
+        if curves is not None:
+            curves.close()
     diverged = stopped.startswith("diverged")
     if state.history and not diverged:
         state.finished = True

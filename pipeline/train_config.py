@@ -73,6 +73,7 @@ class TrainConfig:
     val_horizon_s: float = 1.0  # validation rollout horizon that selects the best checkpoint
     val_trajectories: int = 16  # validation rollouts per epoch (the first of the val split)
     val_every: int = 1  # validate (and maybe checkpoint) every this many epochs, and after the last
+    tensorboard: bool = False  # also write the curves as TensorBoard events into <run>/tensorboard (pipeline.curves)
     paper_table: bool = False  # train on the dataset's (750, 4) paper table instead of the train split
     seed: int = 0
     device: str = "cpu"

@@ -19,7 +19,7 @@ LAYERS = [
     {"simulate", "dataset"},  # siblings: the schema needs no simulator
     {"data"},
     {"learners"},  # pure torch
-    {"runs"},  # the checkpoint format, which training writes and the evaluation and replay read
+    {"runs", "curves"},  # the checkpoint format, which training writes and the evaluation and replay read
     {"train_config"},  # a run's config: read by training, the benchmark and the CLI
     {"metrics"},
     {"targets", "identification", "figures", "scene", "predictions"},

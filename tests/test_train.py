@@ -314,3 +314,29 @@ def test_held_parameters_stay_at_their_least_squares_start(joint_h5, tmp_path, f
     assert run["identified"]["f"] != pytest.approx(start["f"], rel=1e-6)  # the rest trains
     with pytest.raises(ValueError, match="hold names physical parameters among"):
         TrainConfig(kind="physical", hold=("G",))
+
+
+def test_tensorboard_curves_hold_the_run_records_history_and_a_resume_does_not_duplicate(joint_h5, tmp_path, fast):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from pipeline.curves import CURVES
+
+    def scalars(run_dir, tag):
+        acc = EventAccumulator(str(run_dir / CURVES))
+        acc.Reload()
+        return [(e.step, e.value) for e in acc.Scalars(tag)]
+
+    cfg = TrainConfig(kind="node", tensorboard=True, **fast)
+    run = train(cfg, joint_h5, tmp_path / "r")
+    history = [(r["epoch"], r["val_rollout_rmse"]) for r in run["history"]]
+    assert scalars(tmp_path / "r", "val/rollout_q_rmse_rad") == [(e, pytest.approx(v, rel=1e-6)) for e, v in history]
+    assert len(scalars(tmp_path / "r", "loss/train")) == len(run["history"])
+    # a run stopped in epoch 2, then resumed: every epoch once, as in an uninterrupted run
+    longer = TrainConfig(kind="node", tensorboard=True, **{**fast, "epochs": 4})
+    with pytest.raises(TrainingError):
+        train(longer, joint_h5, tmp_path / "s", fail_at_step=2 * fast["steps_per_epoch"] + 1)
+    train(longer, joint_h5, tmp_path / "s", resume=True)
+    assert [step for step, _ in scalars(tmp_path / "s", "loss/train")] == [0, 1, 2, 3]
+    train(TrainConfig(kind="node", tensorboard=False, **fast), joint_h5, tmp_path / "r")  # a fresh run drops curves
+    assert not (tmp_path / "r" / CURVES).exists()
