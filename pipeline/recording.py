@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import shutil
@@ -29,6 +30,7 @@ import sys
 import uuid
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -483,6 +485,7 @@ def write_recording(
     title: str = "",
     spacing: float | None = None,
     port: int = DEFAULT_PORT,
+    properties: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path | None:
     """Writes a Rerun recording of the ground truth against each learned model.
 
@@ -507,6 +510,9 @@ def write_recording(
         spacing: distance along x between the side-by-side copies (m); default from the model's
             extent.
         port: the viewer's gRPC port when ``spawn``.
+        properties: recording properties, name -> {field: value}: what the recording was made from
+            (the dataset's sha256, each model's checkpoint and config); shown in the viewer's
+            recording panel. Values that are not str, int, float or bool are stored as JSON.
 
     Returns:
         ``out`` as a Path, or None when only streaming to a viewer.
@@ -532,6 +538,9 @@ def write_recording(
     with _open_stream(out_path, spawn=spawn, app_id=app_id, blueprint=blueprint, port=port) as rec:
         if title:
             rec.send_recording_name(title)
+        for name, fields in (properties or {}).items():
+            values = {k: v if isinstance(v, str | int | float | bool) else json.dumps(v) for k, v in fields.items()}
+            rec.send_property(name, rr.AnyValues(**values))
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, strict=True)  # MuJoCo is z-up
         copies = [(TRUTH, truth_kin, _truth_look())] + [(m, kins[m], _model_look(i)) for i, m in enumerate(preds)]
         for i, (name, kin, look) in enumerate(copies):

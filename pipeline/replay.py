@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.dataset import Dataset, state_keys
+from pipeline.dataset import Dataset, sha256, state_keys
 from pipeline.mechanics import Mechanics
 from pipeline.models import from_xml
 from pipeline.predictions import predict
 from pipeline.recording import write_recording
-from pipeline.runs import common_dataset, discover_runs, load_learner
+from pipeline.runs import CHECKPOINT, common_dataset, discover_runs, load_learner
 
 
 def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: list[str] | None = None,
@@ -56,5 +56,13 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
         to_mujoco = mechanics.velocity_state if model.state == "velocity" else mechanics.full_state
         predictions[run.name], velocities[run.name] = to_mujoco(x[:, : model.n], x[:, model.n :])
     title = f"{Path(runs_dir).name}: {split} trajectory {trajectory}"
+    # What the recording was made from, so that a .rrd handed on says which data and weights it shows.
+    properties = {"dataset": {**provenance, "resolved_path": str(path), "split": split, "trajectory": trajectory,
+                              "horizon_s": steps * dt}}
+    for run in runs:
+        checkpoint = run.path / CHECKPOINT
+        properties[f"model_{run.name}"] = {"kind": run.kind, "checkpoint": str(checkpoint),
+                                           "checkpoint_sha256": sha256(checkpoint), "train_config": run.train_config}
     return write_recording(mechanics.mj, time, a["q"][0, : steps + 1], predictions, out,
-                           truth_qvel=a["qdot"][0, : steps + 1], predicted_qvel=velocities, spawn=spawn, title=title)
+                           truth_qvel=a["qdot"][0, : steps + 1], predicted_qvel=velocities, spawn=spawn, title=title,
+                           properties=properties)

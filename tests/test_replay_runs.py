@@ -43,3 +43,24 @@ def test_replay_cli_and_its_errors(finger_runs, tmp_path, capsys):
     assert "unknown model folder(s) ['lstm']" in capsys.readouterr().err
     assert main(["replay", "--runs", str(tmp_path / "none"), "--out", str(out)]) == 2
     assert "runs folder not found" in capsys.readouterr().err
+
+
+def test_a_replay_carries_its_provenance_as_recording_properties(finger_runs, tmp_path):
+    from pipeline.dataset import sha256
+    from pipeline.runs import CHECKPOINT
+
+    finger_h5, runs = finger_runs
+    out = replay_runs(runs, 1, tmp_path / "finger.rrd", split="test", horizon_s=0.3)
+    props = {}
+    for chunk in RrdReader(out).stream():
+        if str(chunk.entity_path).startswith("/__properties"):
+            batch = chunk.to_record_batch()
+            values = {name.split(":")[-1]: batch.column(name)[0].as_py() for name in batch.schema.names
+                      if not name.startswith("rerun.")}
+            props.setdefault(str(chunk.entity_path), {}).update(values)
+    dataset = next(v for k, v in props.items() if k.endswith("/dataset"))
+    assert [sha256(finger_h5)] in (dataset.get("sha256"), [dataset.get("sha256")])
+    for name in ("nn", "physical", "accel"):
+        model = next(v for k, v in props.items() if k.endswith(f"/model_{name}"))
+        assert sha256(runs / name / CHECKPOINT) in str(model["checkpoint_sha256"])
+        assert f'"kind": "{name}"' in str(model["train_config"])
