@@ -91,6 +91,9 @@ def load(spec: str | Path) -> Model:
     path = resolve(spec)
     try:
         spec_obj = mujoco.MjSpec.from_file(str(path))
+        # The stored MJCF is the model as simulated: with energies on (with_energy's flag, which
+        # changes no dynamics), so that whoever recompiles a dataset's model_xml gets them too.
+        spec_obj.option.enableflags |= _ENERGY
         mj = spec_obj.compile()
         xml = spec_obj.to_xml()
     except ValueError as err:
@@ -127,7 +130,8 @@ def with_energy(mj: mujoco.MjModel) -> mujoco.MjModel:
     """``mj`` itself when it computes energies, else a copy that does (the caller's model is never changed).
 
     Energies are part of every recorded sample and of the evaluation; models this project did not
-    write may not enable them, and the flag changes no dynamics. This is the one place that sets it.
+    write may not enable them, and the flag changes no dynamics. This and ``load`` (on the MJCF it
+    stores) are the only places that set it.
     """
     if mj.opt.enableflags & _ENERGY:
         return mj

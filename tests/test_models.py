@@ -35,6 +35,19 @@ def test_energy_flag_is_set_in_one_place_without_touching_the_callers_model():
     assert rk4.opt.enableflags & energy and rk4.opt.integrator == int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
 
 
+def test_an_outside_models_stored_mjcf_is_the_model_as_simulated_energies_on(tmp_path):
+    path = tmp_path / "bare.xml"
+    path.write_text('<mujoco><worldbody><body><joint name="h" stiffness="2"/><geom size="0.1" mass="1"/></body>'
+                    "</worldbody></mujoco>")
+    model = load(path)
+    stored = mujoco.MjModel.from_xml_string(model.xml)  # what a reader of the dataset's model_xml compiles
+    assert stored.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    data = mujoco.MjData(stored)
+    data.qpos[0] = 0.5
+    mujoco.mj_forward(stored, data)
+    assert data.energy[0] == pytest.approx(0.5 * 2 * 0.5**2)  # the spring's potential, not 0
+
+
 def test_movable_joints_are_hinges_and_slides():
     mixed = mujoco.MjModel.from_xml_string("""
 <mujoco><worldbody>
