@@ -286,13 +286,15 @@ class Dataset:
                                    + ": non-finite values cannot be trained on; regenerate or repair the file")
 
     def read(self, split: str, keys: tuple[str, ...] | list[str] | None = None, *,
-             trajectories: slice | np.ndarray | None = None, torch: bool = False, dtype=None) -> dict:
+             trajectories: slice | np.ndarray | None = None, samples: slice | None = None, torch: bool = False,
+             dtype=None) -> dict:
         """Arrays of one split, as numpy arrays or torch tensors.
 
         Args:
             split: ``train``, ``val``, ``test`` or ``test_ood``.
             keys: which arrays (default: all of them).
             trajectories: a slice or index array of trajectories (default: all).
+            samples: a slice of each trajectory's samples (default: all); only these are read.
             torch: return ``torch.Tensor`` instead of ``np.ndarray``.
             dtype: numpy or torch dtype to cast to (default float64 as stored).
         """
@@ -303,11 +305,12 @@ class Dataset:
             have = list(self.arrays_in[split])
             raise DatasetError(f"{self.path} split {split!r} has no arrays {missing}: it has {have}")
         sel = slice(None) if trajectories is None else trajectories
+        within = slice(None) if samples is None else samples
         if isinstance(sel, np.ndarray):
             order = np.argsort(sel)  # h5py fancy indexing needs increasing indices
-            out = {k: g[k][np.sort(sel)][np.argsort(order)] for k in keys}
+            out = {k: g[k][np.sort(sel), within][np.argsort(order)] for k in keys}
         else:
-            out = {k: g[k][sel] for k in keys}
+            out = {k: g[k][sel, within] for k in keys}
         if torch:
             import torch as _torch
 

@@ -10,6 +10,7 @@ import h5py
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 from pipeline import load
 from pipeline.cli import main
@@ -459,3 +460,30 @@ def test_coordinates_are_annotates_values_without_the_dynamics(name):
     assert set(light) == {"q", "qdot", "p"} | ({"q_ind", "qdot_ind", "p_ind"} if mj.neq else set())
     for key, value in light.items():
         np.testing.assert_array_equal(value, full[key], err_msg=key)
+
+
+def test_windows_are_the_files_records_and_the_same_from_dataloader_workers(joint_h5):
+    from torch.utils.data import DataLoader
+
+    from pipeline.windows import Windows
+
+    windows = Windows(joint_h5, "val", steps=5, stride=7, dtype=torch.float64)
+    with Dataset(joint_h5) as ds:
+        a = ds.read("val", ["q", "p", "ctrl"])
+        length = len(ds.time("val"))
+    assert len(windows) == ds.trajectories("val") * ((length - 1 - 5) // 7 + 1)
+    item = windows[len(windows) - 1]  # the last window of the last trajectory
+    t, s = int(item["trajectory"]), int(item["start"])
+    assert s + 5 <= length - 1
+    np.testing.assert_array_equal(item["x0"].numpy(), np.concatenate([a["q"][t, s], a["p"][t, s]]))
+    np.testing.assert_array_equal(item["x1"].numpy(), np.concatenate([a["q"][t, s + 5], a["p"][t, s + 5]]))
+    np.testing.assert_array_equal(item["u"].numpy(), a["ctrl"][t, s:s + 5])
+    alone = [b["x1"] for b in DataLoader(windows, batch_size=16)]
+    workers = [b["x1"] for b in DataLoader(windows, batch_size=16, num_workers=2)]
+    torch.testing.assert_close(torch.cat(workers), torch.cat(alone), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="steps and stride must be >= 1"):
+        Windows(joint_h5, steps=0)
+    with pytest.raises(ValueError, match="need trajectories longer"):
+        Windows(joint_h5, steps=10_000)
+    with pytest.raises(IndexError):
+        windows[len(windows)]
