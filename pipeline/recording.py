@@ -286,7 +286,7 @@ def _log_geometry(rec: rr.RecordingStream, root: str, mj: mujoco.MjModel, look: 
     geoms = _names(mj, mujoco.mjtObj.mjOBJ_GEOM, mj.ngeom, "geom")
     for g in visible_geoms(mj):
         rgba = (geom_rgba(mj, g) if look.body_rgba is None else look.body_rgba).copy()
-        rgba[3] *= look.alpha
+        rgba[3] = (rgba[3] if rgba[3] > 0 else 1.0) * look.alpha  # a shown collision geom may be transparent
         shape = geom_shape(mj, g, rgba, look.fill)
         if shape is None:
             continue

@@ -208,8 +208,16 @@ def default_spacing(mj: mujoco.MjModel) -> float:
 
 
 def visible_geoms(mj: mujoco.MjModel) -> list[int]:
-    """Geoms MuJoCo's viewer shows by default: group < 3 and not fully transparent."""
-    return [g for g in range(mj.ngeom) if mj.geom_group[g] < HIDDEN_GROUP and geom_rgba(mj, g)[3] > 0]
+    """Geoms MuJoCo's viewer shows by default: group < 3 and not fully transparent.
+
+    A model whose every geom is hidden (a Menagerie hand stripped of its visual meshes keeps only
+    its collision geoms, in group 3) would show nothing: it shows its collision geoms (contype or
+    conaffinity set) instead, transparent ones included.
+    """
+    shown = [g for g in range(mj.ngeom) if mj.geom_group[g] < HIDDEN_GROUP and geom_rgba(mj, g)[3] > 0]
+    if shown:
+        return shown
+    return [g for g in range(mj.ngeom) if mj.geom_contype[g] or mj.geom_conaffinity[g]]
 
 
 def geom_rgba(mj: mujoco.MjModel, g: int) -> np.ndarray:

@@ -404,3 +404,18 @@ def test_spawn_streams_to_the_viewer_sink(tmp_path: Path, monkeypatch: pytest.Mo
     chunks = read_recording(viewer)
     assert temporal_rows(chunks["/nn/bodies/link"]) == 5
     assert static_column(chunks["/__properties"], "RecordingInfo:name") == ["joint replay"]
+
+
+def test_a_model_with_every_geom_hidden_shows_its_collision_geoms(tmp_path: Path) -> None:
+    """A hand stripped of its visual meshes keeps collision geoms in group 3 only: they are drawn, opaque."""
+    mj = mujoco.MjModel.from_xml_string("""
+<mujoco><worldbody><body name="arm"><joint name="hinge" axis="0 1 0"/>
+  <geom name="collider" type="capsule" fromto="0 0 0 0 0 0.2" size="0.01" group="3" rgba="1 0 0 0"/>
+  <geom name="marker" type="sphere" size="0.01" group="4" contype="0" conaffinity="0"/>
+</body></worldbody></mujoco>""")
+    time = np.arange(3) * 0.01
+    truth = np.zeros((3, 1))
+    chunks = read_recording(write_recording(mj, time, truth, {"nn": truth}, tmp_path / "stripped.rrd"))
+    collider = chunks["/truth/bodies/arm/geoms/collider"]  # drawn in its own colour
+    assert static_column(collider, "Capsules3D:colors")[0] & 0xFF == 0xFF  # drawn opaque, not at alpha 0
+    assert not any(path.endswith("/geoms/marker") for path in chunks)  # no collision: still hidden
