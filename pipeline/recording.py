@@ -45,6 +45,7 @@ from pipeline.scene import (
     geom_rgba,
     hold_last_finite,
     model_reach,
+    qpos_branches,
     qpos_labels,
     rms_error,
     visible_geoms,
@@ -385,8 +386,15 @@ def _energy_terms(energy: dict[str, Energies]) -> list[str]:
     return [t for t in ENERGY_TERMS if any(e.term(t) is not None for e in energy.values())]
 
 
+def _joint_grid(labels: Sequence[str], name: str, legend: bool) -> rrb.Grid:
+    views = [rrb.TimeSeriesView(origin=f"/{PLOTS}/joints/{rr.escape_entity_path_part(label)}", name=label,
+                                plot_legend=None if legend else rrb.PlotLegend(visible=False)) for label in labels]
+    return rrb.Grid(*views, grid_columns=max(1, math.ceil(math.sqrt(len(views)))), name=name)
+
+
 def build_blueprint(
-    model_names: Sequence[str], joint_labels: Sequence[str], energy_terms: Sequence[str] = ("potential",)
+    model_names: Sequence[str], joint_labels: Sequence[str], energy_terms: Sequence[str] = ("potential",),
+    joint_groups: Sequence[str] | None = None,
 ) -> rrb.Blueprint:
     """The default layout: one 3D view per copy in a row above the plots.
 
@@ -394,14 +402,19 @@ def build_blueprint(
         model_names: the learned models, in display order (the ground truth comes first).
         joint_labels: ``qpos_labels(mj)``: one plot each.
         energy_terms: the energy plots present, a subset of ``ENERGY_TERMS``.
+        joint_groups: ``qpos_branches(mj)``: with more than one branch (a hand's fingers), a tab
+            of joint plots per branch instead of one grid.
     """
     views_3d = [rrb.Spatial3DView(origin=entity_root(TRUTH), name="MuJoCo (truth)")]
     views_3d += [rrb.Spatial3DView(origin=entity_root(m), name=f"{m} (ghost: truth)") for m in model_names]
-    joint_views = [
-        rrb.TimeSeriesView(origin=f"/{PLOTS}/joints/{rr.escape_entity_path_part(label)}", name=label)
-        for label in joint_labels
-    ]
-    joints = rrb.Grid(*joint_views, grid_columns=max(1, math.ceil(math.sqrt(len(joint_views)))), name="joints")
+    groups = list(dict.fromkeys(joint_groups or []))
+    # Small plots keep no legend (it covers their lines); the error plot's names every model's colour.
+    legend = len(joint_labels) <= 4
+    if len(groups) > 1:
+        joints = rrb.Tabs(*[_joint_grid([lab for lab, g in zip(joint_labels, joint_groups, strict=True) if g == group],
+                                        group, legend) for group in groups], name="joints")
+    else:
+        joints = _joint_grid(joint_labels, "joints", legend)
     side: list[rrb.Container | rrb.View] = []
     if model_names:
         side.append(rrb.TimeSeriesView(origin=f"/{PLOTS}/error", name="RMS error (rad)"))
@@ -533,7 +546,7 @@ def write_recording(
     mech = Mechanics(mj)
     energy = {TRUTH: mech.energies(truth, truth_v)}
     energy.update({m: mech.energies(q, pred_v.get(m)) for m, q in preds.items()})
-    blueprint = build_blueprint(list(preds), qpos_labels(mj), _energy_terms(energy))
+    blueprint = build_blueprint(list(preds), qpos_labels(mj), _energy_terms(energy), qpos_branches(mj))
 
     with _open_stream(out_path, spawn=spawn, app_id=app_id, blueprint=blueprint, port=port) as rec:
         if title:

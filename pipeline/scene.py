@@ -152,6 +152,41 @@ def rms_error(truth_qpos: np.ndarray, qpos: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean((np.asarray(qpos) - np.asarray(truth_qpos)) ** 2, axis=1))
 
 
+def qpos_branches(mj: mujoco.MjModel) -> list[str]:
+    """One group name per qpos coordinate: the kinematic branch its joint sits on.
+
+    The branches are the subtrees below the deepest body that every joint hangs from (a hand's
+    palm: its fingers), named by each subtree's first body; joints on that body itself form the
+    group named by it. A serial chain (a single finger) is one group. Read off the body tree,
+    never from names.
+    """
+    def chain(body: int) -> list[int]:  # world ... body
+        path = [body]
+        while path[-1] != 0:
+            path.append(int(mj.body_parentid[path[-1]]))
+        return path[::-1]
+
+    chains = [chain(int(mj.jnt_bodyid[j])) for j in range(mj.njnt)]
+    if not chains:
+        return []
+    depth = 0  # the deepest body on every joint's chain
+    while all(len(c) > depth + 1 for c in chains) and len({c[depth + 1] for c in chains}) == 1:
+        depth += 1
+    serial = len({c[depth + 1] for c in chains if len(c) > depth + 1}) < 2
+    name = lambda b: mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"  # noqa: E731
+    groups = [""] * mj.nq
+    for j, c in enumerate(chains):
+        branch = c[depth] if serial or len(c) == depth + 1 else c[depth + 1]
+        adr = int(mj.jnt_qposadr[j])
+        for i in range(adr, adr + _width(mj, j)):
+            groups[i] = name(branch)
+    return groups
+
+
+def _width(mj: mujoco.MjModel, j: int) -> int:
+    return {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(int(mj.jnt_type[j]), 1)
+
+
 def qpos_labels(mj: mujoco.MjModel) -> list[str]:
     """One label per qpos coordinate: the joint's name, indexed for multi-coordinate joints."""
     width = {

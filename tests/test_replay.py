@@ -419,3 +419,33 @@ def test_a_model_with_every_geom_hidden_shows_its_collision_geoms(tmp_path: Path
     collider = chunks["/truth/bodies/arm/geoms/collider"]  # drawn in its own colour
     assert static_column(collider, "Capsules3D:colors")[0] & 0xFF == 0xFF  # drawn opaque, not at alpha 0
     assert not any(path.endswith("/geoms/marker") for path in chunks)  # no collision: still hidden
+
+
+def _blueprint_parts(path: Path) -> tuple[list[str], int]:
+    """Display names of the blueprint's containers, and how many views hide their legend."""
+    reader = RrdReader(path)
+    names, hidden = [], 0
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ContainerBlueprint:display_name" in batch.schema.names:
+            names += batch.column("ContainerBlueprint:display_name")[0].as_py()
+        if "PlotLegend:visible" in batch.schema.names:
+            hidden += batch.column("PlotLegend:visible")[0].as_py() == [False]
+    return names, hidden
+
+
+def test_the_hands_joint_plots_are_a_tab_per_finger_without_legends(tmp_path: Path) -> None:
+    from pipeline.scene import qpos_branches
+
+    hand, finger = load("hand").mj, load("finger").mj
+    groups = qpos_branches(hand)
+    assert sorted(set(groups)) == ["index_base", "little_base", "middle_base", "ring_base", "thumb_base"]
+    assert all(groups.count(g) == 4 for g in set(groups))  # four joints per finger, read off the body tree
+    assert set(qpos_branches(finger)) == {"proximal"}  # a serial chain is one group
+    time = np.arange(3) * 0.01
+    q = np.tile(hand.qpos0, (3, 1))
+    names, hidden = _blueprint_parts(write_recording(hand, time, q, {"nn": q}, tmp_path / "hand.rrd"))
+    assert {"joints", *set(groups)} <= set(names) and hidden == hand.nq
+    q = np.tile(finger.qpos0, (3, 1))
+    names, hidden = _blueprint_parts(write_recording(finger, time, q, {"nn": q}, tmp_path / "finger.rrd"))
+    assert not set(names) & {"proximal"} and hidden == 0  # one grid, four plots with their legends
