@@ -20,7 +20,6 @@ INITS = ("random", "least_squares")
 HOLDABLE = ("J", "K", "B", "k", "b")
 
 
-
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One training run. Defaults are this project's; ``PRESETS['paper']`` is section IV-A."""
@@ -98,8 +97,9 @@ class TrainConfig:
                 object.__setattr__(self, name, bool(cls.default_options.get(name, False)))
         if self.init is None:
             object.__setattr__(self, "init", cls.default_options.get("init", "random"))
-        if self.hold is None:
-            object.__setattr__(self, "hold", tuple(cls.default_options.get("hold", ())))
+        if self.hold is None:  # the kind's held parameters are those of its least-squares start only
+            held = cls.default_options.get("hold", ()) if self.init == "least_squares" else ()
+            object.__setattr__(self, "hold", tuple(held))
         object.__setattr__(self, "hold", tuple(self.hold))
         if not set(self.hold) <= set(HOLDABLE):
             raise ValueError(f"hold names physical parameters among {HOLDABLE}, got {list(self.hold)}")

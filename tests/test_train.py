@@ -297,6 +297,8 @@ def test_least_squares_start_and_constant_force_are_the_physical_models_only():
         TrainConfig(kind="phnn", init="least_squares")
     with pytest.raises(ValueError, match="unknown init 'zeros'"):
         TrainConfig(kind="physical", init="zeros")
+    assert TrainConfig(kind="physical").hold == ("J", "K", "B", "k", "b")  # held at the least-squares start
+    assert TrainConfig(kind="physical", init="random").hold == ()  # never held at a random start unless told
     # runs written before these options existed read back as what they were
     from pipeline.runs import upgrade_train_config
 
