@@ -24,7 +24,6 @@ import contextlib
 import dataclasses
 import json
 import math
-import os
 import shutil
 import sys
 import uuid
@@ -37,6 +36,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from pipeline.files import atomic_path
 from pipeline.mechanics import Energies, Mechanics
 from pipeline.scene import (
     Kinematics,
@@ -460,28 +460,23 @@ def _open_stream(
     rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
     if not rr.is_enabled(rec):
         raise RuntimeError("Rerun logging is disabled (RERUN=off in the environment?): nothing would be recorded")
-    tmp: Path | None = None
-    try:
+    with contextlib.ExitStack() as stack:
+        tmp = None
+        if out is not None:  # the project's atomic write, so a killed replay's leftover is removed too
+            out.parent.mkdir(parents=True, exist_ok=True)
+            tmp = stack.enter_context(atomic_path(out))
+        stack.callback(rec.disconnect)  # idempotent; releases the file before it is removed or moved
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if spawn:
             sinks.append(_viewer_sink(rec, port))
-        if out is not None:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex}.tmp")
+        if tmp is not None:
             sinks.append(rr.FileSink(tmp))
         rec.set_sinks(*sinks, default_blueprint=blueprint)
         yield rec
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()  # closes the file and writes its footer
-        if tmp is not None:
-            if not rr.bindings.check_for_rrd_footer(tmp):
-                raise RuntimeError(f"Rerun closed {tmp} without its footer")
-            os.replace(tmp, out)
-            tmp = None
-    finally:
-        rec.disconnect()  # idempotent; releases the file before it is removed
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
+        if tmp is not None and not rr.bindings.check_for_rrd_footer(tmp):
+            raise RuntimeError(f"Rerun closed {tmp} without its footer")
 
 
 def write_recording(

@@ -184,21 +184,16 @@ def qpos_branches(mj: mujoco.MjModel) -> list[str]:
 
 
 def _width(mj: mujoco.MjModel, j: int) -> int:
+    """qpos coordinates of joint j: 7 free, 4 ball, 1 hinge or slide."""
     return {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(int(mj.jnt_type[j]), 1)
 
 
 def qpos_labels(mj: mujoco.MjModel) -> list[str]:
     """One label per qpos coordinate: the joint's name, indexed for multi-coordinate joints."""
-    width = {
-        int(mujoco.mjtJoint.mjJNT_FREE): 7,
-        int(mujoco.mjtJoint.mjJNT_BALL): 4,
-        int(mujoco.mjtJoint.mjJNT_SLIDE): 1,
-        int(mujoco.mjtJoint.mjJNT_HINGE): 1,
-    }
     labels = [""] * mj.nq
     for j in range(mj.njnt):
         name = mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
-        n, adr = width[int(mj.jnt_type[j])], int(mj.jnt_qposadr[j])
+        n, adr = _width(mj, j), int(mj.jnt_qposadr[j])
         for i in range(n):
             labels[adr + i] = name if n == 1 else f"{name}[{i}]"
     return labels

@@ -286,8 +286,8 @@ def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, d
            dtype: torch.dtype) -> TrainState:
     """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
     model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
-    for name in cfg.hold:
-        getattr(model, f"log_{name}").requires_grad_(False)
+    if cfg.hold:
+        model.hold_parameters(cfg.hold)
     trained = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     train = data.train

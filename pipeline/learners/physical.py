@@ -217,6 +217,18 @@ class Physical(HamiltonianLearner):
         gain = tensor.reshape(self.n, self.m)
         target.copy_(gain * self.u_scale / (self.p_scale / self.t_scale).unsqueeze(-1))
 
+    def hold_parameters(self, names: Sequence[str]) -> None:
+        """Holds J, K, B, k or b at their current values: the optimiser never sees them.
+
+        Raises:
+            ValueError: a name outside J, K, B, k, b.
+        """
+        unknown = [n for n in names if n not in _LOG_NAMES]
+        if unknown:
+            raise ValueError(f"expected held parameters among {_LOG_NAMES}, got {unknown}")
+        for name in names:
+            getattr(self, f"log_{name}").requires_grad_(False)
+
     def _set_force(self, value: float | Sequence[float] | torch.Tensor) -> None:
         if self.force is None:
             raise ValueError("expected constant_force=True to set f")
