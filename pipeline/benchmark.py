@@ -101,6 +101,11 @@ def _train_job(job: Job) -> dict[str, Any]:
         return json.loads(record_path.read_text())
 
 
+# How a batch of jobs runs: (fn, items, workers) -> [fn(item) for item in items], in order. The local
+# pool by default; pipeline.distributed.ray_map runs each item as a Ray task.
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any], int], list]
+
+
 def _map(fn: Callable, items: Sequence, workers: int) -> list:
     """``fn`` over ``items`` in ``workers`` fresh processes (spawned: nothing of this one is shared)."""
     if workers == 1 or len(items) <= 1:
@@ -142,21 +147,22 @@ def _finite(value: float | None) -> float | None:
     return None if value is None or not np.isfinite(value) else float(value)
 
 
-def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str]) -> dict[str, dict[str, Any]]:
+def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str], *,
+           mapper: Mapper = _map) -> dict[str, dict[str, Any]]:
     """The search for each learner: {kind: {"chosen": setting, "candidates": {setting: val RMSE}}}."""
     def job(kind: str, lr_factor: float, rollout: int) -> Job:
         cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=0, epochs=protocol.search_epochs)
         return Job(data, root / "search" / kind / _setting_name(lr_factor, rollout), cfg)
 
     first = [job(k, f, 0) for k in kinds for f in protocol.lr_factors]
-    records = dict(zip([(j.config["kind"], j.out.name) for j in first], _map(_train_job, first, protocol.pool_size),
+    records = dict(zip([(j.config["kind"], j.out.name) for j in first], mapper(_train_job, first, protocol.pool_size),
                        strict=True))
     best_lr = {k: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k, _setting_name(f, 0))]))
                for k in kinds}
     rollout_kinds = [k for k in kinds if protocol.rollout_steps and learners.LEARNERS[k].has_vector_field]
     second = [job(k, best_lr[k], protocol.rollout_steps) for k in rollout_kinds]
     records.update(zip([(j.config["kind"], j.out.name) for j in second],
-                       _map(_train_job, second, protocol.pool_size), strict=True))
+                       mapper(_train_job, second, protocol.pool_size), strict=True))
     out = {}
     for kind in kinds:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind}
@@ -170,7 +176,8 @@ def _parse_setting(name: str) -> tuple[float, int]:
     return float(lr), int(roll)
 
 
-def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str, str]) -> dict[str, list[dict]]:
+def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str, str], *,
+                mapper: Mapper = _map) -> dict[str, list[dict]]:
     """Every learner at its chosen setting from each seed into ``root/seed<k>/<kind>``."""
     jobs = []
     for kind, setting in chosen.items():
@@ -178,7 +185,7 @@ def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str,
         for seed in range(protocol.seeds):
             cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=seed, epochs=protocol.epochs)
             jobs.append(Job(data, root / f"seed{seed}" / kind, cfg))
-    records = _map(_train_job, jobs, protocol.pool_size)
+    records = mapper(_train_job, jobs, protocol.pool_size)
     out: dict[str, list[dict]] = {kind: [] for kind in chosen}
     for j, r in zip(jobs, records, strict=True):
         out[j.config["kind"]].append(r)
@@ -253,19 +260,23 @@ def _steps(record: Mapping[str, Any]) -> int:
 
 
 def run_dataset(data: Path, out: Path, protocol: Protocol, *,
-                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """The whole protocol on one dataset; writes and returns ``out/results.json``."""
+                progress: Callable[[str], None] | None = None, mapper: Mapper = _map) -> dict[str, Any]:
+    """The whole protocol on one dataset; writes and returns ``out/results.json``.
+
+    ``mapper`` runs each batch of runs and evaluations: the local process pool, or the Ray
+    backend's (``pipeline.distributed.ray_map``); the results are the same either way.
+    """
     t0 = time.perf_counter()
     say = progress or (lambda _: None)
     kinds = list(protocol.learners)
     say(f"{data}: search for {', '.join(kinds)}")
-    searched = search(data, out, protocol, kinds)
+    searched = search(data, out, protocol, kinds, mapper=mapper)
     say(f"{data}: {protocol.seeds} seeds at " + ", ".join(f"{k} {s['chosen']}" for k, s in searched.items()))
-    seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()})
+    seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper)
     folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
                for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")
-    evaluations = _map(_evaluate_seed, folders, protocol.pool_size)
+    evaluations = mapper(_evaluate_seed, folders, protocol.pool_size)
     results = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
     text = json.dumps(results, indent=1, allow_nan=False)
     atomic_write_text(out / RESULTS_JSON, text + "\n")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
@@ -53,6 +54,25 @@ def _floats(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
 
 
+def _ray_config(args: argparse.Namespace):
+    """The Ray backend's config from --backend/--address/--max-in-flight (None: the local backend)."""
+    if args.backend != "ray":
+        if args.address is not None:
+            raise ValueError("--address is the Ray cluster's: it needs --backend ray")
+        return None
+    from pipeline import distributed
+
+    return distributed.RayConfig(address=args.address, max_in_flight=getattr(args, "max_in_flight", None) or 0)
+
+
+def _add_backend(p: argparse.ArgumentParser, local: str) -> None:
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help=f"local: {local} (default); ray: Ray tasks, on a local Ray instance or the cluster at "
+                        f"--address (pip install -e '.[ray]')")
+    p.add_argument("--address", help="the Ray cluster: auto, HOST:PORT or ray://HOST:PORT (default: start a local "
+                                     "instance)")
+
+
 def _data(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -64,9 +84,15 @@ def _data(args: argparse.Namespace) -> int:
         "ood_fraction": args.ood_fraction, "threads": args.threads,
     }.items() if v is not None}
     model, cfg = data.prepare(load(args.model), conservative_protocol=args.conservative, **overrides)
+    ray_cfg = _ray_config(args)
+    chunks = simulate.generate_chunks
+    if ray_cfg is not None:
+        from pipeline import distributed
+
+        chunks = distributed.ray_chunks(ray_cfg)
     total = sum(plan.split_sizes(cfg).values())
     with tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet, leave=False) as bar:
-        out = data.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update)
+        out = data.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update, chunks=chunks)
     with dataset.Dataset(out) as ds:
         splits = {s: ds.read(s, ["q"]) for s in ds.splits}
     cover = simulate.coverage(model.mj, np.concatenate([a["q"] for a in splits.values()], axis=0))
@@ -93,6 +119,9 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
                         "responses over about 100 of its slowest periods (computed from the model)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_backend(p, "rollouts in this process's native threads")
+    p.add_argument("--max-in-flight", type=int,
+                   help="ray: chunk tasks submitted and not yet written, the bound on memory (default: two per CPU)")
     p.set_defaults(run=_data)
 
 
@@ -323,10 +352,19 @@ def _benchmark(args: argparse.Namespace) -> int:
         "evaluate_kwargs": (("max_trajectories", args.max_trajectories),) if args.max_trajectories else None,
         "overrides": tuple((k, tuple(v.items())) for k, v in overrides.items()) or None,
     }.items() if v is not None})
-    for data in args.data:
-        out = args.out / data.stem
-        results = benchmark.run_dataset(data, out, protocol, progress=lambda text: print(text, flush=True))
-        print(f"wrote {out / 'results.json'} ({results['seconds']:.0f} s)", flush=True)
+    ray_cfg = _ray_config(args)
+    with contextlib.ExitStack() as stack:
+        kwargs = {}
+        if ray_cfg is not None:
+            from pipeline import distributed
+
+            stack.enter_context(distributed.connect(ray_cfg))  # one Ray session for every dataset's runs
+            kwargs["mapper"] = distributed.ray_map(ray_cfg)
+        for data in args.data:
+            out = args.out / data.stem
+            results = benchmark.run_dataset(data, out, protocol, progress=lambda text: print(text, flush=True),
+                                            **kwargs)
+            print(f"wrote {out / 'results.json'} ({results['seconds']:.0f} s)", flush=True)
     return 0
 
 
@@ -345,7 +383,9 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--horizons", type=_floats)
     p.add_argument("--max-trajectories", type=int, help="evaluate at most this many trajectories per split")
     p.add_argument("--set", action="append", help="LEARNER:FIELD=VALUE, e.g. hnn:integrator=midpoint")
-    p.add_argument("--workers", type=int, help="parallel runs (0: one per core)")
+    p.add_argument("--workers", type=int, help="local: parallel runs (0: one per core); ray runs one per CPU of the "
+                                               "cluster")
+    _add_backend(p, "a pool of processes on this machine")
     p.set_defaults(run=_benchmark)
 
 

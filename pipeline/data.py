@@ -8,14 +8,19 @@ it. The pieces are ``pipeline.plan`` (what), ``pipeline.simulate`` (how) and
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from pipeline import simulate
 from pipeline.dataset import Writer, check_output
 from pipeline.models import Model, check_supported, conservative
-from pipeline.plan import DataConfig, conservative_config, plan
+from pipeline.plan import DataConfig, Plan, conservative_config, plan
+
+# What simulates a plan: (model, config, plan) -> (split, lo, hi, arrays) in plan order. In process by
+# default; pipeline.distributed.ray_chunks runs the same pieces as Ray tasks.
+ChunkSource = Callable[[Model, DataConfig, Plan], Iterator[tuple[str, int, int, dict]]]
 
 
 def prepare(model: Model, *, conservative_protocol: bool = False, **overrides: Any) -> tuple[Model, DataConfig]:
@@ -40,7 +45,8 @@ def prepare(model: Model, *, conservative_protocol: bool = False, **overrides: A
 
 
 def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool = False,
-                  progress: Callable[[int], None] | None = None) -> Path:
+                  progress: Callable[[int], None] | None = None,
+                  chunks: ChunkSource = simulate.generate_chunks) -> Path:
     """Plans, simulates and writes a whole dataset, streaming each chunk to disk as it finishes.
 
     Args:
@@ -49,6 +55,8 @@ def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool 
         cfg: its config.
         overwrite: replace an existing file.
         progress: called with the number of trajectories just written.
+        chunks: what simulates the plan (``simulate.generate_chunks``, or the Ray backend's); it is
+            closed on any exception, so that a backend can stop the work it has in flight.
 
     Raises:
         DatasetError: an output that exists without ``overwrite`` or cannot be written.
@@ -56,8 +64,9 @@ def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool 
     check_output(path, overwrite=overwrite)
     p = plan(model, cfg)
     table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
-    with Writer(path, model, cfg, p, overwrite=overwrite, paper_table=table) as w:
-        for split, lo, hi, arrays in simulate.generate_chunks(model, cfg, p):
+    with Writer(path, model, cfg, p, overwrite=overwrite, paper_table=table) as w, \
+            contextlib.closing(chunks(model, cfg, p)) as stream:
+        for split, lo, hi, arrays in stream:
             w.put(split, lo, hi, arrays)
             if progress is not None:
                 progress(hi - lo)

@@ -26,6 +26,8 @@ LAYERS = [
     {"report", "recording"},
     {"train", "evaluate", "replay", "bench"},  # siblings: none imports another
     {"benchmark"},  # trains and evaluates
+    {"distributed"},  # the Ray backend: the data stage's chunks and the benchmark's runs as Ray tasks
+    {"scaling"},  # the README's Scaling figures: both backends measured
     {"cli"},
     {"__main__"},
 ]
