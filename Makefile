@@ -3,6 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+# The ray extra (pipeline/distributed.py), installed only by the targets that use it: make all never waits for it.
+RAY_STAMP := $(VENV)/.ray-stamp
+# make benchmark BACKEND=ray: every run a Ray task (a local Ray instance; RAY_ADDRESS=HOST:PORT for a cluster).
+BACKEND ?= local
 MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
@@ -21,7 +25,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data train evaluate replay bench benchmark clean
+.PHONY: all setup test lint models data train evaluate replay bench scaling benchmark clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -41,7 +45,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-test: setup
+$(RAY_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[ray]'
+	touch $@
+
+# CI tests the Ray backend too (tests/test_distributed.py), on a local instance of the machine's cores.
+test: setup $(RAY_STAMP)
 	$(PY) -m pytest
 
 lint: setup
@@ -114,6 +123,11 @@ recordings/%.rrd: $$(RUNS_$$*)
 bench: setup
 	$(PY) -m pipeline bench
 
+# The README's "Scaling" table: the hand's trajectories per second per core with 1 and 2 Ray workers and
+# in process, the HDF5 write rate, and the file size per 1,000 trajectories (about 2 minutes on 2 cores).
+scaling: $(RAY_STAMP)
+	$(PY) -m pipeline scaling
+
 # The protocol behind the README's headline (pipeline/benchmark.py): every learner tuned by the
 # same search on val, 3 seeds, one budget, plateau stopping; benchmark/<dataset>/results.json.
 # Each dataset's runs use every core; a finished run is never redone, so an interrupted benchmark
@@ -122,10 +136,13 @@ bench: setup
 BENCHMARK_CONSERVATIVE := --learners nn,node,accel,hnn --set hnn:integrator=midpoint --max-trajectories 3
 
 BENCHMARK_DATASETS := $(DATASETS) data/mass_spring_conservative.h5
-benchmark: $(BENCHMARK_DATASETS) | setup
-	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --data data/finger.h5 --data data/joint.h5
+BENCHMARK_BACKEND := --backend $(BACKEND)$(if $(RAY_ADDRESS), --address $(RAY_ADDRESS))
+benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
+	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --data data/finger.h5 --data data/joint.h5 \
+	    $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline benchmark --out benchmark --data data/joint_conservative.h5 \
-	    --data data/finger_conservative.h5 --data data/mass_spring_conservative.h5 $(BENCHMARK_CONSERVATIVE)
+	    --data data/finger_conservative.h5 --data data/mass_spring_conservative.h5 $(BENCHMARK_CONSERVATIVE) \
+	    $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline results --readme README.md benchmark/finger benchmark/hand benchmark/joint \
 	    benchmark/joint_conservative benchmark/finger_conservative benchmark/mass_spring_conservative
 

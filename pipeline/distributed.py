@@ -98,11 +98,11 @@ def connect(cfg: RayConfig = RayConfig()) -> Iterator[Any]:
         ValueError: a malformed address.
     """
     ray = _import_ray()
+    if cfg.address is not None:
+        _probe(cfg.address)
     if ray.is_initialized():
         yield ray
         return
-    if cfg.address is not None:
-        _probe(cfg.address)
     try:
         ray.init(address=cfg.address, num_cpus=cfg.num_cpus if cfg.address is None else None,
                  include_dashboard=False, logging_level="warning", configure_logging=True)
