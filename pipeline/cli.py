@@ -91,7 +91,12 @@ def _data(args: argparse.Namespace) -> int:
 
         chunks = distributed.ray_chunks(ray_cfg)
     total = sum(plan.split_sizes(cfg).values())
-    with tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet, leave=False) as bar:
+    with contextlib.ExitStack() as stack:
+        if ray_cfg is not None:
+            dataset.check_output(args.out, overwrite=args.overwrite)  # a bad path: before Ray starts
+            stack.enter_context(distributed.connect(ray_cfg))  # before the file: no temporary while Ray starts
+        bar = stack.enter_context(tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet,
+                                       leave=False))
         out = data.generate_file(args.out, model, cfg, overwrite=args.overwrite, progress=bar.update, chunks=chunks)
     with dataset.Dataset(out) as ds:
         splits = {s: ds.read(s, ["q"]) for s in ds.splits}
@@ -437,12 +442,19 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the process is, so that every ``finally`` and atomic write cleans up."""
 
 
+# SIGTERMs this process's main() received: a library may turn the Terminated raised in its blocking
+# call into a plain KeyboardInterrupt (ray.get does), and the exit status must still say terminated.
+_SIGTERMS: list[int] = []
+
+
 def _terminate(signum: int, frame: object) -> None:
+    _SIGTERMS.append(signum)
     raise Terminated
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _SIGTERMS.clear()
     previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
         else None
     try:
@@ -453,10 +465,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as err:
         # Nothing half-written is left (atomic writes); a training run keeps its last epoch's last.pt.
+        terminated = isinstance(err, Terminated) or bool(_SIGTERMS)
         resume = {"train": " (the run resumes from its last epoch with --resume)",
                   "benchmark": " (run it again: its finished runs are kept)"}.get(args.stage, "")
-        print(f"error: {'terminated' if isinstance(err, Terminated) else 'interrupted'}{resume}", file=sys.stderr)
-        return 143 if isinstance(err, Terminated) else 130
+        print(f"error: {'terminated' if terminated else 'interrupted'}{resume}", file=sys.stderr)
+        return 143 if terminated else 130
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

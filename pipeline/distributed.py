@@ -29,7 +29,10 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import os
+import signal
 import socket
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -65,6 +68,9 @@ class RayConfig:
 
 
 def _import_ray():
+    # Ray's native crash reporter takes SIGTERM too, and aborts the driver (exit 134, no cleanup); it is
+    # read when Ray is imported. Set the variable to 0 to keep it, e.g. to debug a crashing worker.
+    os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")
     try:
         import ray
     except ImportError:
@@ -87,6 +93,36 @@ def _probe(address: str) -> None:
 
 
 @contextlib.contextmanager
+def _sigterm_held(ray: Any) -> Iterator[None]:
+    """Holds SIGTERM while Ray starts, and hands it to the caller's handler (the CLI's, which cleans up
+    and exits 143) once Ray is up.
+
+    ``ray.init`` installs a handler of its own (``sys.exit``); one that runs halfway through its
+    start-up can leave it waiting forever. Here Ray's installs are redirected to a handler that only
+    notes the signal, and the caller's is put back afterwards.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    handler, held = signal.getsignal(signal.SIGTERM), []
+
+    def hold(signum: int, frame: object) -> None:
+        held.append(signum)
+
+    utils = ray._private.utils
+    install = utils.set_sigterm_handler
+    utils.set_sigterm_handler = lambda _: signal.signal(signal.SIGTERM, hold)
+    signal.signal(signal.SIGTERM, hold)
+    try:
+        yield
+    finally:
+        utils.set_sigterm_handler = install
+        signal.signal(signal.SIGTERM, handler)
+        if held:
+            signal.raise_signal(signal.SIGTERM)
+
+
+@contextlib.contextmanager
 def connect(cfg: RayConfig = RayConfig()) -> Iterator[Any]:
     """Ray, initialised for the block: a local instance, or the cluster at ``cfg.address``.
 
@@ -103,11 +139,12 @@ def connect(cfg: RayConfig = RayConfig()) -> Iterator[Any]:
     if ray.is_initialized():
         yield ray
         return
-    try:
-        ray.init(address=cfg.address, num_cpus=cfg.num_cpus if cfg.address is None else None,
-                 include_dashboard=False, logging_level="warning", configure_logging=True)
-    except ConnectionError as err:
-        raise RuntimeError(f"cannot reach the Ray cluster at {cfg.address}: {err}") from None
+    with _sigterm_held(ray):
+        try:
+            ray.init(address=cfg.address, num_cpus=cfg.num_cpus if cfg.address is None else None,
+                     include_dashboard=False, logging_level="warning")
+        except ConnectionError as err:
+            raise RuntimeError(f"cannot reach the Ray cluster at {cfg.address}: {err}") from None
     try:
         yield ray
     finally:

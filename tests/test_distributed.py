@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import subprocess
 import sys
+import time
 
 import h5py
 import numpy as np
@@ -174,3 +177,22 @@ def test_ray_config_is_checked():
     with pytest.raises(ValueError, match="HOST:PORT"):
         with distributed.connect(distributed.RayConfig(address="nowhere")):
             pass
+
+
+def test_sigterm_during_a_ray_data_run_exits_cleanly_and_leaves_no_file(tmp_path):
+    out = tmp_path / "hand.h5"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "data", "--model", "hand", "--out", str(out),
+                             "--trajectories", "40", "--seconds", "10", "--backend", "ray", "--quiet"],
+                            stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".hand.h5.*.tmp")):
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+    time.sleep(1.0)  # Ray is up before the file is opened: its tasks are running now
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "error: terminated"
+    assert list(tmp_path.iterdir()) == []
