@@ -425,8 +425,27 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_bench)
 
 
+def _scaling(args: argparse.Namespace) -> int:
+    from pipeline import plan, scaling
+
+    cfg = plan.DataConfig(trajectories=args.trajectories, seconds=args.seconds)
+    print(scaling.measure(load(args.model), cfg, workers=tuple(int(w) for w in args.workers)), end="", flush=True)
+    return 0
+
+
+def _add_scaling(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scaling", help="the README's Scaling table: data throughput per core in process and on Ray, "
+                                       "the HDF5 write rate, the size per 1,000 trajectories")
+    p.add_argument("--model", default="hand")
+    p.add_argument("--trajectories", type=int, default=20, help="in-distribution trajectories (test_ood adds 15 %%)")
+    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--workers", type=_floats, default=(1, 2), help="core counts to measure, e.g. 1,2")
+    p.set_defaults(run=_scaling)
+
+
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_models, _add_data, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench, _add_benchmark,
+    _add_scaling,
 ]
 
 

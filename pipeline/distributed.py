@@ -55,7 +55,9 @@ class RayConfig:
 
     address: str | None = None  # None: start a local instance; "auto", "HOST:PORT" or "ray://HOST:PORT"
     num_cpus: int | None = None  # CPUs of a local instance (None: every core); a cluster has its own
-    chunk: int = 4  # trajectories per data task: the hand's 10 s take ~0.5 s each, ~10 MB of arrays
+    # Trajectories per data task: small enough to spread a few dozen over the workers evenly, large
+    # enough that a task's overhead (~10 ms) is small: the hand's 10 s take ~0.5 s each, ~5 MB of arrays.
+    chunk: int = 2
     max_in_flight: int = 0  # tasks submitted and not yet consumed; 0: two per CPU of the cluster
 
     def __post_init__(self) -> None:

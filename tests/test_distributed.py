@@ -196,3 +196,12 @@ def test_sigterm_during_a_ray_data_run_exits_cleanly_and_leaves_no_file(tmp_path
     assert proc.returncode == 143, err
     assert err.strip().splitlines()[-1] == "error: terminated"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_scaling_measures_both_backends_and_prints_the_readme_table():
+    from pipeline import scaling
+
+    model, cfg = load("joint"), DataConfig(trajectories=4, seconds=0.2, seed=0)
+    text = scaling.measure(model, cfg, workers=(1,))
+    assert "| in process (native threads) | 1 |" in text and "| Ray (local instance) | 1 |" in text
+    assert "file per 1,000 trajectories (linear from 5)" in text and "not measured" in text
