@@ -21,6 +21,8 @@ RESULTS_BEGIN = "<!-- results:begin (python -m pipeline results --readme README.
 RESULTS_END = "<!-- results:end -->"
 BENCHMARK_BEGIN = "<!-- benchmark:begin (python -m pipeline results --readme README.md BENCHMARK...) -->"
 BENCHMARK_END = "<!-- benchmark:end -->"
+SCALING_BEGIN = "<!-- scaling:begin (python -m pipeline scaling --readme README.md) -->"
+SCALING_END = "<!-- scaling:end -->"
 
 
 def _models(args: argparse.Namespace) -> int:
@@ -429,7 +431,10 @@ def _scaling(args: argparse.Namespace) -> int:
     from pipeline import plan, scaling
 
     cfg = plan.DataConfig(trajectories=args.trajectories, seconds=args.seconds)
-    print(scaling.measure(load(args.model), cfg, workers=tuple(int(w) for w in args.workers)), end="", flush=True)
+    text = scaling.measure(load(args.model), cfg, workers=tuple(int(w) for w in args.workers))
+    print(text, end="", flush=True)
+    if args.readme is not None:
+        replace_block(args.readme, SCALING_BEGIN, SCALING_END, text)
     return 0
 
 
@@ -440,6 +445,7 @@ def _add_scaling(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectories", type=int, default=20, help="in-distribution trajectories (test_ood adds 15 %%)")
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--workers", type=_floats, default=(1, 2), help="core counts to measure, e.g. 1,2")
+    p.add_argument("--readme", type=Path, help="also rewrite the block between the scaling markers in this file")
     p.set_defaults(run=_scaling)
 
 
