@@ -115,10 +115,11 @@ def table(model: Model, cfg: plan.DataConfig, rates: Sequence[Rate], written: Wr
               f"| trajectories written per second | {written.trajectories / written.seconds:.0f} |",
               f"| file per 1,000 trajectories (linear from {written.trajectories}) | "
               f"{per_traj_file * 1000 / 1e9:.2f} GB ({per_traj_raw * 1000 / 1e9:.2f} GB of arrays) |"]
-    core = max((r for r in rates if r.backend.startswith("Ray")), key=lambda r: r.workers)
+    # The best per-core rate on Ray: on a busy machine a second worker only competes for the same cores.
+    core = max((r for r in rates if r.backend.startswith("Ray")), key=lambda r: r.per_core)
     ceiling = written.trajectories / written.seconds
     lines += ["", f"Projection (arithmetic on the figures above, not measured): at {core.per_core:.2f} trajectories/s "
-                  f"per core (Ray, {core.workers} workers), 64 cores give ~{64 * core.per_core:.0f} and 256 cores "
+                  f"per core (Ray, workers: {core.workers}), 64 cores give ~{64 * core.per_core:.0f} and 256 cores "
                   f"~{256 * core.per_core:.0f} trajectories/s; the one writer takes ~{ceiling:.0f}/s, so it "
                   f"becomes the limit near {ceiling / core.per_core:.0f} cores. 1,000 trajectories take "
                   f"~{1000 / core.per_core / 3600:.2f} core-hours and {per_traj_file * 1000 / 1e9:.2f} GB."]
