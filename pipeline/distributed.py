@@ -111,7 +111,7 @@ def _sigterm_held(ray: Any) -> Iterator[None]:
     def hold(signum: int, frame: object) -> None:
         held.append(signum)
 
-    utils = ray._private.utils
+    utils = ray._private.utils  # where ray 2.58 installs its handlers from (pinned in pyproject)
     install = utils.set_sigterm_handler
     utils.set_sigterm_handler = lambda _: signal.signal(signal.SIGTERM, hold)
     signal.signal(signal.SIGTERM, hold)

@@ -198,10 +198,25 @@ def test_sigterm_during_a_ray_data_run_exits_cleanly_and_leaves_no_file(tmp_path
     assert list(tmp_path.iterdir()) == []
 
 
-def test_scaling_measures_both_backends_and_prints_the_readme_table():
-    from pipeline import scaling
+def test_cli_scaling_measures_both_backends_into_the_readme(tmp_path, capsys):
+    from pipeline.cli import SCALING_BEGIN, SCALING_END
 
-    model, cfg = load("joint"), DataConfig(trajectories=4, seconds=0.2, seed=0)
-    text = scaling.measure(model, cfg, workers=(1,))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"x\n{SCALING_BEGIN}\nold\n{SCALING_END}\ny\n")
+    assert main(["scaling", "--model", "joint", "--trajectories", "4", "--seconds", "0.2", "--workers", "1",
+                 "--readme", str(readme)]) == 0
+    text = readme.read_text()
     assert "| in process (native threads) | 1 |" in text and "| Ray (local instance) | 1 |" in text
-    assert "file per 1,000 trajectories (linear from 5)" in text and "not measured" in text
+    assert "file per 1,000 trajectories (linear from 5)" in text and "not measured" in text and "old" not in text
+    assert capsys.readouterr().out in text
+
+
+def test_cli_benchmark_on_ray(joint_h5, tmp_path, capsys):
+    out = tmp_path / "bench"
+    args = ["benchmark", "--data", str(joint_h5), "--out", str(out), "--learners", "nn", "--seeds", "1",
+            "--lr-factors", "1", "--rollout-steps", "0", "--search-epochs", "1", "--epochs", "1",
+            "--steps-per-epoch", "3", "--horizons", "0.5", "--max-trajectories", "1", "--backend", "ray"]
+    assert main(args) == 0
+    assert (out / "joint" / "seed0" / "nn" / RUN_JSON).is_file() and (out / "joint" / "results.json").is_file()
+    assert main([*args, "--address", "127.0.0.1:1"]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("error: cannot reach the Ray cluster")
