@@ -96,6 +96,21 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_data)
 
 
+def _upgrade(args: argparse.Namespace) -> int:
+    from pipeline import data
+
+    out = data.upgrade(args.data, args.out)
+    print(f"wrote {out}: schema version 1 -> 2 (units, names and initial states added; every value kept)")
+    return 0
+
+
+def _add_upgrade(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("upgrade", help="rewrite a schema-1 dataset as schema 2, every value kept")
+    p.add_argument("--data", required=True, type=Path, help="the schema-1 .h5 file")
+    p.add_argument("--out", type=Path, help="write here instead of replacing --data (atomically)")
+    p.set_defaults(run=_upgrade)
+
+
 def _train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -381,7 +396,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_models, _add_data, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench, _add_benchmark,
+    _add_models, _add_data, _add_upgrade, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench, _add_benchmark,
 ]
 
 

@@ -8,12 +8,16 @@ it. The pieces are ``pipeline.plan`` (what), ``pipeline.simulate`` (how) and
 
 from __future__ import annotations
 
+import datetime
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from pipeline import simulate
-from pipeline.dataset import Writer, check_output
+import h5py
+
+from pipeline import models, schema, simulate
+from pipeline.dataset import PER_TRAJECTORY, SCHEMA_VERSION, UPGRADABLE, DatasetError, Writer, check_output
+from pipeline.files import atomic_path
 from pipeline.models import Model, check_supported, conservative
 from pipeline.plan import DataConfig, conservative_config, plan
 
@@ -62,3 +66,52 @@ def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool 
             if progress is not None:
                 progress(hi - lo)
     return w.path
+
+
+def upgrade(path: Path, out: Path | None = None) -> Path:
+    """Rewrites a schema-1 file as schema 2, every stored value kept: the arrays gain their ``units``
+    and ``names``, each split its ``initial_state``.
+
+    A schema-1 trajectory started from MuJoCo's reset state with its first recorded (q, q'), so the
+    initial state is rebuilt exactly from them. Its ``model_xml`` stays as stored; schema 1 did not
+    simulate that text itself, so a rollout from it matches the stored q to about 1e-7 rad, not bit
+    for bit (the file's ``upgraded_from`` says so); regenerate the file where that matters.
+
+    Args:
+        path: the schema-1 ``.h5`` file.
+        out: where to write (default: replace ``path``, atomically).
+
+    Raises:
+        DatasetError: a file that is not a schema-1 dataset, or an output that cannot be written.
+    """
+    path, out = Path(path), Path(out) if out is not None else Path(path)
+    if not path.is_file():
+        raise DatasetError(f"dataset not found: {path}")
+    if out != path:
+        check_output(out, overwrite=False)
+    try:
+        source = h5py.File(path, "r")
+    except OSError as err:
+        raise DatasetError(f"cannot read {path} as HDF5: {' '.join(str(err).split())}") from None
+    with source, atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
+        version = source.attrs.get("schema_version")
+        if version not in UPGRADABLE:
+            raise DatasetError(f"{path} has schema_version {version}: only versions {list(UPGRADABLE)} upgrade to "
+                               f"{SCHEMA_VERSION}")
+        mj = models.from_xml(source["model_xml"][()].decode())
+        for name in source:
+            source.copy(source[name], f, name=name)
+        f.attrs.update(dict(source.attrs))
+        f.attrs.update(schema_version=SCHEMA_VERSION, upgraded_from=int(version),
+                       upgraded_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))
+        for split in f:
+            g = f[split]
+            if not isinstance(g, h5py.Group):
+                continue
+            for key in g:
+                if key not in PER_TRAJECTORY or key == "time":
+                    g[key].attrs.update(schema.describe(mj, key))
+            q0, v0 = g["q"][:, 0], g["qdot"][:, 0]
+            d = g.create_dataset("initial_state", data=simulate.initial_states(mj, q0, v0))
+            d.attrs.update(schema.describe(mj, "initial_state"))
+    return out

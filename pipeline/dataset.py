@@ -1,12 +1,14 @@
 """Versioned, self-describing HDF5 datasets of ground-truth rollouts: writer and lazy reader.
 
-Layout (schema version 1, documented in docs/data.md):
+Layout (schema version 2, documented in docs/data.md):
 
-    /model_xml                  the compiled model's MJCF text (string dataset)
+    /model_xml                  the model's MJCF text, the model as simulated (string dataset)
     /paper_table                (750, 4) [q, p, q', p'], single-joint models only
     /constraint_matrix          (nv, n_ind) constant d q / d q_ind, affine joint equalities only
     /<split>/time               (T,) s
-    /<split>/<array>            (trajectory, T, dim), or (trajectory, T) for energies
+    /<split>/<array>            (trajectory, T, dim), or (trajectory, T) for energies; attributes
+                                ``units`` and ``names`` (along the last axis), from ``pipeline.schema``
+    /<split>/initial_state      (trajectory, nstate) ``mj_getState`` at each start; ``state_spec``
     /<split>/excitation         (trajectory,) JSON strings: kind and drawn parameters
     root attributes             schema_version, model_name, model_sha256, mujoco_version, timestep,
                                 record_every, integrator, seed, config (JSON), joint_names,
@@ -27,17 +29,19 @@ import h5py
 import mujoco
 import numpy as np
 
-from pipeline import constraints
+from pipeline import constraints, schema
 from pipeline.files import atomic_path
 from pipeline.models import Model, actuator_names, joint_names
 from pipeline.plan import SPLITS, DataConfig, Plan
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+UPGRADABLE = (1,)  # versions ``python -m pipeline upgrade`` turns into this one
 SPLIT_ARRAYS = (
     "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
     "energy_kinetic", "energy_potential",
 )
 REDUCED_ARRAYS = ("q_ind", "qdot_ind", "qacc_ind", "p_ind", "pdot_ind")
+PER_TRAJECTORY = ("time", "excitation", "initial_state")  # a split's datasets that are not per-sample arrays
 STATES = ("momentum", "velocity")  # a learner's second coordinate: p (or p_ind), or q' (or q'_ind)
 
 
@@ -87,6 +91,7 @@ class Writer:
         self.model, self.cfg, self.plan, self.paper_table = model, cfg, plan, paper_table
         self._stack = contextlib.ExitStack()
         self._f: h5py.File | None = None
+        self._red = constraints.reduction(model.mj)
 
     def __enter__(self) -> Writer:
         with contextlib.ExitStack() as stack:
@@ -102,7 +107,7 @@ class Writer:
     def _header(self) -> None:
         f, model, cfg = self._f, self.model, self.cfg
         mj = model.mj
-        red = constraints.reduction(mj)
+        red = self._red
         jnames = joint_names(mj)
         dt = mj.opt.timestep * cfg.record_every
         f.attrs.update(
@@ -126,17 +131,20 @@ class Writer:
         if self.paper_table is not None:
             d = f.create_dataset("paper_table", data=self.paper_table)
             d.attrs["columns"] = ["q", "p", "qdot", "pdot"]
+            d.attrs["units"] = [schema.describe(mj, k)["units"][0] for k in ("q", "p", "qdot", "pdot")]
             d.attrs["dt"] = dt
         matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
         if matrix is not None:
-            f.create_dataset("constraint_matrix", data=matrix)
+            d = f.create_dataset("constraint_matrix", data=matrix)
+            d.attrs["rows"] = schema.describe(mj, "q")["names"]
+            d.attrs["columns"] = schema.describe(mj, "q_ind", red)["names"]
         for split in SPLITS:
             n = len(self.plan.qpos0[split])
             if n == 0:
                 continue
             g = f.create_group(split)
             T = self.plan.ctrl[split].shape[1]
-            g.create_dataset("time", data=dt * np.arange(T))
+            g.create_dataset("time", data=dt * np.arange(T)).attrs.update(schema.describe(mj, "time"))
             excitation = [json.dumps(e, sort_keys=True) for e in self.plan.excitation[split]]
             g.create_dataset("excitation", data=excitation, dtype=h5py.string_dtype())
             g.attrs["trajectories"] = n
@@ -148,8 +156,9 @@ class Writer:
         for key, arr in arrays.items():
             if key not in g:
                 shape = (n, *arr.shape[1:])
-                g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
-                                 compression="gzip", compression_opts=1, shuffle=True)
+                d = g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
+                                     compression="gzip", compression_opts=1, shuffle=True)
+                d.attrs.update(schema.describe(self.model.mj, key, self._red))
             g[key][lo:hi] = arr
 
 
@@ -200,11 +209,14 @@ class Dataset:
             with h5py.File(self.path, "r") as f:
                 self.attrs = {k: _plain(v) for k, v in f.attrs.items()}
                 self.splits = tuple(s for s in SPLITS if s in f)
-                self.arrays_in = {s: tuple(k for k in f[s].keys() if k not in ("time", "excitation"))
+                self.arrays_in = {s: tuple(k for k in f[s].keys() if k not in PER_TRAJECTORY)
                                   for s in self.splits}
         except OSError as err:
             raise DatasetError(f"cannot read {self.path} as HDF5: {' '.join(str(err).split())}") from None
         version = self.attrs.get("schema_version")
+        if version in UPGRADABLE:
+            raise DatasetError(f"{self.path} has schema_version {version}, this reader reads {SCHEMA_VERSION}: "
+                               f"upgrade it with python -m pipeline upgrade --data {self.path}")
         if version != SCHEMA_VERSION:
             raise DatasetError(f"{self.path} has schema_version {version}, this reader reads {SCHEMA_VERSION}")
 
@@ -266,6 +278,17 @@ class Dataset:
 
     def time(self, split: str) -> np.ndarray:
         return self._split(split)["time"][()]
+
+    def describe(self, key: str) -> dict:
+        """An array's ``units`` and, along its last axis, ``names`` (as stored, from any split)."""
+        for split in self.splits:
+            if key in self._split(split):
+                return {k: _plain(v) for k, v in self._split(split)[key].attrs.items()}
+        raise DatasetError(f"{self.path} has no array {key!r}")
+
+    def initial_state(self, split: str) -> np.ndarray:
+        """(trajectories, nstate) ``mj_getState`` vectors the trajectories started from (layout: ``describe``)."""
+        return self._split(split)["initial_state"][()]
 
     def excitation(self, split: str) -> list[dict]:
         return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]

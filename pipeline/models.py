@@ -28,7 +28,8 @@ class Model:
     Attributes:
         name: the project's model name (``joint``, ``finger``, ``hand``) or the file's stem.
         path: the MJCF file it was loaded from.
-        xml: the compiled model's MJCF text (``MjSpec.to_xml``): loading it gives the same model.
+        xml: the model's MJCF text (``MjSpec.to_xml``); ``mj`` is compiled from this text, so that
+            compiling it again gives the simulated model bit for bit.
         sha256: hex digest of ``xml``.
         mj: the compiled ``mujoco.MjModel``.
     """
@@ -94,8 +95,7 @@ def load(spec: str | Path) -> Model:
         # The stored MJCF is the model as simulated: with energies on (with_energy's flag, which
         # changes no dynamics), so that whoever recompiles a dataset's model_xml gets them too.
         spec_obj.option.enableflags |= _ENERGY
-        mj = spec_obj.compile()
-        xml = spec_obj.to_xml()
+        xml, mj = _text_and_model(spec_obj)
     except ValueError as err:
         raise ModelError(f"cannot load MJCF {path}: {_one_line(err)}") from None
     if mj.njnt == 0:
@@ -103,6 +103,22 @@ def load(spec: str | Path) -> Model:
     mj = with_energy(mj)
     name = path.stem
     return Model(name=name, path=path, xml=xml, sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
+
+
+def _text_and_model(spec: mujoco.MjSpec) -> tuple[str, mujoco.MjModel]:
+    """The spec's MJCF text and the model compiled from that text.
+
+    ``to_xml`` writes values the compiler derived (a tendon's spring length, a capsule's frame from
+    its ``fromto``) to six significant digits, so the text compiles to a model a few 1e-7 away from
+    the spec's: the text is what a dataset stores, so the text is what is simulated. A model whose
+    text does not compile alone (mesh files named relative to its folder) keeps the spec's compile.
+    """
+    compiled = spec.compile()
+    xml = spec.to_xml()
+    try:
+        return xml, mujoco.MjModel.from_xml_string(xml)
+    except ValueError:
+        return xml, compiled
 
 
 def conservative(model: Model) -> Model:
@@ -120,8 +136,8 @@ def conservative(model: Model) -> Model:
         tendon.damping = [0.0, 0.0, 0.0]
     for equality in spec.equalities:
         equality.active = False
-    mj = with_energy(spec.compile())
-    xml = spec.to_xml()
+    xml, mj = _text_and_model(spec)
+    mj = with_energy(mj)
     return Model(name=f"{model.name}_conservative", path=model.path, xml=xml,
                  sha256=hashlib.sha256(xml.encode()).hexdigest(), mj=mj)
 

@@ -16,13 +16,13 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from pipeline import constraints
+from pipeline import constraints, schema
 from pipeline.excitation import joint_box
 from pipeline.mechanics import Mechanics, mass_at, mass_is_constant
 from pipeline.models import Model, joint_names, movable_joints
 from pipeline.plan import DataConfig, Plan, plan, present_splits
 
-STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+STATE_SPEC = schema.STATE_SPEC
 FD_STEP = 1e-6  # s: central-difference step for dM/dt along q' (truncation ~1e-12, roundoff ~1e-10)
 CHUNK_BYTES = 64 * 2**20  # per rollout chunk of full-rate states: bounds memory, sets overlap grain
 
@@ -31,8 +31,9 @@ CHUNK_BYTES = 64 * 2**20  # per rollout chunk of full-rate states: bounds memory
 
 
 def _state_offsets(mj: mujoco.MjModel) -> tuple[slice, slice, slice]:
-    # mjSTATE_FULLPHYSICS layout: time, qpos, qvel, act, ... (bit order of mjtState)
-    return slice(1, 1 + mj.nq), slice(1 + mj.nq, 1 + mj.nq + mj.nv), slice(1 + mj.nq + mj.nv, 1 + mj.nq + mj.nv + mj.na)
+    layout = schema.state_layout(mj, STATE_SPEC)
+    qpos, qvel, act = (slice(*layout.get(k, (0, 0))) for k in ("qpos", "qvel", "act"))
+    return qpos, qvel, act
 
 
 def initial_states(mj: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -224,7 +225,9 @@ def simulate_chunks(
             states = future.result()
             if k + 1 < len(bounds):
                 future = pool.submit(run, *bounds[k + 1])
-            yield lo, hi, annotate(mj, post, states, ctrl[lo:hi], red)
+            # The state each rollout started from: with the file's model_xml and controls it
+            # reproduces the recorded trajectory exactly (mujoco.rollout, warm start zero).
+            yield lo, hi, {**annotate(mj, post, states, ctrl[lo:hi], red), "initial_state": state0[lo:hi].copy()}
 
 
 def simulate(
@@ -250,7 +253,8 @@ def simulate(
     Returns:
         Arrays (B, T, dim) or (B, T): q, qdot, qacc, p, pdot, ctrl, qfrc_passive, qfrc_actuator,
         qfrc_bias, qfrc_constraint, energy_kinetic, energy_potential, and for models with joint
-        equalities q_ind, qdot_ind, qacc_ind, p_ind, pdot_ind.
+        equalities q_ind, qdot_ind, qacc_ind, p_ind, pdot_ind; and (B, nstate) ``initial_state``,
+        each trajectory's ``mj_getState`` vector (``STATE_SPEC``) at its start.
 
     Raises:
         ValueError: shapes that do not match the model.

@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "pipeline"
 LAYERS = [
     {"files", "models"},  # MuJoCo facts
     {"constraints"},
-    {"mechanics", "tables"},
+    {"mechanics", "tables", "schema"},  # schema: units and names of stored arrays
     {"excitation"},
     {"plan"},
     {"simulate", "dataset"},  # siblings: the schema needs no simulator
