@@ -111,6 +111,27 @@ def _add_upgrade(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_upgrade)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from pipeline.export import export_lerobot
+
+    info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite)
+    splits = ", ".join(f"{s} {r}" for s, r in info["splits"].items())
+    print(f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes "
+          f"({splits}), {info['total_frames']} frames at {info['fps']} fps")
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="write a dataset for other tools (LeRobot v3: parquet and metadata)")
+    p.add_argument("--data", required=True, type=Path, help="the .h5 dataset")
+    p.add_argument("--format", required=True, choices=["lerobot"], help="the layout to write")
+    p.add_argument("--out", required=True, type=Path, help="the folder to write")
+    p.add_argument("--dtype", choices=["float32", "float64"], default="float32",
+                   help="of the float features: float32 (LeRobot's convention) or float64 (exact)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    p.set_defaults(run=_export)
+
+
 def _train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -396,7 +417,8 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_models, _add_data, _add_upgrade, _add_train, _add_evaluate, _add_results, _add_replay, _add_bench, _add_benchmark,
+    _add_models, _add_data, _add_upgrade, _add_export, _add_train, _add_evaluate, _add_results, _add_replay,
+    _add_bench, _add_benchmark,
 ]
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -49,9 +50,46 @@ def remove_stale_temporaries(target: Path) -> list[Path]:
     for tmp in Path(target).parent.glob(f".{Path(target).name}.*.tmp"):
         pid = tmp.name[len(Path(target).name) + 2:].split(".", 1)[0]
         if pid.isdigit() and not _alive(int(pid)):
-            tmp.unlink(missing_ok=True)
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
             removed.append(tmp)
     return removed
+
+
+@contextlib.contextmanager
+def atomic_dir(target: Path) -> Iterator[Path]:
+    """Yields a temporary folder beside ``target``; on success it takes ``target``'s place.
+
+    On any exception the temporary folder is removed and ``target`` is left untouched. An existing
+    ``target`` is moved aside first and removed after the new one is in place (a folder cannot be
+    renamed over a non-empty one), so at no moment is neither there.
+    """
+    target = Path(target)
+    remove_stale_temporaries(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700
+    try:
+        yield tmp
+        if not target.exists():
+            os.replace(tmp, target)
+            return
+        # Not named *.tmp: a writer killed between the two renames leaves the old folder here, never
+        # removed by the stale-temporary sweep.
+        aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".old", dir=target.parent))
+        os.replace(target, aside / target.name)
+        try:
+            os.replace(tmp, target)
+        except BaseException:
+            os.replace(aside / target.name, target)
+            raise
+        shutil.rmtree(aside, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def atomic_write_text(target: Path, text: str) -> None:

@@ -17,7 +17,7 @@ LAYERS = [
     {"excitation"},
     {"plan"},
     {"simulate", "dataset"},  # siblings: the schema needs no simulator
-    {"data", "windows"},  # the data stage; windows of a file as a torch Dataset
+    {"data", "windows", "export"},  # the data stage; windows of a file as a torch Dataset; other formats
     {"learners"},  # pure torch
     {"runs", "curves"},  # the checkpoint format, which training writes and the evaluation and replay read
     {"train_config"},  # a run's config: read by training, the benchmark and the CLI
