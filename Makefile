@@ -7,8 +7,8 @@ MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
 DATASETS := $(CONSERVATIVE:%=data/%_conservative.h5) $(MODELS:%=data/%.h5)
-DATA_CODE := $(addprefix pipeline/,models.py constraints.py mechanics.py excitation.py plan.py simulate.py dataset.py \
-             data.py)
+DATA_CODE := $(addprefix pipeline/,models.py constraints.py mechanics.py schema.py excitation.py plan.py simulate.py \
+             dataset.py data.py)
 
 # What each runs folder trains: every learner on every default dataset, the paper's protocol
 # (section IV-A) on the joint, and the conservative comparison on the conservative variants.
@@ -21,7 +21,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data train evaluate replay bench benchmark clean
+.PHONY: all setup test lint models data export train evaluate replay bench benchmark clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -65,6 +65,12 @@ data/%.h5: models/%.xml $(DATA_CODE) | setup
 
 data/%_conservative.h5: models/%.xml $(DATA_CODE) | setup
 	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite $(DATA_FLAGS_$*_conservative)
+
+# The default datasets as LeRobot v3 folders (pipeline/export.py), for other tools; not part of all.
+export: $(MODELS:%=exports/%/meta/info.json)
+
+exports/%/meta/info.json: data/%.h5 pipeline/export.py | setup
+	$(PY) -m pipeline export --data $< --format lerobot --out exports/$* --overwrite
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
