@@ -69,11 +69,16 @@ DATA_FLAGS_mass_spring_conservative := --trajectories 20
 
 data: $(DATASETS)
 
-data/%.h5: models/%.xml $(DATA_CODE) | setup
-	$(PY) -m pipeline data --model $* --out $@ --overwrite $(DATA_FLAGS_$*)
+# make data BACKEND=ray [RAY_ADDRESS=HOST:PORT]: the same files, bit for bit, from Ray tasks.
+DATA_BACKEND := $(if $(filter ray,$(BACKEND)),--backend ray$(if $(RAY_ADDRESS), --address $(RAY_ADDRESS)))
+DATA_NEEDS := setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
 
-data/%_conservative.h5: models/%.xml $(DATA_CODE) | setup
-	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite $(DATA_FLAGS_$*_conservative)
+data/%.h5: models/%.xml $(DATA_CODE) | $(DATA_NEEDS)
+	$(PY) -m pipeline data --model $* --out $@ --overwrite $(DATA_FLAGS_$*) $(DATA_BACKEND)
+
+data/%_conservative.h5: models/%.xml $(DATA_CODE) | $(DATA_NEEDS)
+	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite $(DATA_FLAGS_$*_conservative) \
+	    $(DATA_BACKEND)
 
 # The default datasets as LeRobot v3 folders (pipeline/export.py), for other tools; not part of all.
 export: $(MODELS:%=exports/%/meta/info.json)

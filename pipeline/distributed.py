@@ -200,8 +200,9 @@ def ordered(ray: Any, submissions: Iterable[Callable[[], Any]], limit: int, *,
 class _ShippedModel:
     """A model as its compiled binary (MJB), which rebuilds the exact ``MjModel``.
 
-    The MJCF text (``Model.xml``) is not enough: recompiling it moves some compiled values at the
-    rounding level (the tendons' spring lengths by ~4e-8), and with them the simulated bits.
+    The project's models are simulated as their MJCF text compiles (``models.load``), but a model
+    whose text does not compile alone (mesh files beside it) keeps its spec's compile, which the
+    text would not rebuild; the binary is exact for every model and needs no files on the worker.
     """
 
     name: str
