@@ -40,7 +40,6 @@ SPLIT_ARRAYS = (
     "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
     "energy_kinetic", "energy_potential",
 )
-REDUCED_ARRAYS = ("q_ind", "qdot_ind", "qacc_ind", "p_ind", "pdot_ind")
 PER_TRAJECTORY = ("time", "excitation", "initial_state")  # a split's datasets that are not per-sample arrays
 STATES = ("momentum", "velocity")  # a learner's second coordinate: p (or p_ind), or q' (or q'_ind)
 

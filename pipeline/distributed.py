@@ -44,7 +44,6 @@ from pipeline import simulate
 from pipeline.models import Model
 from pipeline.plan import DataConfig, Plan, present_splits
 
-BACKENDS = ("local", "ray")  # local: this machine's threads and processes, without Ray
 INSTALL_HINT = "the ray backend needs Ray: install the ray extra: pip install -e '.[ray]'"
 PROBE_TIMEOUT_S = 5.0  # an address that does not answer a TCP connect in this long is unreachable
 

@@ -51,38 +51,46 @@ def _pyarrow():
     return pa, pq
 
 
+# Each exported feature: the file's arrays it concatenates along the last axis, with the prefix of
+# their column names (None: a per-sample scalar, named by its kind). A feature is exported where
+# the file has all of its arrays (p_ind: models with joint equalities only).
+FEATURE_ARRAYS = {
+    "observation.state": (("q", "q."), ("qdot", "qdot.")),
+    "action": (("ctrl", ""),),
+    "observation.momentum": (("p", "p."),),
+    "observation.momentum_independent": (("p_ind", "p."),),
+    "observation.energy": (("energy_kinetic", None), ("energy_potential", None)),
+}
+
+
+def _exported(ds: Dataset) -> dict[str, tuple[tuple[str, str | None], ...]]:
+    have = ds.arrays_in[ds.splits[0]]
+    return {f: arrays for f, arrays in FEATURE_ARRAYS.items() if all(k in have for k, _ in arrays)}
+
+
 def features(ds: Dataset, dtype: str = "float32") -> dict[str, dict]:
     """The export's feature table: {key: {dtype, shape, names, units}}, from the file's attributes."""
-    q, qdot, ctrl = ds.describe("q"), ds.describe("qdot"), ds.describe("ctrl")
-    out = {
-        "observation.state": {"dtype": dtype, "shape": [len(q["names"]) * 2],
-                              "names": [f"q.{n}" for n in q["names"]] + [f"qdot.{n}" for n in qdot["names"]],
-                              "units": list(q["units"]) + list(qdot["units"])},
-        "action": {"dtype": dtype, "shape": [len(ctrl["names"])], "names": list(ctrl["names"]),
-                   "units": list(ctrl["units"])},
-    }
-    for key, name in (("p", "observation.momentum"), ("p_ind", "observation.momentum_independent")):
-        if key in ds.arrays_in[ds.splits[0]]:
+    out = {}
+    for feature, arrays in _exported(ds).items():
+        names, units = [], []
+        for key, prefix in arrays:
             d = ds.describe(key)
-            out[name] = {"dtype": dtype, "shape": [len(d["names"])], "names": [f"p.{n}" for n in d["names"]],
-                         "units": list(d["units"])}
-    out["observation.energy"] = {"dtype": dtype, "shape": [2], "names": ["kinetic", "potential"],
-                                 "units": [ds.describe("energy_kinetic")["units"],
-                                           ds.describe("energy_potential")["units"]]}
+            if prefix is None:
+                names.append(key.removeprefix("energy_"))
+                units.append(d["units"])
+            else:
+                names += [f"{prefix}{n}" for n in d["names"]]
+                units += list(d["units"])
+        out[feature] = {"dtype": dtype, "shape": [len(names)], "names": names, "units": units}
     return {**out, **INDEX_FEATURES}
 
 
 def _frames(ds: Dataset, split: str) -> dict[str, np.ndarray]:
     """(trajectories, T, dim) values of every exported feature of one split."""
-    keys = ["q", "qdot", "ctrl", "p", "energy_kinetic", "energy_potential"]
-    keys += ["p_ind"] if "p_ind" in ds.arrays_in[split] else []
-    a = ds.read(split, keys)
-    out = {"observation.state": np.concatenate([a["q"], a["qdot"]], axis=-1), "action": a["ctrl"],
-           "observation.momentum": a["p"],
-           "observation.energy": np.stack([a["energy_kinetic"], a["energy_potential"]], axis=-1)}
-    if "p_ind" in a:
-        out["observation.momentum_independent"] = a["p_ind"]
-    return out
+    exported = _exported(ds)
+    a = ds.read(split, [k for arrays in exported.values() for k, _ in arrays])
+    return {feature: np.concatenate([a[k] if a[k].ndim == 3 else a[k][..., None] for k, _ in arrays], axis=-1)
+            for feature, arrays in exported.items()}
 
 
 class _Stats:
