@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-# The ray extra (pipeline/distributed.py), installed only by the targets that use it: make all never waits for it.
+# The ray extra (pipeline/benchmarks/distributed.py), installed only by the targets that use it: make all never waits for it.
 RAY_STAMP := $(VENV)/.ray-stamp
 # make benchmark BACKEND=ray: every run a Ray task (a local Ray instance; RAY_ADDRESS=HOST:PORT for a cluster).
 BACKEND ?= local
@@ -11,8 +11,8 @@ MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
 DATASETS := $(CONSERVATIVE:%=data/%_conservative.h5) $(MODELS:%=data/%.h5)
-DATA_CODE := $(addprefix pipeline/,models.py constraints.py mechanics.py schema.py excitation.py plan.py simulate.py \
-             dataset.py data.py)
+DATA_CODE := $(addprefix pipeline/sim/,models.py constraints.py mechanics.py excitation.py plan.py simulate.py) \
+             $(addprefix pipeline/data/,schema.py dataset.py generate.py)
 
 # What each runs folder trains: every learner on every default dataset, the paper's protocol
 # (section IV-A) on the joint, and the conservative comparison on the conservative variants.
@@ -80,10 +80,10 @@ data/%_conservative.h5: models/%.xml $(DATA_CODE) | $(DATA_NEEDS)
 	$(PY) -m pipeline data --model $* --conservative --out $@ --overwrite $(DATA_FLAGS_$*_conservative) \
 	    $(DATA_BACKEND)
 
-# The default datasets as LeRobot v3 folders (pipeline/export.py), for other tools; not part of all.
+# The default datasets as LeRobot v3 folders (pipeline/data/export.py), for other tools; not part of all.
 export: $(MODELS:%=exports/%/meta/info.json)
 
-exports/%/meta/info.json: data/%.h5 pipeline/export.py | setup
+exports/%/meta/info.json: data/%.h5 pipeline/data/export.py | setup
 	$(PY) -m pipeline export --data $< --format lerobot --out exports/$* --overwrite
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
@@ -139,7 +139,7 @@ bench: setup
 scaling: $(RAY_STAMP)
 	$(PY) -m pipeline scaling --readme README.md
 
-# The protocol behind the README's headline (pipeline/benchmark.py): every learner tuned by the
+# The protocol behind the README's headline (pipeline/benchmarks/protocol.py): every learner tuned by the
 # same search on val, 3 seeds, one budget, plateau stopping; benchmark/<dataset>/results.json.
 # Each dataset's runs use every core; a finished run is never redone, so an interrupted benchmark
 # resumes. The conservative variants, and the HNN paper's ideal mass-spring (models/mass_spring.xml,

@@ -1,6 +1,6 @@
 """tendon-finger: MuJoCo ground truth and Hamiltonian learning for tendon-driven fingers."""
 
-from pipeline.models import Model, ModelError, load, model_names
+from pipeline.sim.models import Model, ModelError, load, model_names
 
 __all__ = ["Model", "ModelError", "load", "model_names"]
 __version__ = "0.1.0"

@@ -1,5 +1,5 @@
 """Command line: ``python -m pipeline <stage> [options]``."""
 
-from pipeline.cli import main
+from pipeline.cli.main import main
 
 raise SystemExit(main())

@@ -37,8 +37,8 @@ def fast() -> dict:
 def joint_h5(tmp_path_factory) -> Path:
     """The damped joint: 24 trajectories of 4 s (16 train, 4 val, 4 test, 4 test_ood)."""
     from pipeline import load
-    from pipeline.data import generate_file
-    from pipeline.plan import DataConfig
+    from pipeline.data.generate import generate_file
+    from pipeline.sim.plan import DataConfig
 
     path = tmp_path_factory.mktemp("data") / "joint.h5"
     return generate_file(path, load("joint"), DataConfig(trajectories=24, seconds=4.0, seed=1))
@@ -48,8 +48,8 @@ def joint_h5(tmp_path_factory) -> Path:
 def finger_h5(tmp_path_factory) -> Path:
     """The finger with its DIP-PIP equality: 24 trajectories of 1 s."""
     from pipeline import load
-    from pipeline.data import generate_file
-    from pipeline.plan import DataConfig
+    from pipeline.data.generate import generate_file
+    from pipeline.sim.plan import DataConfig
 
     path = tmp_path_factory.mktemp("data") / "finger.h5"
     return generate_file(path, load("finger"), DataConfig(trajectories=24, seconds=1.0, seed=2))

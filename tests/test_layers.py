@@ -1,4 +1,5 @@
-"""The package's imports run one way: each module imports only from the layers below it."""
+"""The package's imports run one way: stage by stage in the order data flows, and inside a stage
+each module imports only from the modules before it."""
 
 from __future__ import annotations
 
@@ -9,67 +10,90 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "pipeline"
 
-# Bottom to top; a module may import from earlier layers only (never from its own layer).
-LAYERS = [
-    {"files", "models"},  # MuJoCo facts
-    {"constraints"},
-    {"mechanics", "tables", "schema"},  # schema: units and names of stored arrays
-    {"excitation"},
-    {"plan"},
-    {"simulate", "dataset"},  # siblings: the schema needs no simulator
-    {"data", "windows", "export"},  # the data stage; windows of a file as a torch Dataset; other formats
-    {"learners"},  # pure torch
-    {"runs", "curves"},  # the checkpoint format, which training writes and the evaluation and replay read
-    {"train_config"},  # a run's config: read by training, the benchmark and the CLI
-    {"metrics"},
-    {"targets", "identification", "figures", "scene", "predictions"},
-    {"report", "recording"},
-    {"train", "evaluate", "replay", "bench"},  # siblings: none imports another
-    {"benchmark"},  # trains and evaluates
-    {"distributed"},  # the Ray backend: the data stage's chunks and the benchmark's runs as Ray tasks
-    {"scaling"},  # the README's Scaling figures: both backends measured
-    {"cli"},
-    {"__main__"},
+# The stages, bottom to top (a folder each), and inside each its modules bottom to top. A module may
+# import from earlier stages, and from earlier modules of its own stage, never from a later one.
+STAGES = [
+    ("files", [{"files"}]),  # atomic writes: every stage's files
+    ("sim", [{"models"}, {"constraints"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
+             {"simulate", "floors"}]),
+    ("data", [{"schema"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
+    ("learners", [{"learners"}]),  # pure torch: checked on its own below
+    ("training", [{"checkpoint", "curves"}, {"config", "predictions"}, {"runs", "train"}]),
+    ("evaluation", [{"metrics"}, {"results", "identification", "figures"}, {"targets"}, {"report"},
+                    {"evaluate"}]),
+    ("replay", [{"scene"}, {"recording"}, {"replay"}]),
+    ("benchmarks", [{"speed", "protocol"}, {"distributed"}, {"scaling"}]),
+    ("api", [{"api"}]),  # the public Python API, re-exported lazily by pipeline/__init__.py
+    ("cli", [{"common"}, {"data", "learning", "evaluation", "replay", "benchmarks"}, {"main"}]),
+    ("__main__", [{"__main__"}]),
 ]
-LAYER = {name: k for k, names in enumerate(LAYERS) for name in names}
+RANK = {}
+for s, (stage, layers) in enumerate(STAGES):
+    for k, names in enumerate(layers):
+        for name in names:
+            RANK[(stage, name)] = (s, k)
 
 
-def _module(path: Path) -> str:
+def _module(path: Path) -> tuple[str, str]:
+    """(stage, module) of a file: ``pipeline/sim/plan.py`` -> (sim, plan); a top-level file is its own stage."""
     parts = path.relative_to(PACKAGE).with_suffix("").parts
-    return parts[0] if parts[0] != "__init__" else "__init__"
+    if parts[0] == "learners":
+        return "learners", "learners"
+    if len(parts) == 1:
+        return parts[0], parts[0]
+    return parts[0], parts[1]
 
 
-def _imports(path: Path) -> set[str]:
-    """The pipeline modules a file imports (``pipeline.x`` and ``from pipeline import x``), first level."""
+def _resolve(dotted: list[str]) -> tuple[str, str] | None:
+    """(stage, module) that ``pipeline.<dotted>`` names; None for the package itself."""
+    if not dotted:
+        return None
+    if dotted[0] == "learners":
+        return "learners", "learners"
+    if len(dotted) == 1:
+        return (dotted[0], dotted[0]) if (dotted[0], dotted[0]) in RANK else (dotted[0], "__init__")
+    return dotted[0], dotted[1]
+
+
+def _imports(path: Path) -> set[tuple[str, str]]:
+    """The pipeline modules a file imports, as (stage, module)."""
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "pipeline":
-            parts = node.module.split(".")
-            if len(parts) > 1:
-                out.add(parts[1])
+            dotted = node.module.split(".")[1:]
+            if len(dotted) == 1 and dotted[0] != "learners" and (dotted[0], dotted[0]) not in RANK:
+                out.update((dotted[0], alias.name) for alias in node.names)  # from pipeline.sim import plan
+            elif not dotted:
+                out.update(r for alias in node.names if (r := _resolve([alias.name])) is not None)
             else:
-                out.update(alias.name for alias in node.names)
+                out.add(_resolve(dotted))
         elif isinstance(node, ast.Import):
-            out.update(a.name.split(".")[1] for a in node.names if a.name.startswith("pipeline."))
+            out.update(_resolve(a.name.split(".")[1:]) for a in node.names if a.name.startswith("pipeline."))
     return out
 
 
-FILES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py" or p.parent != PACKAGE)
+FILES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py")
 
 
-def test_every_module_has_a_layer():
+def test_every_module_has_a_place():
     modules = {_module(p) for p in FILES}
-    assert modules <= set(LAYER), f"modules without a layer: {sorted(modules - set(LAYER))}"
+    assert modules <= set(RANK), f"modules without a place: {sorted(modules - set(RANK))}"
+
+
+def test_every_stage_is_a_folder():
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert folders == {stage for stage, layers in STAGES if layers != [{stage}] or stage == "learners"}
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(PACKAGE)))
-def test_imports_come_from_lower_layers(path):
+def test_imports_come_from_earlier_stages_and_modules(path):
     module = _module(path)
     for imported in _imports(path) - {module}:
-        assert LAYER[imported] < LAYER[module], f"{module} (layer {LAYER[module]}) imports {imported} " \
-                                                f"(layer {LAYER[imported]})"
+        assert imported in RANK, f"{module} imports {imported}, which has no place"
+        assert RANK[imported] < RANK[module], f"{'.'.join(module)} {RANK[module]} imports " \
+                                              f"{'.'.join(imported)} {RANK[imported]}: a later module"
 
 
 def test_the_learners_import_nothing_else_of_the_package():
     for path in (PACKAGE / "learners").glob("*.py"):
-        assert _imports(path) <= {"learners"}, path.name
+        assert _imports(path) <= {("learners", "learners")}, path.name

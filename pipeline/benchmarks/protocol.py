@@ -1,0 +1,288 @@
+"""The benchmark protocol behind the README's headline: every learner tuned by one small search on val,
+then trained with several seeds under one budget to a plateau, judged on test and test_ood.
+
+For each dataset and learner:
+
+1. **Search** (seed 0, ``search_epochs``): the kind's default learning rate times each of
+   ``lr_factors``; then, at the best of those, the multi-step loss with its horizon curriculum
+   (``rollout_steps``, from 2 records). The setting with the best 1 s validation rollout wins. The
+   same search, the same budget, for every learner.
+2. **Seeds** (``seeds`` of them, ``epochs`` x ``steps_per_epoch`` gradient steps at most, plateau
+   stopping): the chosen setting, trained again from each seed.
+3. **Evaluation**: each seed's runs form a runs folder (``seed<k>/``) evaluated as ``make
+   evaluate`` does; ``results.json`` beside them holds, per learner, every seed's median q RMSE at
+   each horizon on each split, their median and spread, the steps and seconds each run took, and
+   the search that chose its setting.
+
+Run folders are written under ``<out>/<dataset>/`` and a finished run (its run.json) is never
+redone, so an interrupted benchmark resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import multiprocessing
+import os
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline import learners
+from pipeline.evaluation.report import RESULTS_JSON
+from pipeline.files import atomic_write_text
+from pipeline.training.checkpoint import RUN_JSON
+
+SCHEMA_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """What every learner gets: the same search, seeds and budget."""
+
+    learners: tuple[str, ...] = tuple(learners.LEARNERS)
+    seeds: int = 3
+    lr_factors: tuple[float, ...] = (1 / 3, 1.0, 3.0)  # times the kind's own default learning rate
+    rollout_steps: int = 8  # the search's multi-step candidate: a curriculum 2 -> 4 -> 8 records
+    search_epochs: int = 15
+    epochs: int = 40
+    steps_per_epoch: int = 100
+    patience: int = 8  # epochs without a 1 % better smoothed validation rollout
+    horizons_s: tuple[float, ...] = (1.0, 5.0)
+    evaluate_kwargs: tuple[tuple[str, Any], ...] = ()  # e.g. (("max_trajectories", 3),)
+    # Settings a kind always trains with on this dataset, e.g. (("hnn", (("integrator", "midpoint"),)),).
+    overrides: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    workers: int = 0  # parallel runs (each single-threaded); 0: one per core
+
+    def __post_init__(self) -> None:
+        unknown = [k for k in self.learners if k not in learners.LEARNERS]
+        if unknown or not self.learners:
+            raise ValueError(f"unknown learners {unknown}: expected some of {tuple(learners.LEARNERS)}")
+        for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr_factors or min(self.lr_factors) <= 0:
+            raise ValueError(f"lr_factors must be positive, got {self.lr_factors}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "evaluate_kwargs": dict(self.evaluate_kwargs),
+                "overrides": {k: dict(v) for k, v in self.overrides}}
+
+    @property
+    def pool_size(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One training run of the benchmark."""
+
+    data: Path
+    out: Path
+    config: dict[str, Any]  # TrainConfig fields
+
+
+def _train_job(job: Job) -> dict[str, Any]:
+    """Trains one run unless its run.json exists; returns its record (in a worker process)."""
+    from pipeline.training.train import TrainConfig, TrainingError, train
+
+    record_path = job.out / RUN_JSON
+    if record_path.is_file():
+        return json.loads(record_path.read_text())
+    try:
+        return train(TrainConfig(**job.config), job.data, job.out)
+    except TrainingError:  # diverged: its record says so, and it competes as infinitely wrong
+        return json.loads(record_path.read_text())
+
+
+# How a batch of jobs runs: (fn, items, workers) -> [fn(item) for item in items], in order. The local
+# pool by default; pipeline.benchmarks.distributed.ray_map runs each item as a Ray task.
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any], int], list]
+
+
+def _map(fn: Callable, items: Sequence, workers: int) -> list:
+    """``fn`` over ``items`` in ``workers`` fresh processes (spawned: nothing of this one is shared)."""
+    if workers == 1 or len(items) <= 1:
+        return [fn(item) for item in items]
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context)
+    try:
+        out = list(pool.map(fn, items))
+    except BaseException:  # Ctrl-C, SIGTERM or a failed run: stop the others now, not after their runs
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()  # a killed run's temporaries are removed by the next write of its files
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+    return out
+
+
+def _setting_name(lr_factor: float, rollout: int) -> str:
+    return f"lr{lr_factor:.3g}x_roll{rollout}"
+
+
+def _config(kind: str, protocol: Protocol, *, lr_factor: float, rollout: int, seed: int,
+            epochs: int) -> dict[str, Any]:
+    cfg = dict(kind=kind, lr=learners.LEARNERS[kind].default_lr * lr_factor, seed=seed, epochs=epochs,
+               steps_per_epoch=protocol.steps_per_epoch, stop="plateau", patience=protocol.patience)
+    if rollout:
+        cfg.update(rollout_steps=rollout, rollout_start=min(2, rollout))
+    cfg.update(dict(dict(protocol.overrides).get(kind, ())))
+    return cfg
+
+
+def _val(record: Mapping[str, Any]) -> float:
+    value = record["best"]["val_rollout_rmse"]
+    return value if value is not None and np.isfinite(value) else np.inf
+
+
+def _finite(value: float | None) -> float | None:
+    """JSON's stand-in for a non-finite number: null (a diverged run)."""
+    return None if value is None or not np.isfinite(value) else float(value)
+
+
+def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str], *,
+           mapper: Mapper = _map) -> dict[str, dict[str, Any]]:
+    """The search for each learner: {kind: {"chosen": setting, "candidates": {setting: val RMSE}}}."""
+    def job(kind: str, lr_factor: float, rollout: int) -> Job:
+        cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=0, epochs=protocol.search_epochs)
+        return Job(data, root / "search" / kind / _setting_name(lr_factor, rollout), cfg)
+
+    first = [job(k, f, 0) for k in kinds for f in protocol.lr_factors]
+    records = dict(zip([(j.config["kind"], j.out.name) for j in first], mapper(_train_job, first, protocol.pool_size),
+                       strict=True))
+    best_lr = {k: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k, _setting_name(f, 0))]))
+               for k in kinds}
+    rollout_kinds = [k for k in kinds if protocol.rollout_steps and learners.LEARNERS[k].has_vector_field]
+    second = [job(k, best_lr[k], protocol.rollout_steps) for k in rollout_kinds]
+    records.update(zip([(j.config["kind"], j.out.name) for j in second],
+                       mapper(_train_job, second, protocol.pool_size), strict=True))
+    out = {}
+    for kind in kinds:
+        candidates = {name: _val(r) for (k, name), r in records.items() if k == kind}
+        out[kind] = {"chosen": min(candidates, key=candidates.get),
+                     "candidates": {name: _finite(v) for name, v in candidates.items()}}
+    return out
+
+
+def _parse_setting(name: str) -> tuple[float, int]:
+    lr, roll = name.removeprefix("lr").split("x_roll")
+    return float(lr), int(roll)
+
+
+def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str, str], *,
+                mapper: Mapper = _map) -> dict[str, list[dict]]:
+    """Every learner at its chosen setting from each seed into ``root/seed<k>/<kind>``."""
+    jobs = []
+    for kind, setting in chosen.items():
+        lr_factor, rollout = _parse_setting(setting)
+        for seed in range(protocol.seeds):
+            cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=seed, epochs=protocol.epochs)
+            jobs.append(Job(data, root / f"seed{seed}" / kind, cfg))
+    records = mapper(_train_job, jobs, protocol.pool_size)
+    out: dict[str, list[dict]] = {kind: [] for kind in chosen}
+    for j, r in zip(jobs, records, strict=True):
+        out[j.config["kind"]].append(r)
+    return out
+
+
+def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> dict[str, Any]:
+    import torch
+
+    from pipeline.evaluation.evaluate import evaluate_runs
+
+    torch.set_num_threads(1)  # as make evaluate: the same numbers under any load
+    folder, kwargs = args
+    path = folder / RESULTS_JSON
+    if path.is_file():
+        return json.loads(path.read_text())
+    return evaluate_runs(folder, **kwargs)
+
+
+def _spread(values: Sequence[float | None]) -> dict[str, Any]:
+    v = np.array([np.inf if x is None else x for x in values], dtype=float)
+    finite = v[np.isfinite(v)]
+    return {"values": [None if not np.isfinite(x) else float(x) for x in v], "median": float(np.median(v)),
+            "min": float(v.min()), "max": float(v.max()), "diverged": int((~np.isfinite(v)).sum()),
+            "n_finite": int(finite.size)}
+
+
+def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], seeds: Mapping[str, list[dict]],
+              evaluations: Sequence[Mapping[str, Any]], seconds: float) -> dict[str, Any]:
+    """The benchmark's results.json for one dataset (docs/results.md, "Benchmark")."""
+    splits = list(evaluations[0]["splits"])
+    labels = [h["label"] for h in evaluations[0]["splits"][splits[0]]["horizons"]]
+    def over_seeds(kind: str, metric: str) -> dict[str, dict[str, Any]]:
+        """{split: {horizon: spread over the seeds of each seed's median ``metric``}}."""
+        out: dict[str, dict[str, Any]] = {}
+        for split in splits:
+            for label in labels:
+                entries = [e["splits"][split]["models"][kind]["horizons"][label].get(metric) for e in evaluations]
+                if all(x is not None for x in entries):
+                    out.setdefault(split, {})[label] = _spread([x["median"] for x in entries])
+        return out
+
+    models = {}
+    for kind, records in seeds.items():
+        models[kind] = {
+            "family": learners.LEARNERS[kind].family,
+            "setting": searched[kind]["chosen"], "search": searched[kind]["candidates"],
+            "steps": [_steps(r) for r in records],
+            "seconds": [r["seconds"] for r in records],
+            "val_rollout_rmse": [_finite(r["best"]["val_rollout_rmse"]) for r in records],
+            "stopped": [r["stopped"] for r in records],
+            "q_rmse": over_seeds(kind, "q_rmse"),
+            "energy_error": over_seeds(kind, "energy_error"),
+        }
+        drift = over_seeds(kind, "learned_energy_drift")
+        if drift:
+            models[kind]["learned_energy_drift"] = drift
+        identified = [e["identified"][kind] for e in evaluations if kind in e.get("identified", {})]
+        if identified:
+            models[kind]["identified_worst_pct"] = _spread([max(
+                (abs(r["error_pct"]) for r in ident["parameters"] if r["error_pct"] is not None and not r["dependent"]),
+                default=None) for ident in identified])
+    return {"schema_version": SCHEMA_VERSION, "dataset": dataset, "protocol": protocol.to_dict(),
+            "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "seconds": seconds,
+            "splits": splits, "horizons": labels, "models": models,
+            "seed_results": [str(Path(e["runs_dir"]) / RESULTS_JSON) for e in evaluations]}
+
+
+def _steps(record: Mapping[str, Any]) -> int:
+    cfg = record["train_config"]
+    return len(record["history"]) * cfg["steps_per_epoch"]
+
+
+def run_dataset(data: Path, out: Path, protocol: Protocol, *,
+                progress: Callable[[str], None] | None = None, mapper: Mapper = _map) -> dict[str, Any]:
+    """The whole protocol on one dataset; writes and returns ``out/results.json``.
+
+    ``mapper`` runs each batch of runs and evaluations: the local process pool, or the Ray
+    backend's (``pipeline.benchmarks.distributed.ray_map``); the results are the same either way.
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda _: None)
+    kinds = list(protocol.learners)
+    say(f"{data}: search for {', '.join(kinds)}")
+    searched = search(data, out, protocol, kinds, mapper=mapper)
+    say(f"{data}: {protocol.seeds} seeds at " + ", ".join(f"{k} {s['chosen']}" for k, s in searched.items()))
+    seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper)
+    folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
+               for s in range(protocol.seeds)]
+    say(f"{data}: evaluating {len(folders)} seed folders")
+    evaluations = mapper(_evaluate_seed, folders, protocol.pool_size)
+    results = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
+    text = json.dumps(results, indent=1, allow_nan=False)
+    atomic_write_text(out / RESULTS_JSON, text + "\n")
+    return json.loads(text)
+
+
+def clean(out: Path) -> None:
+    """Removes a dataset's benchmark folder (a fresh start)."""
+    shutil.rmtree(out, ignore_errors=True)

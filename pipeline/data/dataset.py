@@ -1,0 +1,406 @@
+"""Versioned, self-describing HDF5 datasets of ground-truth rollouts: writer and lazy reader.
+
+Layout (schema version 2, documented in docs/data.md):
+
+    /model_xml                  the model's MJCF text, the model as simulated (string dataset)
+    /paper_table                (750, 4) [q, p, q', p'], single-joint models only
+    /constraint_matrix          (nv, n_ind) constant d q / d q_ind, affine joint equalities only
+    /<split>/time               (T,) s
+    /<split>/<array>            (trajectory, T, dim), or (trajectory, T) for energies; attributes
+                                ``units`` and ``names`` (along the last axis), from ``pipeline.data.schema``
+    /<split>/initial_state      (trajectory, nstate) ``mj_getState`` at each start; ``state_spec``
+    /<split>/excitation         (trajectory,) JSON strings: kind and drawn parameters
+    root attributes             schema_version, model_name, model_sha256, mujoco_version, timestep,
+                                record_every, integrator, seed, config (JSON), joint_names,
+                                actuator_names, independent_joints, versions, created_utc
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import json
+import os
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+
+import h5py
+import mujoco
+import numpy as np
+
+from pipeline.data import schema
+from pipeline.files import atomic_path
+from pipeline.sim import constraints
+from pipeline.sim.models import Model, actuator_names, joint_names
+from pipeline.sim.plan import SPLITS, DataConfig, Plan
+
+SCHEMA_VERSION = 2
+UPGRADABLE = (1,)  # versions ``python -m pipeline upgrade`` turns into this one
+SPLIT_ARRAYS = (
+    "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
+    "energy_kinetic", "energy_potential",
+)
+PER_TRAJECTORY = ("time", "excitation", "initial_state")  # a split's datasets that are not per-sample arrays
+STATES = ("momentum", "velocity")  # a learner's second coordinate: p (or p_ind), or q' (or q'_ind)
+
+
+COORDINATES = ("auto", "independent", "full")
+
+
+class DatasetError(ValueError):
+    """A dataset file that cannot be read as this schema (one-line message naming the file)."""
+
+
+def check_output(path: Path, *, overwrite: bool) -> Path:
+    """Validates an output path before any work is done.
+
+    Raises:
+        DatasetError: an existing file without ``overwrite``, a missing or unwritable folder.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise DatasetError(f"{path} exists: pass --overwrite to replace it")
+    if path.is_dir():
+        raise DatasetError(f"{path} is a directory, expected a file path")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise DatasetError(f"cannot write {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise DatasetError(f"cannot write {path}: folder {parent} is not writable")
+    return path
+
+
+def _versions() -> dict[str, str]:
+    import pipeline
+
+    return {"pipeline": pipeline.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
+            "h5py": h5py.__version__, "python": sys.version.split()[0]}
+
+
+class Writer:
+    """Streams a dataset into a temporary file beside ``path``, renamed into place on success.
+
+    Use as a context manager and ``put`` pieces of trajectories as they are simulated; an
+    exception inside the block leaves no partial file and any existing ``path`` untouched.
+    """
+
+    def __init__(self, path: Path, model: Model, cfg: DataConfig, plan: Plan, *, overwrite: bool = False,
+                 paper_table: np.ndarray | None = None):
+        self.path = check_output(path, overwrite=overwrite)
+        self.model, self.cfg, self.plan, self.paper_table = model, cfg, plan, paper_table
+        self._stack = contextlib.ExitStack()
+        self._f: h5py.File | None = None
+        self._red = constraints.reduction(model.mj)
+
+    def __enter__(self) -> Writer:
+        with contextlib.ExitStack() as stack:
+            tmp = stack.enter_context(atomic_path(self.path))
+            self._f = stack.enter_context(h5py.File(tmp, "w"))
+            self._header()
+            self._stack = stack.pop_all()
+        return self
+
+    def __exit__(self, *exc) -> bool | None:
+        return self._stack.__exit__(*exc)
+
+    def _header(self) -> None:
+        f, model, cfg = self._f, self.model, self.cfg
+        mj = model.mj
+        red = self._red
+        jnames = joint_names(mj)
+        dt = mj.opt.timestep * cfg.record_every
+        f.attrs.update(
+            schema_version=SCHEMA_VERSION,
+            model_name=model.name,
+            model_sha256=model.sha256,
+            mujoco_version=mujoco.__version__,
+            timestep=mj.opt.timestep,
+            record_every=cfg.record_every,
+            record_dt=dt,
+            integrator=mujoco.mjtIntegrator(mj.opt.integrator).name.removeprefix("mjINT_"),
+            seed=cfg.seed,
+            config=cfg.to_json(),
+            joint_names=jnames,
+            actuator_names=actuator_names(mj),
+            independent_joints=[jnames[j] for j in red.independent],
+            versions=json.dumps(_versions(), sort_keys=True),
+            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        )
+        f.create_dataset("model_xml", data=model.xml, dtype=h5py.string_dtype())
+        if self.paper_table is not None:
+            d = f.create_dataset("paper_table", data=self.paper_table)
+            d.attrs["columns"] = ["q", "p", "qdot", "pdot"]
+            d.attrs["units"] = [schema.describe(mj, k)["units"][0] for k in ("q", "p", "qdot", "pdot")]
+            d.attrs["dt"] = dt
+        matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
+        if matrix is not None:
+            d = f.create_dataset("constraint_matrix", data=matrix)
+            d.attrs["rows"] = schema.describe(mj, "q")["names"]
+            d.attrs["columns"] = schema.describe(mj, "q_ind", red)["names"]
+        for split in SPLITS:
+            n = len(self.plan.qpos0[split])
+            if n == 0:
+                continue
+            g = f.create_group(split)
+            T = self.plan.ctrl[split].shape[1]
+            g.create_dataset("time", data=dt * np.arange(T)).attrs.update(schema.describe(mj, "time"))
+            excitation = [json.dumps(e, sort_keys=True) for e in self.plan.excitation[split]]
+            g.create_dataset("excitation", data=excitation, dtype=h5py.string_dtype())
+            g.attrs["trajectories"] = n
+
+    def put(self, split: str, lo: int, hi: int, arrays: Mapping[str, np.ndarray]) -> None:
+        """Writes trajectories lo..hi-1 of ``split``; datasets are created on first use."""
+        g = self._f[split]
+        n = int(g.attrs["trajectories"])
+        for key, arr in arrays.items():
+            if key not in g:
+                shape = (n, *arr.shape[1:])
+                d = g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
+                                     compression="gzip", compression_opts=1, shuffle=True)
+                d.attrs.update(schema.describe(self.model.mj, key, self._red))
+            g[key][lo:hi] = arr
+
+
+def write(
+    path: Path,
+    model: Model,
+    cfg: DataConfig,
+    splits: Mapping[str, Mapping[str, np.ndarray]],
+    plan: Plan,
+    *,
+    overwrite: bool = False,
+    paper_table: np.ndarray | None = None,
+) -> Path:
+    """Writes in-memory splits atomically (see ``Writer``).
+
+    Args:
+        path: the ``.h5`` file to write.
+        model: the model the data came from (its MJCF text and hash are stored).
+        cfg: the generation config (stored as JSON).
+        splits: {split: arrays} from ``pipeline.sim.simulate.generate``.
+        plan: the plan that produced them (excitation parameters are stored).
+        overwrite: replace an existing file.
+        paper_table: optional (750, 4) table for single-joint models.
+    """
+    with Writer(path, model, cfg, plan, overwrite=overwrite, paper_table=paper_table) as w:
+        for split, arrays in splits.items():
+            w.put(split, 0, len(arrays["q"]), arrays)
+    return w.path
+
+
+class Dataset:
+    """A lazily opened dataset file, safe to hand to DataLoader workers.
+
+    The file is validated on construction and closed again; each process opens its own handle on
+    first access, so a handle is never shared across a fork.
+
+    Raises:
+        DatasetError: a missing file, a file that is not HDF5, or another schema version.
+    """
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+        if not self.path.is_file():
+            raise DatasetError(f"dataset not found: {self.path}")
+        try:
+            with h5py.File(self.path, "r") as f:
+                self.attrs = {k: _plain(v) for k, v in f.attrs.items()}
+                self.splits = tuple(s for s in SPLITS if s in f)
+                self.arrays_in = {s: tuple(k for k in f[s].keys() if k not in PER_TRAJECTORY)
+                                  for s in self.splits}
+        except OSError as err:
+            raise DatasetError(f"cannot read {self.path} as HDF5: {' '.join(str(err).split())}") from None
+        version = self.attrs.get("schema_version")
+        if version in UPGRADABLE:
+            raise DatasetError(f"{self.path} has schema_version {version}, this reader reads {SCHEMA_VERSION}: "
+                               f"upgrade it with python -m pipeline upgrade --data {self.path}")
+        if version != SCHEMA_VERSION:
+            raise DatasetError(f"{self.path} has schema_version {version}, this reader reads {SCHEMA_VERSION}")
+
+    def _h5(self) -> h5py.File:
+        if self._file is None or self._pid != os.getpid():
+            self._file, self._pid = h5py.File(self.path, "r"), os.getpid()
+        return self._file
+
+    def close(self) -> None:
+        if self._file is not None and self._pid == os.getpid():
+            self._file.close()
+        self._file = None
+
+    def __enter__(self) -> Dataset:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_file"], state["_pid"] = None, None  # workers reopen
+        return state
+
+    @property
+    def config(self) -> DataConfig:
+        return DataConfig.from_json(self.attrs["config"])
+
+    @property
+    def conservative(self) -> bool:
+        """Whether it was made under the conservative protocol (free responses of a conservative variant)."""
+        return self.config.conservative
+
+    @property
+    def dt(self) -> float:
+        """Interval between recorded samples (s)."""
+        return float(self.attrs["record_dt"])
+
+    @property
+    def model_xml(self) -> str:
+        return self._h5()["model_xml"][()].decode()
+
+    def has(self, name: str) -> bool:
+        return name in self._h5()
+
+    def root(self, name: str) -> np.ndarray:
+        """A root dataset such as ``paper_table`` or ``constraint_matrix``."""
+        if name not in self._h5():
+            raise DatasetError(f"{self.path} has no {name!r}")
+        return self._h5()[name][()]
+
+    def _split(self, split: str) -> h5py.Group:
+        if split not in self.splits:
+            raise DatasetError(f"{self.path} has no split {split!r}: it has {list(self.splits)}")
+        return self._h5()[split]
+
+    def trajectories(self, split: str) -> int:
+        return int(self._split(split).attrs["trajectories"])
+
+    def time(self, split: str) -> np.ndarray:
+        return self._split(split)["time"][()]
+
+    def describe(self, key: str) -> dict:
+        """An array's ``units`` and, along its last axis, ``names`` (as stored, from any split)."""
+        for split in self.splits:
+            if key in self._split(split):
+                return {k: _plain(v) for k, v in self._split(split)[key].attrs.items()}
+        raise DatasetError(f"{self.path} has no array {key!r}")
+
+    def initial_state(self, split: str) -> np.ndarray:
+        """(trajectories, nstate) ``mj_getState`` vectors the trajectories started from (layout: ``describe``)."""
+        return self._split(split)["initial_state"][()]
+
+    def excitation(self, split: str) -> list[dict]:
+        return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
+
+    def check_finite(self, split: str, arrays: Mapping[str, np.ndarray], first: int = 0) -> None:
+        """Refuses NaN or Inf in ``arrays`` (of ``split``, trajectories from ``first`` on), naming where.
+
+        Raises:
+            DatasetError: the split, array, trajectory and sample of the first non-finite value.
+        """
+        for key, values in arrays.items():
+            bad = ~np.isfinite(np.asarray(values))
+            if bad.any():
+                where = np.argwhere(bad)[0]
+                value = np.asarray(values)[tuple(where)]
+                raise DatasetError(f"{self.path}: {split}/{key} holds {value} at trajectory {first + int(where[0])}"
+                                   + (f", sample {int(where[1])}" if len(where) > 1 else "")
+                                   + ": non-finite values cannot be trained on; regenerate or repair the file")
+
+    def read(self, split: str, keys: tuple[str, ...] | list[str] | None = None, *,
+             trajectories: slice | np.ndarray | None = None, samples: slice | None = None, torch: bool = False,
+             dtype=None) -> dict:
+        """Arrays of one split, as numpy arrays or torch tensors.
+
+        Args:
+            split: ``train``, ``val``, ``test`` or ``test_ood``.
+            keys: which arrays (default: all of them).
+            trajectories: a slice or index array of trajectories (default: all).
+            samples: a slice of each trajectory's samples (default: all); only these are read.
+            torch: return ``torch.Tensor`` instead of ``np.ndarray``.
+            dtype: numpy or torch dtype to cast to (default float64 as stored).
+        """
+        g = self._split(split)
+        keys = tuple(keys) if keys is not None else self.arrays_in[split]
+        missing = [k for k in keys if k not in g]
+        if missing:
+            have = list(self.arrays_in[split])
+            raise DatasetError(f"{self.path} split {split!r} has no arrays {missing}: it has {have}")
+        sel = slice(None) if trajectories is None else trajectories
+        within = slice(None) if samples is None else samples
+        if isinstance(sel, np.ndarray):
+            order = np.argsort(sel)  # h5py fancy indexing needs increasing indices
+            out = {k: g[k][np.sort(sel), within][np.argsort(order)] for k in keys}
+        else:
+            out = {k: g[k][sel, within] for k in keys}
+        if torch:
+            import torch as _torch
+
+            return {k: _torch.as_tensor(v if dtype is None else v.astype(_np_dtype(dtype))) for k, v in out.items()}
+        return out if dtype is None else {k: v.astype(dtype) for k, v in out.items()}
+
+
+def coordinate_keys(ds: Dataset, coordinates: str = "auto", state: str = "momentum") -> tuple[str, str, str, str]:
+    """The arrays holding a learner's state (q, s) and its rate (q', s') in the requested coordinates.
+
+    Args:
+        ds: the dataset.
+        coordinates: ``independent`` (q_ind: the joints no equality determines), ``full`` (every
+            joint), or ``auto``: independent where the model has joint equalities, else full.
+        state: ``momentum`` (s = p = M q', or the reduced p_ind) or ``velocity`` (s = q').
+
+    Raises:
+        DatasetError: independent coordinates asked of a dataset without joint equalities, or a file
+            without the independent accelerations (made before they were stored).
+    """
+    if coordinates not in COORDINATES:
+        raise ValueError(f"unknown coordinates {coordinates!r}: expected one of {COORDINATES}")
+    if state not in STATES:
+        raise ValueError(f"unknown state {state!r}: expected one of {STATES}")
+    arrays = ds.arrays_in[ds.splits[0]]
+    reduced = "p_ind" in arrays
+    if coordinates == "independent" and not reduced:
+        raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
+    suffix = "_ind" if coordinates == "independent" or (coordinates == "auto" and reduced) else ""
+    if state == "velocity" and f"qacc{suffix}" not in arrays:
+        raise DatasetError(f"{ds.path} has no qacc{suffix} (written before it was stored): regenerate it with "
+                           f"python -m pipeline data")
+    return state_keys(f"q{suffix}", state)
+
+
+def state_keys(q_key: str, state: str) -> tuple[str, str, str, str]:
+    """The arrays of (q, s, q', s') for a configuration key (``q`` or ``q_ind``) and a state kind."""
+    suffix = q_key.removeprefix("q")
+    if state == "velocity":
+        return f"q{suffix}", f"qdot{suffix}", f"qdot{suffix}", f"qacc{suffix}"
+    return f"q{suffix}", f"p{suffix}", f"qdot{suffix}", f"pdot{suffix}"
+
+
+def _np_dtype(dtype):
+    import torch as _torch
+
+    if isinstance(dtype, _torch.dtype):
+        return _torch.empty((), dtype=dtype).numpy().dtype
+    return dtype
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return [v.decode() if isinstance(v, bytes) else v.item() if hasattr(v, "item") else v for v in value]
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def sha256(path: Path) -> str:
+    """Hex digest of a file's bytes (for provenance in checkpoints)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

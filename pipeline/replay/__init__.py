@@ -1,0 +1,1 @@
+"""Replay: MuJoCo's scene along a trajectory, Rerun recordings, and the replay stage."""

@@ -1,0 +1,203 @@
+"""What a dataset holds: its config, its splits, and each trajectory's initial state and controls.
+
+``plan`` draws everything from the config's seed before anything is simulated, so a dataset is a
+pure function of (model, config). The conservative protocol (``conservative_config``) is computed
+from the model itself: free responses over about ``CONSERVATIVE_PERIODS`` of its slowest periods.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import mujoco
+import numpy as np
+
+from pipeline.sim import constraints
+from pipeline.sim.excitation import FREE_KINDS, KINDS, Band, controls, initial_state
+from pipeline.sim.mechanics import slowest_period
+from pipeline.sim.models import Model
+
+SPLITS = ("train", "val", "test", "test_ood")
+CONSERVATIVE_PERIODS = 100  # energy conservation is judged after about this many slowest periods
+CONSERVATIVE_TRAJECTORIES = 40  # each is long (100 periods), so fewer than the forced default
+CONSERVATIVE_MIX = (("free", 0.5), ("free_velocity", 0.5))
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """How a ground-truth dataset is generated. Defaults make the default finger dataset."""
+
+    trajectories: int = 200  # in-distribution trajectories, split into train/val/test by fractions
+    seconds: float = 10.0  # per trajectory: several slowest natural periods (~0.5 s) and slow controls
+    record_every: int = 10  # 1 ms steps -> 100 Hz records: ~50 samples per fastest period
+    seed: int = 0
+    # Fraction of trajectories per excitation kind; actuated kinds dominate because free responses
+    # of these damped joints die out within a few periods.
+    mix: tuple[tuple[str, float], ...] = (
+        ("free", 0.1), ("free_velocity", 0.1), ("noise", 0.4), ("chirp", 0.2), ("steps", 0.2),
+    )
+    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)  # train, val, test
+    ood_fraction: float = 0.15  # test_ood trajectories, as a fraction of ``trajectories``
+    # Initial amplitude (fraction of each joint's half range) and control band (Hz) of the
+    # in-distribution splits; test_ood draws from beyond both.
+    train_amplitude: tuple[float, float] = (0.0, 0.6)
+    train_band_hz: tuple[float, float] = (0.2, 2.0)
+    ood_amplitude: tuple[float, float] = (0.6, 0.9)
+    ood_band_hz: tuple[float, float] = (2.0, 4.0)
+    threads: int = 0  # rollout threads; 0 = all cores
+    # The conservative protocol: the model's conservative variant (no damping, equalities or limits)
+    # under free responses only, judged on energy conservation. Recorded so that the evaluation reads
+    # it from the dataset rather than from a name.
+    conservative: bool = False
+
+    def __post_init__(self) -> None:
+        _positive("trajectories", self.trajectories)
+        _positive("seconds", self.seconds)
+        _positive("record_every", self.record_every)
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0 (0 = all cores), got {self.threads}")
+        if self.ood_fraction < 0:
+            raise ValueError(f"ood_fraction must be >= 0, got {self.ood_fraction}")
+        fr = self.split_fractions
+        if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1) > 1e-9 or fr[0] == 0:
+            raise ValueError(f"split_fractions must be 3 non-negative numbers summing to 1 with train > 0, got {fr}")
+        kinds = [k for k, _ in self.mix]
+        unknown = sorted(set(kinds) - set(KINDS))
+        if unknown:
+            raise ValueError(f"unknown excitation kinds {unknown}: expected some of {KINDS}")
+        if self.trajectories - round(fr[1] * self.trajectories) - round(fr[2] * self.trajectories) < 1:
+            raise ValueError(f"the train split would be empty: {self.trajectories} trajectories with split "
+                             f"fractions {fr}")
+        if any(w < 0 for _, w in self.mix) or sum(w for _, w in self.mix) <= 0:
+            raise ValueError(f"mix weights must be non-negative with a positive sum, got {self.mix}")
+        forced = sorted(k for k, w in self.mix if w > 0 and k not in FREE_KINDS)
+        if self.conservative and forced:
+            raise ValueError(f"the conservative protocol takes free responses only ({', '.join(FREE_KINDS)}), "
+                             f"got {forced} in the mix")
+        for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{name} must be (lo, hi) with 0 <= lo <= hi, got {(lo, hi)}")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> DataConfig:
+        raw = json.loads(text)
+        raw["mix"] = tuple((k, w) for k, w in raw["mix"])
+        for key in ("split_fractions", "train_amplitude", "train_band_hz", "ood_amplitude", "ood_band_hz"):
+            raw[key] = tuple(raw[key])
+        return cls(**raw)
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be positive, got {value}")
+
+
+def conservative_seconds(mj: mujoco.MjModel) -> float:
+    """``CONSERVATIVE_PERIODS`` slowest natural periods of ``mj`` (s), rounded up to two significant digits.
+
+    The joint's period is 3.99 s (400 s), the finger's without its equality 0.49 s (50 s).
+    """
+    raw = CONSERVATIVE_PERIODS * slowest_period(mj)
+    unit = 10.0 ** (math.floor(math.log10(raw)) - 1)
+    return float(math.ceil(raw / unit) * unit)
+
+
+def conservative_config(mj: mujoco.MjModel, **overrides) -> DataConfig:
+    """The conservative protocol for a model's conservative variant ``mj``, with ``overrides``.
+
+    Free responses from rest and with velocity (``CONSERVATIVE_MIX``), ``CONSERVATIVE_TRAJECTORIES``
+    of them, each ``conservative_seconds(mj)`` long; the same for every MJCF.
+
+    Raises:
+        ValueError: a model without a natural period (no restoring force), or a forced mix.
+    """
+    base = dict(trajectories=CONSERVATIVE_TRAJECTORIES, seconds=conservative_seconds(mj), mix=CONSERVATIVE_MIX)
+    return DataConfig(**{**base, **overrides, "conservative": True})
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """What each trajectory of each split starts from and is driven by."""
+
+    qpos0: dict[str, np.ndarray]
+    qvel0: dict[str, np.ndarray]
+    ctrl: dict[str, np.ndarray]
+    excitation: dict[str, list[dict]]
+
+
+def _kinds(mix: tuple[tuple[str, float], ...], n: int, rng: np.random.Generator) -> list[str]:
+    """Exactly proportional kind counts (largest remainder), in random order."""
+    names = [k for k, _ in mix]
+    weights = np.array([w for _, w in mix], dtype=float)
+    exact = weights / weights.sum() * n
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts))[: n - counts.sum()]:
+        counts[i] += 1
+    kinds = [name for name, c in zip(names, counts, strict=True) for _ in range(c)]
+    return [kinds[i] for i in rng.permutation(n)]
+
+
+def split_sizes(cfg: DataConfig) -> dict[str, int]:
+    n = cfg.trajectories
+    n_val = round(cfg.split_fractions[1] * n)
+    n_test = round(cfg.split_fractions[2] * n)
+    return {"train": n - n_val - n_test, "val": n_val, "test": n_test, "test_ood": round(cfg.ood_fraction * n)}
+
+
+def records(cfg: DataConfig, mj: mujoco.MjModel) -> int:
+    """Recorded samples per trajectory, the initial one included."""
+    return int(round(cfg.seconds / (mj.opt.timestep * cfg.record_every))) + 1
+
+
+def plan(model: Model, cfg: DataConfig) -> Plan:
+    """Draws every trajectory's initial state and controls from ``cfg.seed``.
+
+    Each trajectory has its own generator spawned from the seed, so a trajectory's draw does not
+    depend on how many others there are or on the thread count.
+    """
+    mj = model.mj
+    red = constraints.reduction(mj)
+    sizes = split_sizes(cfg)
+    T = records(cfg, mj)
+    if T < 2:
+        raise ValueError(f"seconds must cover at least one record interval ({mj.opt.timestep * cfg.record_every:g} s), "
+                         f"got {cfg.seconds:g}")
+    dt = mj.opt.timestep * cfg.record_every
+    root = np.random.default_rng(cfg.seed)
+    children = np.random.SeedSequence(cfg.seed).spawn(sum(sizes.values()))
+    project = lambda q, v: constraints.project(mj, red, q, v)  # noqa: E731
+    in_dist = _kinds(cfg.mix, cfg.trajectories, root)
+    ood = _kinds(cfg.mix, sizes["test_ood"], root)
+    kinds = {"train": in_dist[: sizes["train"]], "val": in_dist[sizes["train"] : sizes["train"] + sizes["val"]],
+             "test": in_dist[sizes["train"] + sizes["val"] :], "test_ood": ood}
+    bands = {s: Band(cfg.train_amplitude, cfg.train_band_hz) for s in ("train", "val", "test")}
+    bands["test_ood"] = Band(cfg.ood_amplitude, cfg.ood_band_hz)
+    qpos0, qvel0, ctrl, excitation = {}, {}, {}, {}
+    k = 0
+    for split in SPLITS:
+        qs, vs, us, ex = [], [], [], []
+        for kind in kinds[split]:
+            rng = np.random.default_rng(children[k])
+            k += 1
+            band = bands[split]
+            amplitude = rng.uniform(*band.amplitude)
+            q, v = initial_state(mj, rng, red.independent, amplitude=amplitude,
+                                 with_velocity=kind == "free_velocity", project=project)
+            u, params = controls(mj, rng, kind, T, dt, band)
+            params["amplitude"] = amplitude
+            qs.append(q), vs.append(v), us.append(u), ex.append(params)
+        qpos0[split] = np.array(qs).reshape(len(qs), mj.nq)
+        qvel0[split] = np.array(vs).reshape(len(vs), mj.nv)
+        ctrl[split] = np.array(us).reshape(len(us), T, mj.nu)
+        excitation[split] = ex
+    return Plan(qpos0=qpos0, qvel0=qvel0, ctrl=ctrl, excitation=excitation)
+
+
+def present_splits(p: Plan) -> list[str]:
+    return [s for s in SPLITS if len(p.qpos0[s])]

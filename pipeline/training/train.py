@@ -1,0 +1,470 @@
+"""Training every learner on the HDF5 ground truth, with one shared loop.
+
+The loop is the same for every kind; only the one-sample objective differs, and each kind says
+which on its class (``Learner.objective``): ``nn`` matches the next recorded state (paper eq. 7),
+every other kind the recorded derivatives (eq. 11 and its analogue). An optional multi-step
+rollout loss (integrate k record steps, match the recorded states) is added for all kinds alike,
+so every comparison is one flag.
+
+``train`` reads as its steps: load the data, start (or resume) a ``TrainState``, run epochs of
+``_train_epoch`` and ``_validate`` with a checkpoint after each, then write the run record. The
+run folder's format is ``pipeline.training.runs``', its config ``pipeline.training.config``'s.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline import learners
+from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, sha256
+from pipeline.sim.models import couplings as model_couplings
+from pipeline.sim.models import from_xml, joint_names
+from pipeline.training.checkpoint import (
+    CHECKPOINT,
+    DTYPES,
+    LAST,
+    RUN_JSON,
+    check_compatible,
+    load_checkpoint,
+    load_learner,
+    save_checkpoint,
+    write_record,
+)
+from pipeline.training.config import (  # noqa: F401  (the training API, re-exported)
+    COORDINATES,
+    HOLDABLE,
+    INITS,
+    KINDS,
+    LOSSES,
+    PRESETS,
+    STOPS,
+    TrainConfig,
+    config,
+)
+from pipeline.training.curves import CURVES, Curves
+
+
+class TrainingError(RuntimeError):
+    """Training stopped: divergence or an injected failure (the last good checkpoint is kept)."""
+
+
+def stale_epochs(history: list[dict], cfg: TrainConfig) -> int:
+    """Epochs since the validation rollout last got better, in the sense of ``cfg.stop``.
+
+    A pure function of the history, so that a resumed run stops where an uninterrupted one would.
+    """
+    validated = [r for r in history if "val_rollout_rmse" in r]
+    if not validated:
+        return 0
+    best, best_epoch, smoothed = math.inf, -1, None
+    for record in validated:
+        value = record["val_rollout_rmse"]
+        if cfg.stop == "plateau":
+            if math.isfinite(value):
+                smoothed = value if smoothed is None else cfg.smoothing * smoothed + (1 - cfg.smoothing) * value
+            value = math.inf if smoothed is None else smoothed
+            if value < best * (1 - cfg.min_improvement):
+                best, best_epoch = value, record["epoch"]
+        elif value < best:
+            best, best_epoch = value, record["epoch"]
+    return history[-1]["epoch"] - best_epoch
+
+
+def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> float:
+    """The learning rate after ``step`` optimiser steps: cosine decay from ``lr`` to ``lr_final``
+    over ``total_steps``, then ``lr_final``."""
+    return lr_final + (lr - lr_final) * 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
+
+
+# ----------------------------------------------------------------------------- data
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    """One split as tensors: states x = (q, p), their rates, controls; each (N, T, dim)."""
+
+    x: torch.Tensor
+    xdot: torch.Tensor
+    u: torch.Tensor
+
+    @property
+    def n(self) -> int:
+        return self.x.shape[-1] // 2
+
+
+def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: torch.dtype,
+               device: str, trajectories: slice | None = None) -> Trajectories:
+    a = ds.read(split, [*keys, "ctrl"], trajectories=trajectories)
+    ds.check_finite(split, a, first=0 if trajectories is None else trajectories.start or 0)
+    q, p, qd, pd = (torch.as_tensor(a[k], dtype=dtype, device=device) for k in keys)
+    u = torch.as_tensor(a["ctrl"], dtype=dtype, device=device)
+    return Trajectories(x=torch.cat([q, p], -1), xdot=torch.cat([qd, pd], -1), u=u)
+
+
+def paper_split(ds: Dataset, dtype: torch.dtype, device: str) -> Trajectories:
+    """The (750, 4) [q, p, q', p'] table as one trajectory with zero control."""
+    if not ds.has("paper_table"):
+        raise DatasetError(f"{ds.path} has no paper_table (only single-joint datasets do)")
+    table = torch.as_tensor(ds.root("paper_table"), dtype=dtype, device=device)
+    m = len(ds.attrs["actuator_names"])
+    return Trajectories(x=table[None, :, :2], xdot=table[None, :, 2:], u=table.new_zeros(1, len(table), m))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingData:
+    """What a run trains and validates on, and where it came from."""
+
+    ds: Dataset
+    keys: tuple[str, str, str, str]
+    train: Trajectories
+    val: Trajectories
+    dt: float  # record interval (s)
+    val_steps: int  # records of the validation rollout
+    provenance: dict[str, Any]  # stored in every checkpoint and in run.json
+
+
+def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype) -> TrainingData:
+    """The training and validation splits in the config's coordinates, checked before anything is written."""
+    ds = Dataset(data_path)
+    state = learners.LEARNERS[cfg.kind].state
+    if cfg.paper_table and state != "momentum":
+        raise ValueError(f"the paper table holds [q, p, q', p']: {cfg.kind}'s state is (q, q'), train it on the "
+                         f"trajectories instead")
+    keys = coordinate_keys(ds, cfg.coordinates, state)
+    train = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
+    val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
+    if cfg.rollout_steps >= train.x.shape[1]:
+        raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "
+                         f"({train.x.shape[1]} records)")
+    provenance = {"path": str(data_path), "sha256": sha256(Path(data_path)),
+                  "schema_version": ds.attrs["schema_version"], "model_name": ds.attrs["model_name"],
+                  "model_sha256": ds.attrs["model_sha256"], "coordinates": list(keys), "dt": ds.dt}
+    return TrainingData(ds=ds, keys=keys, train=train, val=val, dt=ds.dt,
+                        val_steps=max(1, round(cfg.val_horizon_s / ds.dt)), provenance=provenance)
+
+
+def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learners.LearnerConfig:
+    """Architecture, scales (from the training split) and, for the physical family, its mechanism's topology."""
+    n, m = train.n, train.u.shape[-1]
+    flat = lambda t: t.reshape(-1, t.shape[-1]).cpu().numpy()  # noqa: E731
+    x, xd, u = flat(train.x), flat(train.xdot), flat(train.u)
+    scales = learners.fit_scales(x[:, :n], x[:, n:], u, xd[:, :n], xd[:, n:], ds.dt)
+    extra: dict[str, Any] = {}
+    if learners.LEARNERS[cfg.kind].family == "physical":
+        mj = from_xml(ds.model_xml)
+        names = joint_names(mj)
+        extra["couplings"] = tuple((names.index(c.joint_i), names.index(c.joint_j)) for c in model_couplings(mj))
+        if n != len(names):
+            if not ds.has("constraint_matrix"):
+                raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
+            extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
+    for option in ("constant_g", "constant_force", "quadratic_init", "separable"):
+        if getattr(cfg, option):
+            extra[option] = True
+    lcfg = learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
+                                  integrator=cfg.integrator, **extra)
+    if cfg.init == "least_squares":  # the fit is recorded in the config, as any initial guess
+        lcfg = dataclasses.replace(lcfg, physical_init=learners.least_squares_init(lcfg, x, xd, u))
+    return lcfg
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int) -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _device(name: str) -> str:
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: no CUDA device is available here")
+    return name
+
+
+# ----------------------------------------------------------------------------- losses and validation
+
+
+def _objective(model: learners.Learner, cfg: TrainConfig, x, u, target, dt: float) -> torch.Tensor:
+    if cfg.objective == "derivative":
+        return learners.derivative_loss(model, x, u, target)
+    return learners.next_state_loss(model, x, u, target, dt)
+
+
+def _one_sample_batches(data: Trajectories, cfg: TrainConfig, gen: torch.Generator,
+                        steps: int = 0) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Shuffled minibatches of (x, u, target): ``steps`` of them, or one pass over all samples (0)."""
+    N, T = data.x.shape[:2]
+    idx_t = T - 1 if cfg.objective == "next_state" else T  # next-state pairs (t, t + 1)
+    total = N * idx_t
+    if steps:
+        order = torch.randint(total, (steps * cfg.batch_size,), generator=gen).to(data.x.device)
+    else:
+        order = torch.randperm(total, generator=gen).to(data.x.device)
+    for start in range(0, len(order), cfg.batch_size):
+        sel = order[start : start + cfg.batch_size]
+        b, t = sel // idx_t, sel % idx_t
+        if cfg.objective == "next_state":
+            yield data.x[b, t], data.u[b, t], data.x[b, t + 1]
+        else:
+            yield data.x[b, t], data.u[b, t], data.xdot[b, t]
+
+
+def _windows(data: Trajectories, k: int, size: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random windows: x_seq (size, k + 1, 2n), u_seq (size, k, m)."""
+    N, T = data.x.shape[:2]
+    b = torch.randint(N, (size,), generator=gen).to(data.x.device)
+    t0 = torch.randint(T - k, (size,), generator=gen).to(data.x.device)
+    steps = torch.arange(k + 1, device=data.x.device)
+    t = t0[:, None] + steps[None]
+    return data.x[b[:, None], t], data.u[b[:, None], t[:, :-1]]
+
+
+def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: int) -> float:
+    """RMSE of q over ``steps`` records, rolled out from each trajectory's first state (rad)."""
+    steps = min(steps, data.x.shape[1] - 1)
+    with torch.inference_mode():
+        pred = learners.rollout(model, data.x[:, 0], data.u[:, :steps], dt)
+    err = (pred[:, 1:, : data.n] - data.x[:, 1 : steps + 1, : data.n]).detach()
+    value = float(torch.sqrt((err**2).mean()))
+    return value if math.isfinite(value) else float("inf")
+
+
+VAL_LOSS_SAMPLES = 32768  # enough for a stable mean; a bigger validation split is sampled down to it
+
+
+def _validation_loss(model: learners.Learner, cfg: TrainConfig, data: Trajectories, dt: float) -> float:
+    total, count = 0.0, 0
+    gen = torch.Generator().manual_seed(0)  # the same samples every epoch
+    batch = 4096
+    samples = data.x.shape[0] * data.x.shape[1]
+    steps = 0 if samples <= VAL_LOSS_SAMPLES else VAL_LOSS_SAMPLES // batch
+    for x, u, target in _one_sample_batches(data, dataclasses.replace(cfg, batch_size=batch), gen, steps):
+        with torch.inference_mode():
+            total += float(_objective(model, cfg, x, u, target, dt)) * len(x)
+        count += len(x)
+    return total / count
+
+
+# ----------------------------------------------------------------------------- the loop's state and steps
+
+
+@dataclasses.dataclass
+class TrainState:
+    """Everything that changes during a run; ``last.pt`` holds all of it, so a resume continues exactly."""
+
+    model: learners.Learner
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LRScheduler
+    gen: torch.Generator
+    history: list[dict] = dataclasses.field(default_factory=list)
+    best: dict = dataclasses.field(default_factory=lambda: {"val_rollout_rmse": float("inf"), "epoch": -1})
+    epoch: int = 0  # the next epoch to run
+    step: int = 0  # optimiser steps taken
+    finished: bool = False  # completed or stopped early: a resume has nothing left to do
+
+    @property
+    def first_loss(self) -> float | None:
+        """The first epoch's training loss, the yardstick of divergence."""
+        return self.history[0]["train_loss"] if self.history else None
+
+
+def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, device: str,
+           dtype: torch.dtype) -> TrainState:
+    """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
+    model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
+    if cfg.hold:
+        model.hold_parameters(cfg.hold)
+    trained = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train = data.train
+    batches = cfg.steps_per_epoch or math.ceil(train.x.shape[0] * train.x.shape[1] / cfg.batch_size)
+    total = cfg.epochs * batches
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: cosine_lr(s, total_steps=total, lr=cfg.lr, lr_final=cfg.lr_final) / cfg.lr)
+    return TrainState(model=model, opt=opt, sched=sched, gen=torch.Generator().manual_seed(cfg.seed))
+
+
+def _resume(state: TrainState, cfg: TrainConfig, data: TrainingData, out_dir: Path) -> bool:
+    """Restores ``state`` from ``out_dir/last.pt``; True when that run had already finished.
+
+    Raises:
+        ValueError: a checkpoint of another dataset, dimensions or config.
+    """
+    saved = load_checkpoint(out_dir / LAST)
+    check_compatible(saved, data.ds, data.keys)
+    if saved["dataset"]["sha256"] != data.provenance["sha256"]:
+        raise ValueError(f"cannot resume {out_dir}: it was trained on {saved['dataset']['path']} "
+                         f"(sha256 {saved['dataset']['sha256'][:12]}), not on this dataset")
+    if TrainConfig.from_dict(saved["train_config"]).to_dict() != cfg.to_dict():
+        raise ValueError(f"cannot resume {out_dir}: its config differs from this run's")
+    state.model.load_state_dict(saved["weights"])
+    state.opt.load_state_dict(saved["optimizer"])
+    state.sched.load_state_dict(saved["scheduler"])
+    state.gen.set_state(saved["generator"])
+    state.history, state.best = saved["history"], saved["best"]
+    state.epoch, state.step = saved["epoch"] + 1, saved["step"]
+    return bool(saved.get("finished"))
+
+
+def _train_epoch(state: TrainState, cfg: TrainConfig, data: TrainingData,
+                 fail_at_step: int | None) -> tuple[list[float], list[float], str | None]:
+    """One epoch of optimiser steps: its losses, its rollout losses, and a divergence message or None."""
+    model, train, dt = state.model, data.train, data.dt
+    model.train()
+    losses, roll_losses = [], []
+    for x, u, target in _one_sample_batches(train, cfg, state.gen, cfg.steps_per_epoch):
+        loss = _objective(model, cfg, x, u, target, dt)
+        horizon = cfg.rollout_horizon(state.epoch)
+        if horizon and state.step % cfg.rollout_every == 0:
+            xs, us = _windows(train, horizon, cfg.rollout_batch, state.gen)
+            roll = learners.rollout_loss(model, xs, us, dt)
+            roll_losses.append(float(roll.detach()))
+            loss = loss + cfg.rollout_weight * roll
+        if fail_at_step is not None and state.step == fail_at_step:
+            loss = loss * float("nan")
+        value = float(loss.detach())
+        first = state.first_loss
+        if not math.isfinite(value) or (first is not None and value > cfg.divergence_factor * first):
+            return losses, roll_losses, f"diverged at epoch {state.epoch} (loss {value:.3g})"
+        state.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        state.opt.step()
+        state.sched.step()
+        state.step += 1
+        losses.append(value)
+    model.eval()
+    return losses, roll_losses, None
+
+
+def _validate(state: TrainState, cfg: TrainConfig, data: TrainingData) -> dict[str, float]:
+    """The one-sample loss and the q RMSE of ``cfg.val_horizon_s`` rollouts on the validation split."""
+    return {"val_loss": _validation_loss(state.model, cfg, data.val, data.dt),
+            "val_rollout_rmse": rollout_rmse(state.model, data.val, data.dt, data.val_steps)}
+
+
+def _payload(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, epoch: int,
+             *, full: bool) -> dict[str, Any]:
+    """A checkpoint: the weights with everything needed to rebuild and audit them; ``full`` adds a resume's state."""
+    out = {"weights": state.model.state_dict(), "learner_config": lcfg.to_dict(), "train_config": cfg.to_dict(),
+           "dataset": data.provenance, "epoch": epoch, "best": state.best}
+    if full:
+        out.update(optimizer=state.opt.state_dict(), scheduler=state.sched.state_dict(),
+                   generator=state.gen.get_state(), history=state.history, step=state.step, finished=state.finished)
+    return out
+
+
+def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData,
+                out_dir: Path, progress: Callable[[dict], None] | None, fail_at_step: int | None) -> str:
+    """Epochs until the budget, early stopping or divergence; checkpoints after each. Returns why it stopped."""
+    t_start = time.perf_counter()
+    while state.epoch < cfg.epochs:
+        epoch = state.epoch
+        losses, roll_losses, diverged = _train_epoch(state, cfg, data, fail_at_step)
+        if diverged:
+            return diverged
+        record = {"epoch": epoch, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t_start,
+                  "lr": state.sched.get_last_lr()[0]}
+        if roll_losses:
+            record["train_rollout_loss"] = float(np.mean(roll_losses))
+        validate = (epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs
+        if validate:
+            record.update(_validate(state, cfg, data))
+        state.history.append(record)
+        if validate and record["val_rollout_rmse"] < state.best["val_rollout_rmse"]:
+            state.best = {"val_rollout_rmse": record["val_rollout_rmse"], "epoch": epoch,
+                          "val_loss": record["val_loss"]}
+            save_checkpoint(out_dir / CHECKPOINT, _payload(state, cfg, lcfg, data, epoch, full=False))
+        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, epoch, full=True))
+        if progress is not None:
+            progress(record)
+        state.epoch += 1
+        if stale_epochs(state.history, cfg) >= cfg.patience:
+            kind = "early stop" if cfg.stop == "best" else "plateau"
+            return f"{kind} at epoch {epoch} (best epoch {state.best['epoch']})"
+    return "completed"
+
+
+def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = False,
+          progress: Callable[[dict], None] | None = None, fail_at_step: int | None = None) -> dict:
+    """Trains one model and writes its run folder.
+
+    Args:
+        cfg: the run's configuration.
+        data_path: an HDF5 dataset from ``pipeline data``.
+        out_dir: run folder (created); holds ``checkpoint.pt``, ``last.pt`` and ``run.json``.
+        resume: continue from ``out_dir/last.pt`` (the config must be the same).
+        progress: called after every epoch with the epoch's record.
+        fail_at_step: test hook: replace the loss by NaN at this optimiser step.
+
+    Returns:
+        The run record (also in ``run.json``).
+
+    Raises:
+        TrainingError: divergence; the best checkpoint so far is kept.
+        ValueError, DatasetError: bad inputs, before anything is written.
+    """
+    with _torch_threads(cfg.threads):
+        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step)
+
+
+def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progress: Callable[[dict], None] | None,
+           fail_at_step: int | None) -> dict:
+    device, dtype = _device(cfg.device), DTYPES[cfg.dtype]
+    data = load_data(cfg, data_path, device, dtype)
+    out_dir = Path(out_dir)
+    torch.manual_seed(cfg.seed)
+    lcfg = learner_config(cfg, data.ds, data.train)
+    state = _start(cfg, lcfg, data, device, dtype)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if resume:
+        if _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
+            return json.loads((out_dir / RUN_JSON).read_text())  # nothing left to do
+    else:
+        # A fresh run into a used folder: the old record and curves must not outlive the old weights.
+        (out_dir / RUN_JSON).unlink(missing_ok=True)
+        shutil.rmtree(out_dir / CURVES, ignore_errors=True)
+    curves = Curves(out_dir / CURVES, first_epoch=state.epoch) if cfg.tensorboard else None
+
+    def report(record: dict) -> None:
+        if curves is not None:
+            curves.add(record)
+        if progress is not None:
+            progress(record)
+
+    t_start = time.perf_counter()
+    try:
+        stopped = _run_epochs(state, cfg, lcfg, data, out_dir, report, fail_at_step)
+    finally:
+        if curves is not None:
+            curves.close()
+    diverged = stopped.startswith("diverged")
+    if state.history and not diverged:
+        state.finished = True
+        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
+    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "dataset": data.provenance,
+           "history": state.history, "best": state.best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
+           "final": state.history[-1] if state.history else None}
+    if state.model.family == "physical" and (out_dir / CHECKPOINT).exists():
+        best_model, _ = load_learner(out_dir, device=device)
+        run["identified"] = {k: v.detach().cpu().tolist() for k, v in best_model.physical_parameters().items()}
+    write_record(out_dir, run)
+    if diverged:
+        best = state.best["epoch"]
+        kept = f"kept the checkpoint of epoch {best}" if best >= 0 else "no checkpoint was written"
+        raise TrainingError(f"training {cfg.kind} {stopped}: {kept} in {out_dir}")
+    return run

@@ -1,0 +1,73 @@
+"""The benchmark protocol: the same search and seeds for every learner, resumable, summarised with its spread."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.evaluation.report import RESULTS_JSON
+from pipeline.training.checkpoint import RUN_JSON
+
+TINY = dict(learners=("nn", "hnn"), seeds=2, lr_factors=(1.0, 3.0), rollout_steps=4, search_epochs=2, epochs=2,
+            steps_per_epoch=5, patience=2, horizons_s=(0.5,), evaluate_kwargs=(("max_trajectories", 2),), workers=1)
+
+
+@pytest.fixture(scope="module")
+def bench(joint_h5, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "joint"
+    protocol = Protocol(**TINY, overrides=(("hnn", (("integrator", "midpoint"),)),))
+    return out, protocol, run_dataset(joint_h5, out, protocol)
+
+
+def test_every_learner_gets_the_same_search_and_seeds(bench):
+    out, protocol, results = bench
+    assert set(results["models"]) == {"nn", "hnn"}
+    nn, hnn = results["models"]["nn"], results["models"]["hnn"]
+    assert set(nn["search"]) == {"lr1x_roll0", "lr3x_roll0"}  # nn has no field: no multi-step candidate
+    assert len(hnn["search"]) == 3 and sum(k.endswith("_roll4") for k in hnn["search"]) == 1  # + multi-step
+    for entry in (nn, hnn):
+        assert entry["setting"] in entry["search"]
+        assert min(entry["search"], key=entry["search"].get) == entry["setting"]  # chosen on val
+        assert len(entry["steps"]) == len(entry["seconds"]) == protocol.seeds
+        assert all(s <= protocol.epochs * protocol.steps_per_epoch for s in entry["steps"])  # one budget
+        spread = entry["q_rmse"]["test"]["0.5s"]
+        assert len(spread["values"]) == protocol.seeds and spread["min"] <= spread["median"] <= spread["max"]
+    hnn_run = json.loads((out / "seed1" / "hnn" / RUN_JSON).read_text())
+    assert hnn_run["train_config"]["integrator"] == "midpoint" and hnn_run["train_config"]["seed"] == 1
+    assert json.loads((out / RESULTS_JSON).read_text()) == results
+
+
+def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
+    out, protocol, results = bench
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob(RUN_JSON)}
+    again = run_dataset(joint_h5, out, protocol)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob(RUN_JSON)} == stamps
+    assert again["models"] == results["models"]
+
+
+def test_bad_protocols_are_rejected():
+    with pytest.raises(ValueError, match="unknown learners"):
+        Protocol(learners=("lstm",))
+    with pytest.raises(ValueError, match="seeds must be >= 1"):
+        Protocol(seeds=0)
+
+
+def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
+    from pipeline.cli.main import BENCHMARK_BEGIN, BENCHMARK_END, main
+
+    out = tmp_path / "bench"
+    assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--learners", "nn,node", "--seeds", "1",
+                 "--lr-factors", "1", "--rollout-steps", "0", "--search-epochs", "1", "--epochs", "1",
+                 "--steps-per-epoch", "3", "--horizons", "0.5,5", "--max-trajectories", "1", "--workers", "1",
+                 "--set", "node:batch_size=64"]) == 0
+    record = json.loads((out / "joint" / "seed0" / "node" / RUN_JSON).read_text())
+    assert record["train_config"]["batch_size"] == 64
+    readme = tmp_path / "README.md"
+    readme.write_text(f"x\n{BENCHMARK_BEGIN}\nold\n{BENCHMARK_END}\ny\n")
+    assert main(["results", str(out / "joint"), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "| node | lr1x_roll0 |" in text and "x best of nn, node" in text and "old" not in text
+    assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--set", "nn-batch"]) == 2
+    assert "LEARNER:FIELD=VALUE" in capsys.readouterr().err

@@ -1,0 +1,143 @@
+"""Bad input and faults: each gives one clear line and an exit status, and loses nothing already written."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pipeline.cli.main import main
+from pipeline.files import atomic_path, atomic_write_text
+from pipeline.training.checkpoint import LAST, RUN_JSON
+
+BALL = '<mujoco model="ball"><worldbody><body><joint name="shoulder" type="ball"/><geom size="0.1" pos="0 0 0.2"/>' \
+       "</body></worldbody></mujoco>"
+FREE = '<mujoco model="free"><worldbody><body><freejoint name="float"/><geom size="0.1"/></body>' \
+       '<body pos="1 0 0"><joint name="h" type="hinge"/><geom size="0.1"/></body></worldbody>' \
+       '<actuator><motor joint="h"/></actuator></mujoco>'
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, err
+    return err
+
+
+def test_nan_in_a_dataset_is_refused_before_training_naming_where(joint_h5, tmp_path, capsys):
+    data = tmp_path / "joint.h5"
+    shutil.copy(joint_h5, data)
+    with h5py.File(data, "r+") as f:
+        f["train/p"][2, 5, 0] = np.nan
+    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = _one_line(capsys)
+    assert "train/p holds nan at trajectory 2, sample 5" in err
+    assert not (tmp_path / "r" / LAST).exists()  # nothing trained, nothing written
+    with h5py.File(data, "r+") as f:
+        f["train/p"][2, 5, 0] = 0.0
+        f["val/ctrl"][1, 7, 0] = np.inf
+    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert "val/ctrl holds inf at trajectory 1, sample 7" in _one_line(capsys)
+
+
+class _Payload:
+    """Unpickling this would create a marker file: it must never happen."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_a_checkpoint_holding_pickled_objects_is_refused_in_one_line_with_nothing_run(joint_h5, tmp_path, fast,
+                                                                                     capsys):
+    args = ["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(tmp_path / "r"), "--quiet",
+            "--epochs", str(fast["epochs"]), "--steps-per-epoch", str(fast["steps_per_epoch"])]
+    assert main(args) == 0
+    marker = tmp_path / "executed"
+    torch.save({"weights": _Payload(marker)}, tmp_path / "r" / LAST)
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 2
+    err = _one_line(capsys)
+    assert "refused, it holds pickled objects" in err and str(tmp_path / "r" / LAST) in err
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(("xml", "expected"), [(BALL, "ball joint 'shoulder'"), (FREE, "free joint 'float'")])
+def test_free_and_ball_joints_are_refused_in_one_line(xml, expected, tmp_path, capsys):
+    model = tmp_path / "m.xml"
+    model.write_text(xml)
+    out = tmp_path / "m.h5"
+    assert main(["data", "--model", str(model), "--out", str(out), "--trajectories", "4", "--seconds", "1"]) == 2
+    err = _one_line(capsys)
+    assert expected in err and "only hinge and slide joints are supported" in err
+    assert not out.exists()
+
+
+def test_a_killed_writers_temporary_is_removed_by_the_next_write_and_a_live_ones_kept(tmp_path):
+    target = tmp_path / "results.json"
+    code = ("import sys, time; from pathlib import Path; from pipeline.files import atomic_path\n"
+            "with atomic_path(Path(sys.argv[1])) as tmp:\n"
+            "    tmp.write_text('half'); print(tmp, flush=True); time.sleep(60)\n")
+    writer = subprocess.Popen([sys.executable, "-c", code, str(target)], stdout=subprocess.PIPE, text=True)
+    left = Path(writer.stdout.readline().strip())
+    writer.kill()  # SIGKILL: no cleanup runs
+    writer.wait()
+    assert left.exists() and not target.exists()
+    with atomic_path(tmp_path / "live.json") as live:  # this process's own, still being written
+        atomic_write_text(target, "whole")
+        assert live.exists()
+    assert not left.exists() and target.read_text() == "whole"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["live.json", "results.json"]
+
+
+def _wait_for(proc: subprocess.Popen, condition, seconds: float = 120.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def _pipeline(*args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "pipeline", *args], stderr=subprocess.PIPE, text=True, env=env)
+
+
+def test_sigterm_during_training_exits_cleanly_and_the_run_resumes(joint_h5, tmp_path):
+    out = tmp_path / "r"
+    args = ["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(out), "--quiet", "--epochs", "60",
+            "--steps-per-epoch", "10", "--patience", "1000", "--hidden", "16,16"]
+    proc = _pipeline(*args)
+    _wait_for(proc, lambda: (out / LAST).exists())
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "error: terminated (the run resumes from its last epoch with --resume)"
+    assert not list(out.glob(".*.tmp")) and not (out / RUN_JSON).exists()
+    epoch = torch.load(out / LAST, weights_only=True)["epoch"]
+    resumed = subprocess.run([sys.executable, "-m", "pipeline", *args, "--resume"],
+                             capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert (out / RUN_JSON).exists() and torch.load(out / LAST, weights_only=True)["epoch"] > epoch
+
+
+def test_sigterm_during_data_generation_leaves_no_file(tmp_path):
+    out = tmp_path / "joint.h5"
+    proc = _pipeline("data", "--model", "joint", "--out", str(out), "--trajectories", "400", "--seconds", "20")
+    _wait_for(proc, lambda: list(tmp_path.glob(".joint.h5.*.tmp")))
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "error: terminated"
+    assert list(tmp_path.iterdir()) == []

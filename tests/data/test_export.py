@@ -1,0 +1,151 @@
+"""The LeRobot v3 export: its metadata, its frames against the HDF5 file, and Rerun's own loader."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from rerun.chunk import RrdReader
+
+from pipeline.cli.main import main
+from pipeline.data.dataset import Dataset, DatasetError, sha256
+from pipeline.data.export import export_lerobot
+
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+@pytest.fixture(scope="module")
+def exported(finger_h5, tmp_path_factory) -> tuple[Dataset, Path, dict]:
+    out = tmp_path_factory.mktemp("lerobot") / "finger"
+    assert main(["export", "--data", str(finger_h5), "--format", "lerobot", "--out", str(out)]) == 0
+    return Dataset(finger_h5), out, json.loads((out / "meta/info.json").read_text())
+
+
+def _frames(out: Path) -> dict[str, np.ndarray]:
+    table = pq.read_table(sorted((out / "data").glob("chunk-*/file-*.parquet")))
+    return {name: np.array(table.column(name).to_pylist()) for name in table.column_names}
+
+
+def test_info_counts_every_sample_and_names_every_column(exported):
+    ds, _, info = exported
+    T = len(ds.time("train"))
+    assert info["codebase_version"] == "v3.0" and info["robot_type"] == "finger"
+    assert info["total_frames"] == sum(ds.trajectories(s) * len(ds.time(s)) for s in ds.splits)
+    assert info["total_episodes"] == sum(ds.trajectories(s) for s in ds.splits)
+    assert info["fps"] == round(1 / ds.dt) == 100 and T > 1
+    first = 0
+    for split in ds.splits:  # whole trajectories, in split order
+        assert info["splits"][split] == f"{first}:{first + ds.trajectories(split)}"
+        first += ds.trajectories(split)
+    state = info["features"]["observation.state"]
+    joints = list(ds.attrs["joint_names"])
+    assert state["names"] == [f"q.{j}" for j in joints] + [f"qdot.{j}" for j in joints]
+    assert state["units"] == ["rad"] * 4 + ["rad/s"] * 4 and state["shape"] == [8]
+    assert info["features"]["action"]["names"] == list(ds.attrs["actuator_names"])
+    assert info["features"]["action"]["units"] == ["N"] * 4
+    assert info["features"]["observation.momentum"]["units"] == ["N m s"] * 4
+    assert info["features"]["observation.momentum_independent"]["shape"] == [3]
+    assert info["features"]["observation.energy"]["units"] == ["J", "J"]
+    assert info["source"]["sha256"] == sha256(ds.path) and info["source"]["model_sha256"] == ds.attrs["model_sha256"]
+
+
+def test_frames_are_the_files_values_and_stats_are_theirs(exported):
+    ds, out, info = exported
+    frames = _frames(out)
+    assert len(frames["index"]) == info["total_frames"]
+    assert np.array_equal(frames["index"], np.arange(info["total_frames"]))
+    episodes = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    tasks = pq.read_table(out / "meta/tasks.parquet").to_pylist()
+    kinds = {t["task_index"]: t["task"] for t in tasks}
+    e = 0
+    for split in ds.splits:
+        a = ds.read(split, ["q", "qdot", "ctrl", "p", "p_ind", "energy_kinetic", "energy_potential"])
+        for k, kind in enumerate(ds.excitation(split)):
+            rows = slice(episodes[e]["dataset_from_index"], episodes[e]["dataset_to_index"])
+            assert episodes[e]["length"] == rows.stop - rows.start == len(ds.time(split))
+            assert np.array_equal(frames["episode_index"][rows], np.full(rows.stop - rows.start, e))
+            expected = np.concatenate([a["q"][k], a["qdot"][k]], -1).astype(np.float32)
+            assert np.array_equal(frames["observation.state"][rows], expected), (split, k)
+            assert np.array_equal(frames["action"][rows], a["ctrl"][k].astype(np.float32))
+            assert np.array_equal(frames["observation.momentum_independent"][rows], a["p_ind"][k].astype(np.float32))
+            energy = np.stack([a["energy_kinetic"][k], a["energy_potential"][k]], -1).astype(np.float32)
+            assert np.array_equal(frames["observation.energy"][rows], energy)
+            assert {kinds[t] for t in frames["task_index"][rows]} == {kind["kind"]} == set(episodes[e]["tasks"])
+            assert np.allclose(frames["timestamp"][rows], ds.time(split), atol=1e-5)
+            e += 1
+    stats = json.loads((out / "meta/stats.json").read_text())
+    state = frames["observation.state"].astype(np.float64)
+    assert np.allclose(stats["observation.state"]["mean"], state.mean(0), rtol=1e-12, atol=1e-12)
+    assert np.allclose(stats["observation.state"]["std"], state.std(0), rtol=1e-9, atol=1e-12)
+    assert stats["action"]["min"] == frames["action"].min(0).astype(np.float64).tolist()
+    assert stats["observation.state"]["count"] == [info["total_frames"]]
+
+
+def test_float64_keeps_every_value_exactly(finger_h5, tmp_path):
+    out = tmp_path / "exact"
+    export_lerobot(finger_h5, out, dtype="float64")
+    frames, ds = _frames(out), Dataset(finger_h5)
+    n = ds.trajectories("train") * len(ds.time("train"))
+    q = ds.read("train", ["q"])["q"].reshape(n, -1)
+    assert np.array_equal(frames["observation.state"][:n, :4], q)
+
+
+def test_rerun_opens_the_export_as_lerobot_episodes(exported, tmp_path):
+    ds, out, info = exported
+    saved = tmp_path / "check.rrd"
+    run = subprocess.run([str(RERUN), str(out), "--save", str(saved), "--port", "0"], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    reader = RrdReader(saved)
+    recordings = {r.recording_id: r for r in reader.recordings()}
+    assert len(recordings) == info["total_episodes"]
+    frames = _frames(out)
+    T = len(ds.time("train"))
+    got = [np.asarray(row) for chunk in reader.stream(store=recordings["episode_1"])
+           if chunk.entity_path == "/observation.state"
+           for batch in [chunk.to_record_batch()] if "Scalars:scalars" in batch.schema.names
+           for row in batch.column("Scalars:scalars").to_pylist()]
+    assert np.array_equal(np.array(got, dtype=np.float32), frames["observation.state"][T : 2 * T])
+
+
+def test_export_refuses_bad_requests_and_leaves_nothing(finger_h5, joint_h5, tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "keep.txt").write_text("mine")
+    assert main(["export", "--data", str(finger_h5), "--format", "lerobot", "--out", str(taken)]) == 2
+    assert "exists: pass --overwrite" in capsys.readouterr().err
+    assert (taken / "keep.txt").read_text() == "mine"
+    assert main(["export", "--data", str(tmp_path / "none.h5"), "--format", "lerobot", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "dataset not found" in capsys.readouterr().err
+    with pytest.raises(DatasetError, match="unknown dtype"):
+        export_lerobot(finger_h5, tmp_path / "y", dtype="float16")
+    # --overwrite replaces the folder whole; a joint (no equality) has no independent momenta
+    info = export_lerobot(joint_h5, taken, overwrite=True)
+    assert not (taken / "keep.txt").exists() and "observation.momentum_independent" not in info["features"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]  # no temporaries, nothing half-written
+
+
+def test_a_failed_export_leaves_no_folder(finger_h5, tmp_path, monkeypatch):
+    import pipeline.data.export as export
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(export, "_tasks_table", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        export_lerobot(finger_h5, tmp_path / "out")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_killed_exports_leftover_folder_is_removed_by_the_next_export(finger_h5, tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    leftover = tmp_path / f".out.{int(dead.stdout)}.abcd.tmp"  # what a SIGKILLed writer leaves
+    (leftover / "data").mkdir(parents=True)
+    export_lerobot(finger_h5, tmp_path / "out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
