@@ -1,4 +1,5 @@
-"""Atomic file writes: a temporary file beside the target, renamed into place on success."""
+"""Atomic file writes: a temporary file beside the target, renamed into place on success; a generated
+block of a text file rewritten in place."""
 
 from __future__ import annotations
 
@@ -96,3 +97,18 @@ def atomic_write_text(target: Path, text: str) -> None:
     """Writes ``text`` to ``target`` atomically."""
     with atomic_path(target) as tmp:
         tmp.write_text(text)
+
+
+def replace_block(path: Path, begin: str, end: str, text: str) -> None:
+    """Rewrites the text between the markers ``begin`` and ``end`` of a file (the README), atomically.
+
+    Raises:
+        ValueError: the file lacks either marker.
+    """
+    path = Path(path)
+    content = path.read_text()
+    if begin not in content or end not in content:
+        raise ValueError(f"{path} lacks the markers {begin!r} ... {end!r}")
+    head, rest = content.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    atomic_write_text(path, f"{head}{begin}\n{text}{end}{tail}")

@@ -14,6 +14,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "pipeline"
 # import from earlier stages, and from earlier modules of its own stage, never from a later one.
 STAGES = [
     ("files", [{"files"}]),  # atomic writes: every stage's files
+    ("options", [{"options"}]),  # a config field with its help: the flags are made from these
     ("sim", [{"models"}, {"constraints"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate", "floors"}]),
     ("data", [{"schema"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
@@ -63,8 +64,9 @@ def _imports(path: Path) -> set[tuple[str, str]]:
             dotted = node.module.split(".")[1:]
             if len(dotted) == 1 and dotted[0] != "learners" and (dotted[0], dotted[0]) not in RANK:
                 out.update((dotted[0], alias.name) for alias in node.names)  # from pipeline.sim import plan
-            elif not dotted:
-                out.update(r for alias in node.names if (r := _resolve([alias.name])) is not None)
+            elif not dotted:  # from pipeline import sim, learners (not __version__, a constant)
+                out.update(r for alias in node.names if not alias.name.startswith("__")
+                           and (r := _resolve([alias.name])) is not None)
             else:
                 out.add(_resolve(dotted))
         elif isinstance(node, ast.Import):

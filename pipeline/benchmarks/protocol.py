@@ -37,6 +37,7 @@ import numpy as np
 from pipeline import learners
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.files import atomic_write_text
+from pipeline.options import option
 from pipeline.training.checkpoint import RUN_JSON
 
 SCHEMA_VERSION = 1
@@ -44,21 +45,29 @@ SCHEMA_VERSION = 1
 
 @dataclasses.dataclass(frozen=True)
 class Protocol:
-    """What every learner gets: the same search, seeds and budget."""
+    """What every learner gets: the same search, seeds and budget.
 
-    learners: tuple[str, ...] = tuple(learners.LEARNERS)
-    seeds: int = 3
-    lr_factors: tuple[float, ...] = (1 / 3, 1.0, 3.0)  # times the kind's own default learning rate
-    rollout_steps: int = 8  # the search's multi-step candidate: a curriculum 2 -> 4 -> 8 records
-    search_epochs: int = 15
-    epochs: int = 40
-    steps_per_epoch: int = 100
-    patience: int = 8  # epochs without a 1 % better smoothed validation rollout
-    horizons_s: tuple[float, ...] = (1.0, 5.0)
-    evaluate_kwargs: tuple[tuple[str, Any], ...] = ()  # e.g. (("max_trajectories", 3),)
+    Every field but ``evaluate_kwargs`` and ``overrides`` is a flag of ``pipeline benchmark``.
+    """
+
+    learners: tuple[str, ...] = option(tuple(learners.LEARNERS), help="the learners, comma-separated")
+    seeds: int = option(3, help="seeds per learner at its chosen setting")
+    lr_factors: tuple[float, ...] = option((1 / 3, 1.0, 3.0), help="the search: the kind's default learning rate "
+                                                                    "times these")
+    # A curriculum 2 -> 4 -> 8 records: short windows first, so that an early model does not diverge.
+    rollout_steps: int = option(8, help="the search's multi-step candidate, in records (0: none)")
+    search_epochs: int = option(15, help="epochs of each search run")
+    epochs: int = option(40, help="epochs of each seed run at most")
+    steps_per_epoch: int = option(100, help="optimiser steps per epoch")
+    patience: int = option(8, help="epochs without a 1 % better smoothed validation rollout before stopping")
+    horizons_s: tuple[float, ...] = option((1.0, 5.0), help="evaluation horizons (s)", flag="horizons")
+    evaluate_kwargs: tuple[tuple[str, Any], ...] = option((), help="evaluation options, e.g. "
+                                                              "(('max_trajectories', 3),)", cli=False)
     # Settings a kind always trains with on this dataset, e.g. (("hnn", (("integrator", "midpoint"),)),).
-    overrides: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
-    workers: int = 0  # parallel runs (each single-threaded); 0: one per core
+    overrides: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = option((), help="LEARNER:FIELD=VALUE",
+                                                                            cli=False)
+    workers: int = option(0, help="local: parallel runs, each single-threaded (0: one per core); ray runs one "
+                                  "per CPU of the cluster")
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in learners.LEARNERS]

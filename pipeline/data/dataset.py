@@ -286,6 +286,20 @@ class Dataset:
                 return {k: _plain(v) for k, v in self._split(split)[key].attrs.items()}
         raise DatasetError(f"{self.path} has no array {key!r}")
 
+    def describe_in(self, split: str, key: str) -> dict:
+        """The attributes of one split's array, as stored."""
+        g = self._split(split)
+        if key not in g:
+            raise DatasetError(f"{self.path} split {split!r} has no array {key!r}")
+        return {k: _plain(v) for k, v in g[key].attrs.items()}
+
+    def shape(self, split: str, key: str) -> tuple[int, ...]:
+        """The stored shape of one split's array, read without its values."""
+        g = self._split(split)
+        if key not in g:
+            raise DatasetError(f"{self.path} split {split!r} has no array {key!r}")
+        return tuple(g[key].shape)
+
     def initial_state(self, split: str) -> np.ndarray:
         """(trajectories, nstate) ``mj_getState`` vectors the trajectories started from (layout: ``describe``)."""
         return self._split(split)["initial_state"][()]
@@ -293,20 +307,40 @@ class Dataset:
     def excitation(self, split: str) -> list[dict]:
         return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
 
-    def check_finite(self, split: str, arrays: Mapping[str, np.ndarray], first: int = 0) -> None:
-        """Refuses NaN or Inf in ``arrays`` (of ``split``, trajectories from ``first`` on), naming where.
+    def check_finite(self) -> None:
+        """Refuses a file with NaN or Inf in any numeric array, naming where: every split's arrays,
+        times and initial states, and the root arrays (``constraint_matrix``, ``paper_table``).
+
+        A learner trains on some arrays and is judged on others (``q`` against its ``q_ind``), so the
+        whole file is checked, not only what one run reads. Read a trajectory block at a time; a
+        file already checked unchanged (same size and modification time) in this process is not
+        read again.
 
         Raises:
             DatasetError: the split, array, trajectory and sample of the first non-finite value.
         """
-        for key, values in arrays.items():
-            bad = ~np.isfinite(np.asarray(values))
-            if bad.any():
-                where = np.argwhere(bad)[0]
-                value = np.asarray(values)[tuple(where)]
-                raise DatasetError(f"{self.path}: {split}/{key} holds {value} at trajectory {first + int(where[0])}"
-                                   + (f", sample {int(where[1])}" if len(where) > 1 else "")
-                                   + ": non-finite values cannot be trained on; regenerate or repair the file")
+        stat = self.path.stat()
+        key = (str(self.path.resolve()), stat.st_size, stat.st_mtime_ns)
+        if key in _FINITE_FILES:
+            return
+        f = self._h5()
+        for name in ("constraint_matrix", "paper_table"):
+            if name in f:
+                _refuse_non_finite(self.path, name, f[name][()], first=0, per_trajectory=False)
+        for split in self.splits:
+            g = f[split]
+            for name in (*self.arrays_in[split], "time", "initial_state"):
+                if name not in g:
+                    continue
+                d = g[name]
+                if d.ndim == 1:
+                    _refuse_non_finite(self.path, f"{split}/{name}", d[()], first=0, per_trajectory=False)
+                    continue
+                block = max(1, (1 << 24) // max(1, d[0].nbytes))  # ~16 MB a read
+                for lo in range(0, d.shape[0], block):
+                    _refuse_non_finite(self.path, f"{split}/{name}", d[lo : lo + block], first=lo,
+                                       per_trajectory=True)
+        _FINITE_FILES.add(key)
 
     def read(self, split: str, keys: tuple[str, ...] | list[str] | None = None, *,
              trajectories: slice | np.ndarray | None = None, samples: slice | None = None, torch: bool = False,
@@ -339,6 +373,23 @@ class Dataset:
 
             return {k: _torch.as_tensor(v if dtype is None else v.astype(_np_dtype(dtype))) for k, v in out.items()}
         return out if dtype is None else {k: v.astype(dtype) for k, v in out.items()}
+
+
+_FINITE_FILES: set[tuple[str, int, int]] = set()  # (path, size, mtime) of files found finite in this process
+
+
+def _refuse_non_finite(path: Path, where: str, values: np.ndarray, *, first: int, per_trajectory: bool) -> None:
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return
+    at = np.argwhere(bad)[0]
+    value = values[tuple(at)]
+    if per_trajectory:
+        place = f" at trajectory {first + int(at[0])}" + (f", sample {int(at[1])}" if len(at) > 1 else "")
+    else:
+        place = f" at index {tuple(int(i) for i in at)}"
+    raise DatasetError(f"{path}: {where} holds {value}{place}: non-finite values cannot be trained on or judged; "
+                       f"regenerate or repair the file (python -m pipeline check --data {path})")
 
 
 def coordinate_keys(ds: Dataset, coordinates: str = "auto", state: str = "momentum") -> tuple[str, str, str, str]:

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from pipeline.evaluation.targets import PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
-from pipeline.files import atomic_write_text
 
 RESULTS_JSON = "results.json"
 RESULTS_MD = "results.md"
@@ -231,21 +230,6 @@ def readme_summary(results: Mapping[str, Any]) -> str:
             lines.append(f"- {run}: identified A^T M A, A^T K A, A^T D A within {_g(red['M'])} %, {_g(red['K'])} %, "
                          f"{_g(red['D'])} %; largest error of a separately identifiable parameter {_g(worst)} %")
     return "\n".join(lines) + "\n"
-
-
-def replace_block(path: Path, begin: str, end: str, text: str) -> None:
-    """Rewrites the text between the markers ``begin`` and ``end`` of a file (the README), atomically.
-
-    Raises:
-        ValueError: the file lacks either marker.
-    """
-    path = Path(path)
-    content = path.read_text()
-    if begin not in content or end not in content:
-        raise ValueError(f"{path} lacks the markers {begin!r} ... {end!r}")
-    head, rest = content.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    atomic_write_text(path, f"{head}{begin}\n{text}{end}{tail}")
 
 
 def is_benchmark(results: Mapping[str, Any]) -> bool:

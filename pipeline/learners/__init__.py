@@ -10,7 +10,7 @@ physical units on the outside and in scaled units inside (``Scales``, ``fit_scal
 
 from pipeline.learners.base import Learner
 from pipeline.learners.config import ACTIVATION_NAMES, INTEGRATORS, LearnerConfig
-from pipeline.learners.least_squares import least_squares_init
+from pipeline.learners.least_squares import least_squares_init, unforced_shortfall
 from pipeline.learners.losses import derivative_loss, next_state_loss, rollout_loss
 from pipeline.learners.registry import FAMILIES, LEARNERS, build
 from pipeline.learners.rollout import rollout
@@ -31,4 +31,5 @@ __all__ = [
     "next_state_loss",
     "rollout",
     "rollout_loss",
+    "unforced_shortfall",
 ]

@@ -42,6 +42,15 @@ def _positive(values: np.ndarray) -> list[float]:
     return [float(v) for v in np.maximum(values, floor)]
 
 
+def unforced_shortfall(u: np.ndarray) -> str | None:
+    """Why the least-squares start cannot be fitted to samples under controls ``u`` (N, m), or None."""
+    count = int(np.all(np.asarray(u) == 0, axis=-1).sum())
+    if count >= MIN_UNFORCED:
+        return None
+    return (f"the least-squares start needs at least {MIN_UNFORCED} unforced samples (every control 0, as in free "
+            f"responses) to fit the springs without the input map; the training split has {count}")
+
+
 def least_squares_init(config: LearnerConfig, x: np.ndarray, xdot: np.ndarray, u: np.ndarray) -> dict[str, list[float]]:
     """Initial physical parameters (``LearnerConfig.physical_init`` form) from training samples.
 
@@ -70,11 +79,10 @@ def least_squares_init(config: LearnerConfig, x: np.ndarray, xdot: np.ndarray, u
     every = _thin(np.arange(len(x)))
     inertia, *_ = np.linalg.lstsq(_design(qdot[every], joints), p[every].reshape(-1), rcond=None)
 
+    shortfall = unforced_shortfall(u)
+    if shortfall is not None:
+        raise ValueError(f"{shortfall}: train with --init random or --init auto")
     unforced = np.flatnonzero(np.all(u == 0, axis=-1))
-    if len(unforced) < MIN_UNFORCED:
-        raise ValueError(f"least-squares initialisation needs at least {MIN_UNFORCED} unforced samples (every "
-                         f"control 0, as in free responses) to fit the springs without the input map; the "
-                         f"training split has {len(unforced)}: train with --init random")
     rows = _thin(unforced)
     directions = np.concatenate([joints, stretches])
     columns = [_design(q[rows], directions), _design(qdot[rows], directions)]

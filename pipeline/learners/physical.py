@@ -78,11 +78,11 @@ class Physical(HamiltonianLearner):
     family: ClassVar[str] = "physical"
     # Its few log-parameters (J, K, B, k, b) must travel decades from a random start.
     default_lr: ClassVar[float] = 3e-2
-    # Measured on make all's hand data (val 1 s rollout, 30 epochs): the passive mechanics fitted by
-    # least squares to the free responses and held there while G(q) and the force train, 0.0165 rad
-    # and every separately identifiable parameter within 4 %, against 0.0194 rad and 56 % trained
-    # end to end from 1 (learners.least_squares).
-    default_options: ClassVar[dict] = {"init": "least_squares", "constant_force": True,
+    # The passive mechanics fitted by least squares to the free responses and held there while G(q)
+    # and the force train: trained end to end from 1 instead, the springs trade off against G(q)
+    # (docs/learners.md gives the measured difference). "auto": the least-squares start where the
+    # training split has free responses enough to fit it, else the random one.
+    default_options: ClassVar[dict] = {"init": "auto", "constant_force": True,
                                        "hold": ("J", "K", "B", "k", "b")}
 
     def __init__(self, config: LearnerConfig) -> None:

@@ -14,6 +14,7 @@ import math
 import mujoco
 import numpy as np
 
+from pipeline.options import option
 from pipeline.sim import constraints
 from pipeline.sim.excitation import FREE_KINDS, KINDS, Band, controls, initial_state
 from pipeline.sim.mechanics import slowest_period
@@ -27,30 +28,35 @@ CONSERVATIVE_MIX = (("free", 0.5), ("free_velocity", 0.5))
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
-    """How a ground-truth dataset is generated. Defaults make the default finger dataset."""
+    """How a ground-truth dataset is generated. Defaults make the default finger dataset.
 
-    trajectories: int = 200  # in-distribution trajectories, split into train/val/test by fractions
-    seconds: float = 10.0  # per trajectory: several slowest natural periods (~0.5 s) and slow controls
-    record_every: int = 10  # 1 ms steps -> 100 Hz records: ~50 samples per fastest period
-    seed: int = 0
-    # Fraction of trajectories per excitation kind; actuated kinds dominate because free responses
-    # of these damped joints die out within a few periods.
-    mix: tuple[tuple[str, float], ...] = (
-        ("free", 0.1), ("free_velocity", 0.1), ("noise", 0.4), ("chirp", 0.2), ("steps", 0.2),
-    )
-    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)  # train, val, test
-    ood_fraction: float = 0.15  # test_ood trajectories, as a fraction of ``trajectories``
-    # Initial amplitude (fraction of each joint's half range) and control band (Hz) of the
-    # in-distribution splits; test_ood draws from beyond both.
-    train_amplitude: tuple[float, float] = (0.0, 0.6)
-    train_band_hz: tuple[float, float] = (0.2, 2.0)
-    ood_amplitude: tuple[float, float] = (0.6, 0.9)
-    ood_band_hz: tuple[float, float] = (2.0, 4.0)
-    threads: int = 0  # rollout threads; 0 = all cores
-    # The conservative protocol: the model's conservative variant (no damping, equalities or limits)
-    # under free responses only, judged on energy conservation. Recorded so that the evaluation reads
-    # it from the dataset rather than from a name.
-    conservative: bool = False
+    Every field but ``conservative`` is a flag of ``pipeline data`` (``pipeline.options``).
+    """
+
+    trajectories: int = option(200, help="in-distribution trajectories (train+val+test)")
+    # Several slowest natural periods (~0.5 s for the finger) under slow controls.
+    seconds: float = option(10.0, help="length of each trajectory (s)")
+    record_every: int = option(10, help="simulation steps per recorded sample")  # 1 ms steps -> 100 Hz records
+    seed: int = option(0, help="of the plan: initial states, excitations, splits")
+    # Actuated kinds dominate because free responses of these damped joints die out within a few periods.
+    mix: tuple[tuple[str, float], ...] = option(
+        (("free", 0.1), ("free_velocity", 0.1), ("noise", 0.4), ("chirp", 0.2), ("steps", 0.2)),
+        help="excitation weights, e.g. free=0.1,free_velocity=0.1,noise=0.4,chirp=0.2,steps=0.2")
+    split_fractions: tuple[float, float, float] = option((0.7, 0.15, 0.15), help="train,val,test fractions",
+                                                         flag="split")
+    ood_fraction: float = option(0.15, help="test_ood trajectories as a fraction of --trajectories")
+    # test_ood draws its initial amplitudes and control bands from beyond the in-distribution ones.
+    train_amplitude: tuple[float, float] = option((0.0, 0.6), help="in-distribution initial amplitude lo,hi "
+                                                                   "(fraction of each joint's half range)")
+    train_band_hz: tuple[float, float] = option((0.2, 2.0), help="in-distribution control band lo,hi (Hz)")
+    ood_amplitude: tuple[float, float] = option((0.6, 0.9), help="test_ood initial amplitude lo,hi")
+    ood_band_hz: tuple[float, float] = option((2.0, 4.0), help="test_ood control band lo,hi (Hz)")
+    threads: int = option(0, help="rollout threads (0: all cores)")
+    # Recorded so that the evaluation reads the protocol from the dataset rather than from a name;
+    # set by ``pipeline data --conservative`` (``plan.conservative_config``).
+    conservative: bool = option(False, help="the conservative protocol: the model's conservative variant "
+                                            "(no damping, equalities or limits) under free responses only",
+                                cli=False)
 
     def __post_init__(self) -> None:
         _positive("trajectories", self.trajectories)

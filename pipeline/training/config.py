@@ -11,80 +11,97 @@ from typing import Any
 
 from pipeline import learners
 from pipeline.data.dataset import COORDINATES
+from pipeline.learners import ACTIVATION_NAMES, INTEGRATORS
+from pipeline.options import option
 from pipeline.training.checkpoint import DTYPES, upgrade_train_config
 
 KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
 STOPS = ("best", "plateau")
-INITS = ("random", "least_squares")
+INITS = ("auto", "random", "least_squares")
 HOLDABLE = ("J", "K", "B", "k", "b")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """One training run. Defaults are this project's; ``PRESETS['paper']`` is section IV-A."""
+    """One training run. Defaults are this project's; ``PRESETS['paper']`` is section IV-A.
 
-    kind: str = "structured"
-    epochs: int = 30  # early stopping usually ends sooner
-    steps_per_epoch: int = 100  # optimiser steps per epoch (0: one pass over every training sample);
-    # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU
-    batch_size: int = 512  # minibatches: full-batch training of strongly actuated data diverges in rollout
-    # Adam, cosine-decayed to lr_final. None takes the kind's own ``default_lr`` (on its class).
-    lr: float | None = None
-    lr_final: float = 1e-4
-    weight_decay: float = 0.0  # the paper's 1e-4 only in its preset: it biases J, K, B estimates
-    hidden: tuple[int, ...] = (128, 128)  # the same for every kind: structures are compared, not capacities
-    activation: str = "tanh"
-    loss: str = "auto"  # auto: the kind's own objective (next_state for nn, derivative for the others)
-    # Multi-step loss over k records (0: off). Off by default: on the default finger data it cost 3x
-    # the time and did not improve 1 s or 5 s rollouts of node (0.0143 vs 0.0125 rad, 30 epochs);
-    # --rollout-steps 8 turns it on for every kind alike.
-    rollout_steps: int = 0
-    # A horizon curriculum: windows start at rollout_start records and double every
-    # rollout_grow_every epochs up to rollout_steps (0: rollout_steps from the first epoch). Short
-    # windows first keep the early, poorly trained model from diverging over long ones.
-    rollout_start: int = 0
-    rollout_grow_every: int = 5
-    rollout_weight: float = 1.0
-    rollout_batch: int = 128  # windows per rollout-loss step (Python overhead, not batch size, dominates)
-    rollout_every: int = 4  # add the rollout loss every this many steps: it costs ~10 one-sample steps
-    coordinates: str = "auto"  # auto: independent coordinates where the model has joint equalities
-    constant_g: bool = False  # phnn, structured, physical: a trainable constant input map G, not an MLP of q
-    # None takes the kind's own default (``Learner.default_options``, on its class), else off.
-    # physical: "least_squares" starts J, K, B, k, b (and f) at a linear fit of its own equations to
-    # the training split (learners.least_squares), "random" at 1 in scaled units.
-    init: str | None = None
-    constant_force: bool | None = None  # physical: a trainable constant generalised force (gravity)
-    # physical: parameters held at their start (names among J, K, B, k, b): with the least-squares
-    # start, the passive mechanics stay as the free responses identified them while G(q) is learned.
-    hold: tuple[str, ...] | None = None
-    quadratic_init: bool | None = None  # hnn, phnn, structured: the learned energy starts near a quadratic
-    separable: bool | None = None  # hnn, phnn: H(q, p) = T(p) + V(q)
-    integrator: str = "rk4"
-    grad_clip: float = 10.0  # a single bad window must not throw the weights far
-    patience: int = 8  # epochs without a better validation rollout before stopping
-    # What "better" means: "best" (a new best 1 s validation rollout, the quick default), or
-    # "plateau" (an exponential moving average of it, weight ``smoothing`` on the past, improving by
-    # at least ``min_improvement``): a converged run, not one stopped at a noisy dip.
-    stop: str = "best"
-    smoothing: float = 0.7
-    min_improvement: float = 0.01
-    val_horizon_s: float = 1.0  # validation rollout horizon that selects the best checkpoint
-    val_trajectories: int = 16  # validation rollouts per epoch (the first of the val split)
-    val_every: int = 1  # validate (and maybe checkpoint) every this many epochs, and after the last
-    tensorboard: bool = False  # also write the curves as TensorBoard events into <run>/tensorboard 
-    paper_table: bool = False  # train on the dataset's (750, 4) paper table instead of the train split
-    seed: int = 0
-    device: str = "cpu"
-    dtype: str = "float32"
-    # torch's intra-op threads on the CPU. One makes a run the same on any machine under any load:
-    # multi-threaded reductions split their sums by the threads they get, so a fresh clone's runs
-    # differed from the README's under load. Parallel runs (make -j) use the cores instead.
-    threads: int = 1
-    divergence_factor: float = 1e4  # a loss this many times the first epoch's means divergence
-    # The preset the values came from (``paper``), recorded so that the evaluation judges a run by
-    # its protocol as stored in run.json, never by a folder name.
-    preset: str | None = None
+    Every field is a flag of ``pipeline train`` (``pipeline.options``), recorded in run.json.
+    """
+
+    kind: str = option("structured", help="the learner", choices=KINDS, cli=False)  # --learner
+    epochs: int = option(30, help="training epochs at most")  # early stopping usually ends sooner
+    # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU.
+    steps_per_epoch: int = option(100, help="optimiser steps per epoch (0: one pass over every training sample)")
+    # Minibatches: full-batch training of strongly actuated data diverges in rollout.
+    batch_size: int = option(512, help="samples per optimiser step")
+    lr: float | None = option(None, help="Adam's learning rate, cosine-decayed to --lr-final (default: the "
+                                         "kind's own default_lr)")
+    lr_final: float = option(1e-4, help="the learning rate at the end of the schedule")
+    # The paper's 1e-4 only in its preset: decay biases the physical model's J, K, B estimates.
+    weight_decay: float = option(0.0, help="Adam's weight decay")
+    # The same for every kind: structures are compared, not capacities.
+    hidden: tuple[int, ...] = option((128, 128), help="hidden-layer widths of every MLP, e.g. 128,128")
+    activation: str = option("tanh", help="the MLPs' activation (smooth: Hamiltonian models differentiate twice)",
+                             choices=ACTIVATION_NAMES)
+    loss: str = option("auto", help="the one-sample objective; auto: the kind's own (next_state for nn, "
+                                    "derivative for the others)", choices=LOSSES)
+    # Off by default: it costs several one-sample steps per step, and the benchmark's search decides
+    # per kind whether it pays; --rollout-steps K turns it on for every kind alike.
+    rollout_steps: int = option(0, help="multi-step loss over this many records (0: off)")
+    # Short windows first keep the early, poorly trained model from diverging over long ones.
+    rollout_start: int = option(0, help="curriculum: the first window length, doubled every "
+                                        "--rollout-grow-every epochs up to --rollout-steps (0: off)")
+    rollout_grow_every: int = option(5, help="epochs between doublings of the curriculum's window")
+    rollout_weight: float = option(1.0, help="weight of the multi-step loss against the one-sample loss")
+    # Python's per-step overhead, not the batch size, dominates a rollout loss step.
+    rollout_batch: int = option(128, help="windows per multi-step loss step")
+    rollout_every: int = option(4, help="add the multi-step loss every this many optimiser steps")
+    coordinates: str = option("auto", help="auto: independent coordinates where the model has joint equalities",
+                              choices=COORDINATES)
+    constant_g: bool = option(False, help="phnn, structured, physical: a trainable constant input map G, not an "
+                                          "MLP G(q)")
+    # None below takes the kind's own default (``Learner.default_options``, on its class), else off.
+    init: str | None = option(None, help="physical: least_squares fits J, K, B, k, b (and f) to the training "
+                                         "split first, random starts them at 1 in scaled units, auto takes "
+                                         "least_squares where the split has free responses enough and random "
+                                         "otherwise (default: the kind's own)", choices=INITS)
+    # A mechanism's gravity about its operating range, which the springs alone cannot hold.
+    constant_force: bool | None = option(None, help="physical: a trainable constant generalised force "
+                                                    "(default: the kind's own)")
+    # With the least-squares start, the passive mechanics stay as the free responses identified them
+    # while G(q) is learned.
+    hold: tuple[str, ...] | None = option(None, help="physical: parameters held at their start, among J,K,B,k,b "
+                                                     "('' for none; default: the kind's own)")
+    quadratic_init: bool | None = option(None, help="hnn, phnn, structured: the learned energy starts near a "
+                                                    "quadratic (default: the kind's own)")
+    separable: bool | None = option(None, help="hnn, phnn: H(q, p) = T(p) + V(q) (default: the kind's own)")
+    integrator: str = option("rk4", help="of the learned field in rollouts and the multi-step loss "
+                                         "(midpoint: implicit midpoint, symplectic)", choices=INTEGRATORS)
+    grad_clip: float = option(10.0, help="gradient norm clip")  # a single bad window must not throw the weights far
+    patience: int = option(8, help="epochs without a better validation rollout before stopping")
+    # "best" is the quick default; "plateau" waits for a converged run, not one stopped at a noisy dip.
+    stop: str = option("best", help="best: stop when no new best validation rollout for --patience epochs; "
+                                    "plateau: when its moving average stops improving by --min-improvement",
+                       choices=STOPS)
+    smoothing: float = option(0.7, help="plateau: the moving average's weight on the past")
+    min_improvement: float = option(0.01, help="plateau: the relative improvement that counts as better")
+    val_horizon_s: float = option(1.0, help="validation rollout horizon (s) that selects the best checkpoint")
+    val_trajectories: int = option(16, help="validation rollouts per epoch (the first of the val split)")
+    val_every: int = option(1, help="validate (and maybe checkpoint) every this many epochs, and after the last")
+    tensorboard: bool = option(False, help="also write the training curves as TensorBoard events into the "
+                                           "run's tensorboard/ folder")
+    paper_table: bool = option(False, help="train on the dataset's (750, 4) paper table instead of the train split")
+    seed: int = option(0, help="of the weights and the minibatches")
+    device: str = option("cpu", help="cpu, cuda, cuda:1, ...")
+    dtype: str = option("float32", help="of the weights and the data", choices=tuple(DTYPES))
+    # Multi-threaded reductions split their sums by the threads they get, so under load the same
+    # command gave different weights; parallel runs (make -j) use the cores instead.
+    threads: int = option(1, help="torch intra-op threads (1: the same result under any load)")
+    divergence_factor: float = option(1e4, help="a loss this many times the first epoch's means divergence")
+    # Recorded so that the evaluation judges a run by its protocol as stored in run.json, never by a
+    # folder name.
+    preset: str | None = option(None, help="the preset the values came from", choices=("paper",), cli=False)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -98,7 +115,7 @@ class TrainConfig:
         if self.init is None:
             object.__setattr__(self, "init", cls.default_options.get("init", "random"))
         if self.hold is None:  # the kind's held parameters are those of its least-squares start only
-            held = cls.default_options.get("hold", ()) if self.init == "least_squares" else ()
+            held = cls.default_options.get("hold", ()) if self.init in ("least_squares", "auto") else ()
             object.__setattr__(self, "hold", tuple(held))
         object.__setattr__(self, "hold", tuple(self.hold))
         if not set(self.hold) <= set(HOLDABLE):
@@ -106,7 +123,7 @@ class TrainConfig:
         if self.init not in INITS:
             raise ValueError(f"unknown init {self.init!r}: expected one of {INITS}")
         if cls.family != "physical" and (self.init != "random" or self.constant_force or self.hold):
-            raise ValueError(f"--init least_squares, --constant-force and --hold are the physical model's, "
+            raise ValueError(f"--init, --constant-force and --hold are the physical model's, "
                              f"not {self.kind}'s")
         if self.loss not in LOSSES:
             raise ValueError(f"unknown loss {self.loss!r}: expected one of {LOSSES}")

@@ -106,7 +106,6 @@ class Trajectories:
 def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: torch.dtype,
                device: str, trajectories: slice | None = None) -> Trajectories:
     a = ds.read(split, [*keys, "ctrl"], trajectories=trajectories)
-    ds.check_finite(split, a, first=0 if trajectories is None else trajectories.start or 0)
     q, p, qd, pd = (torch.as_tensor(a[k], dtype=dtype, device=device) for k in keys)
     u = torch.as_tensor(a["ctrl"], dtype=dtype, device=device)
     return Trajectories(x=torch.cat([q, p], -1), xdot=torch.cat([qd, pd], -1), u=u)
@@ -137,6 +136,7 @@ class TrainingData:
 def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype) -> TrainingData:
     """The training and validation splits in the config's coordinates, checked before anything is written."""
     ds = Dataset(data_path)
+    ds.check_finite()  # the whole file: a run is judged on arrays it does not train on
     state = learners.LEARNERS[cfg.kind].state
     if cfg.paper_table and state != "momentum":
         raise ValueError(f"the paper table holds [q, p, q', p']: {cfg.kind}'s state is (q, q'), train it on the "
@@ -154,12 +154,50 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
                         val_steps=max(1, round(cfg.val_horizon_s / ds.dt)), provenance=provenance)
 
 
-def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learners.LearnerConfig:
-    """Architecture, scales (from the training split) and, for the physical family, its mechanism's topology."""
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """How a run's parameters start: ``TrainConfig.init`` resolved against its training split.
+
+    Attributes:
+        init: ``random`` or ``least_squares``, the start used (``auto`` resolves to one of them).
+        hold: the parameters held at that start.
+        reason: why ``auto`` started at random, or None.
+    """
+
+    init: str
+    hold: tuple[str, ...]
+    reason: str | None = None
+
+
+def resolve_start(cfg: TrainConfig, train: Trajectories) -> Start:
+    """``auto`` takes the least-squares start where the training split can fit it, else the random
+    one with nothing held (held parameters are those of the least-squares start only).
+
+    Raises:
+        ValueError: ``least_squares`` asked of a split that cannot fit it.
+    """
+    if cfg.init == "random":
+        return Start("random", cfg.hold)
+    shortfall = learners.unforced_shortfall(train.u.reshape(-1, train.u.shape[-1]).cpu().numpy())
+    if shortfall is None:
+        return Start("least_squares", cfg.hold)
+    if cfg.init == "least_squares":
+        raise ValueError(f"{shortfall}: train with --init random or --init auto")
+    return Start("random", (), reason=f"--init auto: {shortfall}; started at random, nothing held")
+
+
+def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: Start) -> learners.LearnerConfig:
+    """Architecture, scales (from the training split) and, for the physical family, its mechanism's topology.
+
+    Every ``LearnerConfig`` field that ``TrainConfig`` also has (the architecture: widths,
+    activation, integrator and the structural options) is taken from it by name.
+    """
     n, m = train.n, train.u.shape[-1]
     flat = lambda t: t.reshape(-1, t.shape[-1]).cpu().numpy()  # noqa: E731
     x, xd, u = flat(train.x), flat(train.xdot), flat(train.u)
     scales = learners.fit_scales(x[:, :n], x[:, n:], u, xd[:, :n], xd[:, n:], ds.dt)
+    shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(learners.LearnerConfig)
+              if f.name in TRAIN_FIELDS}
     extra: dict[str, Any] = {}
     if learners.LEARNERS[cfg.kind].family == "physical":
         mj = from_xml(ds.model_xml)
@@ -169,14 +207,13 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories) -> learne
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
-    for option in ("constant_g", "constant_force", "quadratic_init", "separable"):
-        if getattr(cfg, option):
-            extra[option] = True
-    lcfg = learners.LearnerConfig(n=n, m=m, hidden=cfg.hidden, activation=cfg.activation, scales=scales,
-                                  integrator=cfg.integrator, **extra)
-    if cfg.init == "least_squares":  # the fit is recorded in the config, as any initial guess
+    lcfg = learners.LearnerConfig(n=n, m=m, scales=scales, **shared, **extra)
+    if start.init == "least_squares":  # the fit is recorded in the config, as any initial guess
         lcfg = dataclasses.replace(lcfg, physical_init=learners.least_squares_init(lcfg, x, xd, u))
     return lcfg
+
+
+TRAIN_FIELDS = frozenset(f.name for f in dataclasses.fields(TrainConfig))
 
 
 @contextlib.contextmanager
@@ -282,12 +319,12 @@ class TrainState:
         return self.history[0]["train_loss"] if self.history else None
 
 
-def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData, device: str,
+def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, start: Start, data: TrainingData, device: str,
            dtype: torch.dtype) -> TrainState:
     """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
     model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
-    if cfg.hold:
-        model.hold_parameters(cfg.hold)
+    if start.hold:
+        model.hold_parameters(start.hold)
     trained = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     train = data.train
@@ -428,8 +465,9 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
     data = load_data(cfg, data_path, device, dtype)
     out_dir = Path(out_dir)
     torch.manual_seed(cfg.seed)
-    lcfg = learner_config(cfg, data.ds, data.train)
-    state = _start(cfg, lcfg, data, device, dtype)
+    start = resolve_start(cfg, data.train)
+    lcfg = learner_config(cfg, data.ds, data.train, start)
+    state = _start(cfg, lcfg, start, data, device, dtype)
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         if _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
@@ -456,7 +494,8 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
     if state.history and not diverged:
         state.finished = True
         save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
-    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "dataset": data.provenance,
+    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "start": dataclasses.asdict(start),
+           "dataset": data.provenance,
            "history": state.history, "best": state.best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
            "final": state.history[-1] if state.history else None}
     if state.model.family == "physical" and (out_dir / CHECKPOINT).exists():

@@ -106,14 +106,14 @@ def test_cli_data_on_ray_and_its_errors(tmp_path, capsys, monkeypatch):
     out, bad = tmp_path / "j.h5", tmp_path / "bad.h5"
     assert run(out, "--backend", "ray", "--max-in-flight", "2") == 0
     assert "wrote" in capsys.readouterr().out
-    assert run(bad, "--backend", "ray", "--address", "127.0.0.1:1") == 2
+    assert run(bad, "--backend", "ray", "--address", "127.0.0.1:1") == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: cannot reach the Ray cluster at 127.0.0.1:1") and "\n" not in err
     assert list(tmp_path.iterdir()) == [out]
     assert run(bad, "--address", "127.0.0.1:1") == 2
     assert "needs --backend ray" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
-    assert run(bad, "--backend", "ray") == 2
+    assert run(bad, "--backend", "ray") == 1
     assert capsys.readouterr().err.strip() == f"error: {distributed.INSTALL_HINT}"
 
 
@@ -201,10 +201,10 @@ def test_sigterm_during_a_ray_data_run_exits_cleanly_and_leaves_no_file(tmp_path
 
 
 def test_cli_scaling_measures_both_backends_into_the_readme(tmp_path, capsys):
-    from pipeline.cli.main import SCALING_BEGIN, SCALING_END
+    from pipeline.cli.common import SCALING_BLOCK
 
     readme = tmp_path / "README.md"
-    readme.write_text(f"x\n{SCALING_BEGIN}\nold\n{SCALING_END}\ny\n")
+    readme.write_text(f"x\n{SCALING_BLOCK.begin}\nold\n{SCALING_BLOCK.end}\ny\n")
     assert main(["scaling", "--model", "joint", "--trajectories", "4", "--seconds", "0.2", "--workers", "1",
                  "--readme", str(readme)]) == 0
     text = readme.read_text()
@@ -220,5 +220,5 @@ def test_cli_benchmark_on_ray(joint_h5, tmp_path, capsys):
             "--steps-per-epoch", "3", "--horizons", "0.5", "--max-trajectories", "1", "--backend", "ray"]
     assert main(args) == 0
     assert (out / "joint" / "seed0" / "nn" / RUN_JSON).is_file() and (out / "joint" / "results.json").is_file()
-    assert main([*args, "--address", "127.0.0.1:1"]) == 2
+    assert main([*args, "--address", "127.0.0.1:1"]) == 1
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("error: cannot reach the Ray cluster")

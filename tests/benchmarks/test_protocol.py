@@ -55,7 +55,8 @@ def test_bad_protocols_are_rejected():
 
 
 def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
-    from pipeline.cli.main import BENCHMARK_BEGIN, BENCHMARK_END, main
+    from pipeline.cli.common import BENCHMARK_BLOCK
+    from pipeline.cli.main import main
 
     out = tmp_path / "bench"
     assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--learners", "nn,node", "--seeds", "1",
@@ -65,7 +66,7 @@ def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
     record = json.loads((out / "joint" / "seed0" / "node" / RUN_JSON).read_text())
     assert record["train_config"]["batch_size"] == 64
     readme = tmp_path / "README.md"
-    readme.write_text(f"x\n{BENCHMARK_BEGIN}\nold\n{BENCHMARK_END}\ny\n")
+    readme.write_text(f"x\n{BENCHMARK_BLOCK.begin}\nold\n{BENCHMARK_BLOCK.end}\ny\n")
     assert main(["results", str(out / "joint"), "--readme", str(readme)]) == 0
     text = readme.read_text()
     assert "| node | lr1x_roll0 |" in text and "x best of nn, node" in text and "old" not in text

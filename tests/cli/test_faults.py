@@ -37,14 +37,14 @@ def test_nan_in_a_dataset_is_refused_before_training_naming_where(joint_h5, tmp_
     shutil.copy(joint_h5, data)
     with h5py.File(data, "r+") as f:
         f["train/p"][2, 5, 0] = np.nan
-    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 1
     err = _one_line(capsys)
     assert "train/p holds nan at trajectory 2, sample 5" in err
     assert not (tmp_path / "r" / LAST).exists()  # nothing trained, nothing written
     with h5py.File(data, "r+") as f:
         f["train/p"][2, 5, 0] = 0.0
         f["val/ctrl"][1, 7, 0] = np.inf
-    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    assert main(["train", "--data", str(data), "--learner", "node", "--out", str(tmp_path / "r"), "--quiet"]) == 1
     assert "val/ctrl holds inf at trajectory 1, sample 7" in _one_line(capsys)
 
 
@@ -66,7 +66,7 @@ def test_a_checkpoint_holding_pickled_objects_is_refused_in_one_line_with_nothin
     marker = tmp_path / "executed"
     torch.save({"weights": _Payload(marker)}, tmp_path / "r" / LAST)
     capsys.readouterr()
-    assert main([*args, "--resume"]) == 2
+    assert main([*args, "--resume"]) == 1
     err = _one_line(capsys)
     assert "refused, it holds pickled objects" in err and str(tmp_path / "r" / LAST) in err
     assert not marker.exists()
@@ -77,7 +77,7 @@ def test_free_and_ball_joints_are_refused_in_one_line(xml, expected, tmp_path, c
     model = tmp_path / "m.xml"
     model.write_text(xml)
     out = tmp_path / "m.h5"
-    assert main(["data", "--model", str(model), "--out", str(out), "--trajectories", "4", "--seconds", "1"]) == 2
+    assert main(["data", "--model", str(model), "--out", str(out), "--trajectories", "4", "--seconds", "1"]) == 1
     err = _one_line(capsys)
     assert expected in err and "only hinge and slide joints are supported" in err
     assert not out.exists()

@@ -350,7 +350,7 @@ def test_not_hdf5_is_rejected(tmp_path):
 
 
 def _cli_error(capsys, *argv: str) -> str:
-    assert main(["data", *argv, "--quiet"]) == 2
+    assert main(["data", *argv, "--quiet"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1, err
     return err

@@ -117,11 +117,11 @@ def test_export_refuses_bad_requests_and_leaves_nothing(finger_h5, joint_h5, tmp
     taken = tmp_path / "taken"
     taken.mkdir()
     (taken / "keep.txt").write_text("mine")
-    assert main(["export", "--data", str(finger_h5), "--format", "lerobot", "--out", str(taken)]) == 2
+    assert main(["export", "--data", str(finger_h5), "--format", "lerobot", "--out", str(taken)]) == 1
     assert "exists: pass --overwrite" in capsys.readouterr().err
     assert (taken / "keep.txt").read_text() == "mine"
     assert main(["export", "--data", str(tmp_path / "none.h5"), "--format", "lerobot", "--out",
-                 str(tmp_path / "x")]) == 2
+                 str(tmp_path / "x")]) == 1
     assert "dataset not found" in capsys.readouterr().err
     with pytest.raises(DatasetError, match="unknown dtype"):
         export_lerobot(finger_h5, tmp_path / "y", dtype="float16")

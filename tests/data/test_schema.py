@@ -154,13 +154,13 @@ def test_version_1_is_refused_naming_the_upgrade_and_the_upgrade_keeps_every_val
 
 
 def test_upgrade_refuses_what_it_cannot_upgrade_and_writes_nothing(tmp_path, finger_h5, capsys):
-    assert main(["upgrade", "--data", str(finger_h5), "--out", str(tmp_path / "new.h5")]) == 2
+    assert main(["upgrade", "--data", str(finger_h5), "--out", str(tmp_path / "new.h5")]) == 1
     assert f"{finger_h5} has schema_version {SCHEMA_VERSION}: only versions [1]" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
     old = _as_version_1(finger_h5, tmp_path / "old.h5")
     before = old.read_bytes()
     assert main(["upgrade", "--data", str(old), "--out", str(old.with_name("taken.h5"))]) == 0
-    assert main(["upgrade", "--data", str(old), "--out", str(old.with_name("taken.h5"))]) == 2
+    assert main(["upgrade", "--data", str(old), "--out", str(old.with_name("taken.h5"))]) == 1
     assert "exists" in capsys.readouterr().err
     assert old.read_bytes() == before  # --out leaves the source alone
     with pytest.raises(DatasetError, match="dataset not found"):

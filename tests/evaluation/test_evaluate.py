@@ -257,12 +257,13 @@ def test_readme_summary_and_results_cli(joint_runs, joint_results, tmp_path, cap
     for model in joint_results["models"]:
         assert f"| {model} |" in summary
     assert all(t["name"] in summary for t in joint_results["targets"])
+    from pipeline.cli.common import RESULTS_BLOCK
+
     readme = tmp_path / "README.md"
-    begin = "<!-- results:begin (python -m pipeline results --readme README.md RUNS...) -->"
-    readme.write_text(f"intro\n{begin}\nstale\n<!-- results:end -->\ntail\n")
+    readme.write_text(f"intro\n{RESULTS_BLOCK.begin}\nstale\n{RESULTS_BLOCK.end}\ntail\n")
     assert main(["results", str(joint_runs), "--readme", str(readme)]) == 0
-    assert readme.read_text() == f"intro\n{begin}\n{summary}<!-- results:end -->\ntail\n"
-    assert main(["results", str(tmp_path / "nothing")]) == 2
+    assert readme.read_text() == f"intro\n{RESULTS_BLOCK.begin}\n{summary}{RESULTS_BLOCK.end}\ntail\n"
+    assert main(["results", str(tmp_path / "nothing")]) == 1
     assert "run python -m pipeline evaluate" in capsys.readouterr().err
 
 

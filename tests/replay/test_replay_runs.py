@@ -37,11 +37,11 @@ def test_replay_cli_and_its_errors(finger_runs, tmp_path, capsys):
     assert main(["replay", "--runs", str(runs), "--trajectory", "0", "--out", str(out), "--models", "nn",
                  "--split", "test_ood", "--horizon", "0.3"]) == 0
     assert out.is_file() and "rerun" in capsys.readouterr().out
-    assert main(["replay", "--runs", str(runs), "--trajectory", "99", "--out", str(out)]) == 2
+    assert main(["replay", "--runs", str(runs), "--trajectory", "99", "--out", str(out)]) == 1
     assert "trajectory must be in [0," in capsys.readouterr().err
-    assert main(["replay", "--runs", str(runs), "--models", "lstm", "--out", str(out)]) == 2
+    assert main(["replay", "--runs", str(runs), "--models", "lstm", "--out", str(out)]) == 1
     assert "unknown model folder(s) ['lstm']" in capsys.readouterr().err
-    assert main(["replay", "--runs", str(tmp_path / "none"), "--out", str(out)]) == 2
+    assert main(["replay", "--runs", str(tmp_path / "none"), "--out", str(out)]) == 1
     assert "runs folder not found" in capsys.readouterr().err
 
 

@@ -167,7 +167,7 @@ def test_foreign_model_loads_and_gets_energy(tmp_path):
 def test_cli_error_is_one_line(capsys, tmp_path):
     from pipeline.cli.main import main
 
-    assert main(["models", str(tmp_path / "nothing.xml")]) == 2
+    assert main(["models", str(tmp_path / "nothing.xml")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "nothing.xml" in err
 

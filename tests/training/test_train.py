@@ -227,14 +227,14 @@ def test_cli_paper_preset_and_resume(joint_h5, tmp_path, capsys):
 
 
 def test_cli_errors_are_one_line(joint_h5, finger_h5, tmp_path, capsys):
-    assert main(["train", "--data", str(tmp_path / "none.h5"), "--model", "nn", "--out", str(tmp_path / "r")]) == 2
+    assert main(["train", "--data", str(tmp_path / "none.h5"), "--model", "nn", "--out", str(tmp_path / "r")]) == 1
     assert "dataset not found" in capsys.readouterr().err
     assert main(["train", "--data", str(finger_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
-                 "--preset", "paper"]) == 2
+                 "--preset", "paper"]) == 1
     err = capsys.readouterr().err
     assert "no paper_table" in err and err.count("\n") == 1
     assert main(["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
-                 "--coordinates", "independent"]) == 2
+                 "--coordinates", "independent"]) == 1
     assert "no independent coordinates" in capsys.readouterr().err
     assert main(["train", "--data", str(joint_h5), "--learner", "hnn", "--physical", "--out", str(tmp_path / "r")]) == 2
     assert "older spelling of --learner physical" in capsys.readouterr().err
@@ -282,11 +282,11 @@ def test_least_squares_start_identifies_the_finger_from_mujoco_data(finger_h5):
     """The equation-error fit of the training split alone gives every separately identifiable J, K,
     B, k, b of the finger's MJCF within 2 % (MuJoCo's own data, nothing read from the model)."""
     from pipeline.evaluation.identification import parameter_comparison
-    from pipeline.training.train import learner_config, load_data
+    from pipeline.training.train import learner_config, load_data, resolve_start
 
     cfg = TrainConfig(kind="physical", init="least_squares", constant_force=True)
     data = load_data(cfg, finger_h5, "cpu", torch.float32)
-    init = dict(learner_config(cfg, data.ds, data.train).physical_init)
+    init = dict(learner_config(cfg, data.ds, data.train, resolve_start(cfg, data.train)).physical_init)
     rows = parameter_comparison({k: init[k] for k in "JKBkb"}, load("finger").mj, [],
                                 data.ds.root("constraint_matrix"))["parameters"]
     worst = max((r for r in rows if not r["dependent"]), key=lambda r: abs(r["error_pct"]))

@@ -1,0 +1,120 @@
+"""Stages of the benchmarks: ``bench`` (speed ratios), ``benchmark`` (every learner under one
+protocol, several seeds) and ``scaling`` (the data stage in process and on Ray)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+from pathlib import Path
+
+from pipeline.benchmarks.protocol import Protocol
+from pipeline.cli.common import SCALING_BLOCK, UsageError, add_backend, add_fields, floats, given, ray_config
+from pipeline.sim.models import load, model_names
+
+
+def _overrides(items: list[str]) -> tuple[tuple[str, tuple[tuple[str, object], ...]], ...]:
+    """``--set LEARNER:FIELD=VALUE`` items as ``Protocol.overrides``."""
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        kind, _, assignment = item.partition(":")
+        key, _, value = assignment.partition("=")
+        if not (kind and key and value):
+            raise UsageError(f"--set takes LEARNER:FIELD=VALUE, got {item!r}")
+        try:
+            parsed = json.loads(value)  # numbers and booleans; anything else is a string
+        except json.JSONDecodeError:
+            parsed = value
+        out.setdefault(kind, {})[key.replace("-", "_")] = parsed
+    return tuple((k, tuple(v.items())) for k, v in out.items())
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import protocol as benchmark
+
+    fields = given(args, Protocol)
+    if args.max_trajectories:
+        fields["evaluate_kwargs"] = (("max_trajectories", args.max_trajectories),)
+    if args.set:
+        fields["overrides"] = _overrides(args.set)
+    protocol = Protocol(**fields)
+    ray_cfg = ray_config(args)
+    with contextlib.ExitStack() as stack:
+        kwargs = {}
+        if ray_cfg is not None:
+            from pipeline.benchmarks import distributed
+
+            stack.enter_context(distributed.connect(ray_cfg))  # one Ray session for every dataset's runs
+            kwargs["mapper"] = distributed.ray_map(ray_cfg)
+        for data in args.data:
+            out = args.out / data.stem
+            results = benchmark.run_dataset(data, out, protocol, progress=lambda text: print(text, flush=True),
+                                            **kwargs)
+            print(f"wrote {out / 'results.json'} ({results['seconds']:.0f} s)", flush=True)
+    return 0
+
+
+def add_benchmark(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("benchmark", help="every learner tuned on val, trained from several seeds, evaluated")
+    p.add_argument("--data", required=True, type=Path, action="append", help="a dataset (repeat for several)")
+    p.add_argument("--out", required=True, type=Path, help="folder for <dataset>/ (search, seed<k>, results.json)")
+    add_fields(p, Protocol, group="protocol (the same for every learner; recorded in results.json)")
+    p.add_argument("--max-trajectories", type=int, help="evaluate at most this many trajectories per split")
+    p.add_argument("--set", action="append", help="LEARNER:FIELD=VALUE, e.g. hnn:integrator=midpoint")
+    add_backend(p, "a pool of processes on this machine")
+    p.set_defaults(run=_benchmark)
+
+
+BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare rollout each on 2 cores
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import speed as bench
+    from pipeline.sim import constraints, plan
+
+    for spec in args.model or model_names():
+        model = load(spec)
+        n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
+        cfg = plan.DataConfig(trajectories=n, threads=args.threads)
+        print(bench.data_throughput(model, cfg).line(), flush=True)
+    for spec in args.model or model_names():
+        model = load(spec)
+        n = len(constraints.reduction(model.mj).independent)
+        steps = bench.training_step_ratios(n, model.mj.nu)
+        print(f"training step {model.name:>7} (n={n}, m={model.mj.nu}, batch 512), time / nn's: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()), flush=True)
+        rollouts = bench.rollout_throughput_ratios(model)
+        print(f"learned rollout {model.name:>5} (64 trajectories, 2 s), throughput / mujoco.rollout's: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in rollouts.items()), flush=True)
+    return 0
+
+
+def add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="print speed ratios measured in one run")
+    p.add_argument("model", nargs="*", help="model names or MJCF paths (default: every shipped model)")
+    p.add_argument("--trajectories", type=int, help="trajectories per data-generation benchmark")
+    p.add_argument("--threads", type=int, default=0, help="threads for both sides (0: all cores)")
+    p.set_defaults(run=_bench)
+
+
+def _scaling(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import scaling
+    from pipeline.sim import plan
+
+    cfg = plan.DataConfig(trajectories=args.trajectories, seconds=args.seconds)
+    text = scaling.measure(load(args.model), cfg, workers=tuple(int(w) for w in args.workers))
+    print(text, end="", flush=True)
+    if args.readme is not None:
+        SCALING_BLOCK.write(args.readme, text)
+    return 0
+
+
+def add_scaling(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scaling", help="the data stage's throughput per core in process and on Ray, the HDF5 write "
+                                       "rate, the size per 1,000 trajectories")
+    p.add_argument("--model", default="hand", help="(default hand)")
+    p.add_argument("--trajectories", type=int, default=20, help="in-distribution trajectories (test_ood adds 15 %%)")
+    p.add_argument("--seconds", type=float, default=10.0, help="(default 10)")
+    p.add_argument("--workers", type=floats, default=(1, 2), help="core counts to measure, e.g. 1,2 (default 1,2)")
+    p.add_argument("--readme", type=Path, help="also rewrite the block between the scaling markers in this file")
+    p.set_defaults(run=_scaling)

@@ -1,0 +1,66 @@
+"""Stages of the evaluation: ``evaluate`` (a folder of runs against MuJoCo) and ``results`` (the
+README's and the docs' generated blocks from evaluated folders or benchmarks)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pipeline.cli.common import BENCHMARK_BLOCK, RESULTS_BLOCK, UsageError, floats, names, small_batch_threads
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from pipeline.evaluation import evaluate, report
+
+    small_batch_threads()
+    results = evaluate.evaluate_runs(args.runs, models=args.models, horizons_s=args.horizons or (1.0, 5.0, 20.0),
+                                     excitation=args.excitation, max_trajectories=args.max_trajectories,
+                                     device=args.device)
+    print(f"wrote {args.runs / report.RESULTS_JSON}, {args.runs / report.RESULTS_MD} and "
+          f"{len(results['figures'])} figures in {args.runs / report.FIGURES_DIR}")
+    for target in results["targets"]:
+        print(f"target: {target.get('status')}: {target.get('text', target.get('name', ''))}")
+    return 0
+
+
+def add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="roll every run of a folder out against MuJoCo: results and figures")
+    p.add_argument("--runs", required=True, type=Path, help="runs/<dataset> folder with one subfolder per model")
+    p.add_argument("--models", type=names, help="subset of run folders, e.g. nn,physical")
+    p.add_argument("--horizons", type=floats, help="rollout horizons (s), e.g. 1,5,20 (default 1,5,20)")
+    p.add_argument("--excitation", type=lambda t: tuple(names(t)), help="only these kinds, e.g. free,free_velocity")
+    p.add_argument("--max-trajectories", type=int, help="at most this many trajectories per split")
+    p.add_argument("--device", default="cpu", help="torch device of the learners (default cpu)")
+    p.set_defaults(run=_evaluate)
+
+
+def _results(args: argparse.Namespace) -> int:
+    from pipeline.evaluation import report
+
+    loaded = []
+    for folder in args.runs:
+        path = folder / report.RESULTS_JSON
+        if not path.is_file():
+            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} (or benchmark) first")
+        loaded.append(json.loads(path.read_text()))
+    kinds = {report.is_benchmark(r) for r in loaded}
+    if len(kinds) > 1:
+        raise UsageError("give either evaluated runs folders or benchmark folders, not both")
+    benchmark = kinds.pop()
+    summary = report.benchmark_summary if benchmark else report.readme_summary
+    text = "\n".join(summary(r) for r in loaded)
+    if benchmark:
+        text += "\n" + report.benchmark_targets_summary(loaded)
+    if args.readme is None:
+        print(text, end="")
+    else:
+        (BENCHMARK_BLOCK if benchmark else RESULTS_BLOCK).write(args.readme, text)
+    return 0
+
+
+def add_results(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("results", help="summaries of evaluated run folders or benchmarks (for the README)")
+    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders, or benchmark/<dataset> ones")
+    p.add_argument("--readme", type=Path, help="rewrite the block between the results markers in this file")
+    p.set_defaults(run=_results)

@@ -1,0 +1,29 @@
+"""An option declared once: a config dataclass field that carries its own help.
+
+Config classes (``DataConfig``, ``TrainConfig``, the benchmark's ``Protocol``) declare each field
+with ``option``; the command line builds its flags from those fields (name, type, default, help
+and choices), so an option is never restated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+
+def option(default: Any = dataclasses.MISSING, *, help: str, choices: Sequence[Any] | None = None,
+           flag: str | None = None, aliases: Sequence[str] = (), cli: bool = True) -> Any:
+    """A dataclass field with the metadata its command-line flag is made from.
+
+    Args:
+        default: the field's default (an immutable value: configs are frozen).
+        help: what the option means, for ``--help``.
+        choices: the values it takes, where it is one of a few.
+        flag: the flag's name without ``--`` when it is not the field's name with ``-`` for ``_``.
+        aliases: further spellings of the flag (older names kept working).
+        cli: ``False`` for a field the command line sets another way (a learner kind, a preset).
+    """
+    metadata = {"help": help, "choices": tuple(choices) if choices is not None else None, "flag": flag,
+                "aliases": tuple(aliases), "cli": cli}
+    return dataclasses.field(default=default, metadata=metadata)

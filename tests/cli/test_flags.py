@@ -1,0 +1,131 @@
+"""Every option is declared once, on its config's field, and every flag made from it reaches the run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from pipeline.benchmarks.protocol import Protocol
+from pipeline.cli.common import given
+from pipeline.cli.main import build_parser, main
+from pipeline.data.dataset import Dataset
+from pipeline.sim.plan import DataConfig
+from pipeline.training.checkpoint import RUN_JSON
+from pipeline.training.config import TrainConfig
+
+
+def _flag(name: str, value) -> list[str]:
+    flag = "--" + name.replace("_", "-")
+    if value is True:
+        return [flag]
+    if value is False:
+        return ["--no-" + name.replace("_", "-")]
+    if isinstance(value, list | tuple):
+        return [flag, ",".join(str(v) for v in value)]
+    return [flag, str(value)]
+
+
+def _cli_fields(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls) if f.metadata.get("cli")}
+
+
+# Two runs between them set every flag of pipeline train to a value other than its default: the
+# physical model (trained on the joint's paper table, which only momentum-state kinds read), and
+# hnn for the options only the Hamiltonian kinds have. The values as run.json must hold them.
+PHYSICAL = {
+    "epochs": 2, "steps_per_epoch": 3, "batch_size": 64, "lr": 0.01, "lr_final": 0.001, "weight_decay": 1e-05,
+    "hidden": [16, 8], "activation": "softplus", "loss": "derivative", "rollout_steps": 4, "rollout_start": 2,
+    "rollout_grow_every": 3, "rollout_weight": 0.5, "rollout_batch": 8, "rollout_every": 2, "coordinates": "full",
+    "constant_g": True, "init": "least_squares", "constant_force": False, "hold": ["J", "K"],
+    "integrator": "midpoint", "grad_clip": 5.0, "patience": 3, "stop": "plateau", "smoothing": 0.5,
+    "min_improvement": 0.05, "val_horizon_s": 0.2, "val_trajectories": 2, "val_every": 2, "tensorboard": True,
+    "paper_table": True, "seed": 3, "device": "cpu", "dtype": "float64", "threads": 2, "divergence_factor": 100000.0,
+}
+HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": False, "val_trajectories": 2}
+
+
+def test_every_train_flag_reaches_run_json(joint_h5, tmp_path):
+    assert set(PHYSICAL) | set(HNN) == _cli_fields(TrainConfig), "a TrainConfig field is missing from this test"
+    for kind, values in (("physical", PHYSICAL), ("hnn", HNN)):
+        defaults = TrainConfig(kind=kind).to_dict()
+        changed = {k for k, v in values.items() if v != defaults[k]}
+        assert changed == set(values) - {"device"}, f"{kind}: {set(values) - changed} are their defaults"
+        argv = ["train", "--data", str(joint_h5), "--learner", kind, "--out", str(tmp_path / kind), "--quiet"]
+        assert main(argv + [a for k, v in values.items() for a in _flag(k, v)]) == 0
+        recorded = json.loads((tmp_path / kind / RUN_JSON).read_text())["train_config"]
+        assert {k: recorded[k] for k in values} == values
+        assert recorded["kind"] == kind
+
+
+def test_the_physical_learners_default_start_falls_back_where_least_squares_cannot_fit(tmp_path, capsys, fast):
+    from pipeline import load
+    from pipeline.data.generate import generate_file
+
+    forced = generate_file(tmp_path / "forced.h5", load("joint"),
+                           DataConfig(trajectories=8, seconds=1.0, mix=(("noise", 1.0),), seed=4))
+    argv = ["train", "--data", str(forced), "--learner", "physical", "--epochs", "1", "--steps-per-epoch", "2",
+            "--val-trajectories", "1", "--quiet"]
+    assert main([*argv, "--out", str(tmp_path / "auto")]) == 0
+    out = capsys.readouterr().out
+    assert "--init auto: the least-squares start needs at least 100 unforced samples" in out
+    run = json.loads((tmp_path / "auto" / RUN_JSON).read_text())
+    assert run["train_config"]["init"] == "auto" and run["train_config"]["hold"] == ["J", "K", "B", "k", "b"]
+    assert run["start"]["init"] == "random" and run["start"]["hold"] == [] and "has 0" in run["start"]["reason"]
+    assert "physical_init" not in run["learner_config"] or run["learner_config"]["physical_init"] == {}
+    assert main([*argv, "--out", str(tmp_path / "asked"), "--init", "least_squares"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: the least-squares start needs") and err.count("\n") == 1
+    assert not (tmp_path / "asked").exists()
+
+
+def test_the_default_start_is_least_squares_where_the_data_allows(joint_h5, tmp_path):
+    argv = ["train", "--data", str(joint_h5), "--learner", "physical", "--epochs", "1", "--steps-per-epoch", "2",
+            "--val-trajectories", "1", "--quiet", "--out", str(tmp_path / "r")]
+    assert main(argv) == 0
+    run = json.loads((tmp_path / "r" / RUN_JSON).read_text())
+    assert run["start"] == {"init": "least_squares", "hold": ["J", "K", "B", "k", "b"], "reason": None}
+    assert set(run["learner_config"]["physical_init"]) == {"J", "K", "B", "f"}
+
+
+def test_every_data_flag_reaches_the_files_config(tmp_path):
+    values = {"trajectories": 5, "seconds": 0.3, "record_every": 5, "seed": 7, "mix": "free=0.5,noise=0.5",
+              "split": "0.6,0.2,0.2", "ood_fraction": 0.4, "train_amplitude": "0.1,0.5", "train_band_hz": "0.5,1.5",
+              "ood_amplitude": "0.5,0.8", "ood_band_hz": "1.5,3", "threads": 1}
+    expected = DataConfig(trajectories=5, seconds=0.3, record_every=5, seed=7, mix=(("free", 0.5), ("noise", 0.5)),
+                          split_fractions=(0.6, 0.2, 0.2), ood_fraction=0.4, train_amplitude=(0.1, 0.5),
+                          train_band_hz=(0.5, 1.5), ood_amplitude=(0.5, 0.8), ood_band_hz=(1.5, 3.0), threads=1)
+    assert len(values) == len(_cli_fields(DataConfig)), "a DataConfig field is missing from this test"
+    for f in dataclasses.fields(DataConfig):
+        if f.metadata.get("cli"):
+            assert getattr(expected, f.name) != f.default, f"{f.name} is its default here"
+    out = tmp_path / "d.h5"
+    assert main(["data", "--model", "joint", "--out", str(out), "--quiet",
+                 *[a for k, v in values.items() for a in (f"--{k.replace('_', '-')}", str(v))]]) == 0
+    with Dataset(out) as ds:
+        assert ds.config == expected
+
+
+def test_every_benchmark_flag_reaches_the_protocol():
+    args = build_parser().parse_args(["benchmark", "--data", "x.h5", "--out", "b", "--learners", "nn,hnn",
+                                      "--seeds", "2", "--lr-factors", "0.5,2", "--rollout-steps", "4",
+                                      "--search-epochs", "3", "--epochs", "5", "--steps-per-epoch", "7",
+                                      "--patience", "2", "--horizons", "1,2", "--workers", "1"])
+    protocol = Protocol(**given(args, Protocol))
+    assert protocol == Protocol(learners=("nn", "hnn"), seeds=2, lr_factors=(0.5, 2.0), rollout_steps=4,
+                                search_epochs=3, epochs=5, steps_per_epoch=7, patience=2, horizons_s=(1.0, 2.0),
+                                workers=1)
+    assert set(given(args, Protocol)) == _cli_fields(Protocol)
+
+
+@pytest.mark.parametrize("stage", ["data", "train", "benchmark"])
+def test_every_flag_made_from_a_field_has_its_help_and_default(stage, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([stage, "--help"])
+    text = "".join(capsys.readouterr().out.split())  # argparse wraps long words too
+    cls = {"data": DataConfig, "train": TrainConfig, "benchmark": Protocol}[stage]
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("cli"):
+            flag = "--" + (f.metadata["flag"] or f.name.replace("_", "-"))
+            assert flag in text and "".join(f.metadata["help"].split()) in text, flag
