@@ -168,6 +168,9 @@ class Start:
     hold: tuple[str, ...]
     reason: str | None = None
 
+    def to_dict(self) -> dict[str, Any]:
+        return {"init": self.init, "hold": list(self.hold), "reason": self.reason}
+
 
 def resolve_start(cfg: TrainConfig, train: Trajectories) -> Start:
     """``auto`` takes the least-squares start where the training split can fit it, else the random
@@ -494,7 +497,7 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
     if state.history and not diverged:
         state.finished = True
         save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
-    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "start": dataclasses.asdict(start),
+    run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "start": start.to_dict(),
            "dataset": data.provenance,
            "history": state.history, "best": state.best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
            "final": state.history[-1] if state.history else None}
