@@ -34,10 +34,10 @@ MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 # (FOLDERS' order), so that the 2 cores stay busy to the end.
 all: setup models evaluate replay
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), f"Python >= 3.11 needed, got {sys.version.split()[0]}"'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-compile -e '.[dev]'
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-compile -c requirements.lock -e '.[dev]'
 	@# pip compiles the bytecode one file at a time; compileall uses every core (third-party files that
 	@# do not compile are skipped, as pip skips them).
 	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
@@ -46,7 +46,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 $(RAY_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[ray]'
+	$(PY) -m pip install --quiet --disable-pip-version-check -c requirements.lock -e '.[ray]'
 	touch $@
 
 # CI tests the Ray backend too (tests/test_distributed.py), on a local instance of the machine's cores.

@@ -16,7 +16,7 @@ STAGES = [
     ("files", [{"files"}]),  # atomic writes: every stage's files
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
     ("sim", [{"models"}, {"constraints"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
-             {"simulate", "floors"}]),
+             {"simulate"}, {"floors"}]),
     ("data", [{"schema"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     ("training", [{"checkpoint", "curves"}, {"config", "predictions"}, {"runs", "train"}]),

@@ -18,12 +18,14 @@ Layout (schema version 2, documented in docs/data.md):
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime
 import json
 import os
 import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import h5py
 import mujoco
@@ -307,6 +309,15 @@ class Dataset:
     def excitation(self, split: str) -> list[dict]:
         return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
 
+    def provenance(self) -> dict[str, Any]:
+        """Where data came from, as every file made from it records it (run.json, a checkpoint,
+        results.json, a recording, an export): the file's path and sha256, its schema, its model
+        and that model's hash, the record interval and when the file was made."""
+        return {"path": str(self.path), "sha256": sha256(self.path), "schema_version": self.attrs["schema_version"],
+                "model_name": self.attrs["model_name"], "model_sha256": self.attrs["model_sha256"], "dt": self.dt,
+                "record_every": int(self.attrs["record_every"]), "integrator": self.attrs["integrator"],
+                "created_utc": self.attrs["created_utc"]}
+
     def check_finite(self) -> None:
         """Refuses a file with NaN or Inf in any numeric array, naming where: every split's arrays,
         times and initial states, and the root arrays (``constraint_matrix``, ``paper_table``).
@@ -392,40 +403,70 @@ def _refuse_non_finite(path: Path, where: str, values: np.ndarray, *, first: int
                        f"regenerate or repair the file (python -m pipeline check --data {path})")
 
 
-def coordinate_keys(ds: Dataset, coordinates: str = "auto", state: str = "momentum") -> tuple[str, str, str, str]:
-    """The arrays holding a learner's state (q, s) and its rate (q', s') in the requested coordinates.
+@dataclasses.dataclass(frozen=True)
+class Coordinates:
+    """A learner's coordinate system in a dataset, as data: which arrays hold it and what its columns are.
+
+    Attributes:
+        system: ``independent`` (the joints no equality determines: q_ind and the reduced momentum
+            p_ind) or ``full`` (every joint: q, p = M q').
+        joints: the names of its columns.
+    """
+
+    system: str
+    joints: tuple[str, ...]
+
+    @property
+    def reduced(self) -> bool:
+        return self.system == "independent"
+
+    def keys(self, state: str = "momentum") -> tuple[str, str, str, str]:
+        """The arrays of (q, s, q', s'): s is the momentum (p, p_ind) or the velocity (q', q'_ind)."""
+        if state not in STATES:
+            raise ValueError(f"unknown state {state!r}: expected one of {STATES}")
+        suffix = "_ind" if self.reduced else ""
+        if state == "velocity":
+            return f"q{suffix}", f"qdot{suffix}", f"qdot{suffix}", f"qacc{suffix}"
+        return f"q{suffix}", f"p{suffix}", f"qdot{suffix}", f"pdot{suffix}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"system": self.system, "joints": list(self.joints)}
+
+
+def coordinates(ds: Dataset, choice: str = "auto") -> Coordinates:
+    """The coordinate system ``choice`` resolves to in a dataset.
 
     Args:
         ds: the dataset.
-        coordinates: ``independent`` (q_ind: the joints no equality determines), ``full`` (every
-            joint), or ``auto``: independent where the model has joint equalities, else full.
-        state: ``momentum`` (s = p = M q', or the reduced p_ind) or ``velocity`` (s = q').
+        choice: ``independent``, ``full``, or ``auto``: independent where the model has joint
+            equalities (the file holds the reduced arrays), else full.
+
+    Raises:
+        DatasetError: independent coordinates asked of a dataset without joint equalities.
+    """
+    if choice not in COORDINATES:
+        raise ValueError(f"unknown coordinates {choice!r}: expected one of {COORDINATES}")
+    reduced = "p_ind" in ds.arrays_in[ds.splits[0]]
+    if choice == "independent" and not reduced:
+        raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
+    system = "independent" if choice == "independent" or (choice == "auto" and reduced) else "full"
+    joints = ds.attrs["independent_joints"] if system == "independent" else ds.attrs["joint_names"]
+    return Coordinates(system=system, joints=tuple(joints))
+
+
+def coordinate_keys(ds: Dataset, choice: str = "auto", state: str = "momentum") -> tuple[str, str, str, str]:
+    """The arrays holding a learner's state (q, s) and its rate (q', s') in the coordinates ``choice``
+    resolves to (``coordinates``), checked to be in the file.
 
     Raises:
         DatasetError: independent coordinates asked of a dataset without joint equalities, or a file
-            without the independent accelerations (made before they were stored).
+            without the accelerations a velocity state needs (made before they were stored).
     """
-    if coordinates not in COORDINATES:
-        raise ValueError(f"unknown coordinates {coordinates!r}: expected one of {COORDINATES}")
-    if state not in STATES:
-        raise ValueError(f"unknown state {state!r}: expected one of {STATES}")
-    arrays = ds.arrays_in[ds.splits[0]]
-    reduced = "p_ind" in arrays
-    if coordinates == "independent" and not reduced:
-        raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
-    suffix = "_ind" if coordinates == "independent" or (coordinates == "auto" and reduced) else ""
-    if state == "velocity" and f"qacc{suffix}" not in arrays:
-        raise DatasetError(f"{ds.path} has no qacc{suffix} (written before it was stored): regenerate it with "
+    keys = coordinates(ds, choice).keys(state)
+    if state == "velocity" and keys[3] not in ds.arrays_in[ds.splits[0]]:
+        raise DatasetError(f"{ds.path} has no {keys[3]} (written before it was stored): regenerate it with "
                            f"python -m pipeline data")
-    return state_keys(f"q{suffix}", state)
-
-
-def state_keys(q_key: str, state: str) -> tuple[str, str, str, str]:
-    """The arrays of (q, s, q', s') for a configuration key (``q`` or ``q_ind``) and a state kind."""
-    suffix = q_key.removeprefix("q")
-    if state == "velocity":
-        return f"q{suffix}", f"qdot{suffix}", f"qdot{suffix}", f"qacc{suffix}"
-    return f"q{suffix}", f"p{suffix}", f"qdot{suffix}", f"pdot{suffix}"
+    return keys
 
 
 def _np_dtype(dtype):
@@ -446,12 +487,21 @@ def _plain(value):
     return value
 
 
+_DIGESTS: dict[tuple[str, int, int], str] = {}  # (path, size, mtime) -> sha256, for files read in this process
+
+
 def sha256(path: Path) -> str:
-    """Hex digest of a file's bytes (for provenance in checkpoints)."""
+    """Hex digest of a file's bytes (for provenance in checkpoints); a file unchanged since it was
+    last hashed in this process (same size and modification time) is not read again."""
     import hashlib
 
+    stat = Path(path).stat()
+    key = (str(Path(path).resolve()), stat.st_size, stat.st_mtime_ns)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return h.hexdigest()
+    _DIGESTS[key] = h.hexdigest()
+    return _DIGESTS[key]

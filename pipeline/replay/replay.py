@@ -1,8 +1,8 @@
 """The replay stage: every run of a folder rolled out on one held-out trajectory, recorded with the truth.
 
-Runs and their dataset come from ``pipeline.training.runs`` (as for the evaluation, and checked the same
-way), each learner's (q, p) is mapped to MuJoCo's qpos and qvel by ``pipeline.sim.mechanics``, and
-``pipeline.replay.recording`` writes the Rerun file.
+The folder is read as the evaluation reads it (``pipeline.training.runs.RunsFolder``: the runs,
+their dataset checked, the learners loaded and checked, their rollouts), each learner's (q, p)
+mapped to MuJoCo's qpos and qvel, and ``pipeline.replay.recording`` writes the Rerun file.
 """
 
 from __future__ import annotations
@@ -11,13 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.data.dataset import Dataset, sha256, state_keys
 from pipeline.replay.recording import write_recording
-from pipeline.sim.mechanics import Mechanics
-from pipeline.sim.models import from_xml
-from pipeline.training.checkpoint import CHECKPOINT, load_learner
-from pipeline.training.predictions import predict
-from pipeline.training.runs import common_dataset, discover_runs
+from pipeline.training.runs import RunsFolder
 
 
 def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: list[str] | None = None,
@@ -36,34 +31,25 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
     Raises:
         ValueError: no runs, runs of different or changed datasets, or a trajectory out of range.
     """
-    runs = discover_runs(runs_dir, models)
-    path, provenance = common_dataset(runs, Path(runs_dir))
-    with Dataset(path) as ds:
+    with RunsFolder(runs_dir, models=models) as folder:
+        ds = folder.ds
         n_traj = ds.trajectories(split)
         if not 0 <= trajectory < n_traj:
             raise ValueError(f"trajectory must be in [0, {n_traj}) for split {split!r}, got {trajectory}")
-        q_key = provenance["coordinates"][0]
-        mechanics = Mechanics(from_xml(ds.model_xml), reduced=q_key == "q_ind")
         steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1)
-        second = {state_keys(q_key, state)[1] for state in ("momentum", "velocity")}
-        a = ds.read(split, ["q", "qdot", "ctrl", q_key, *sorted(second)],
-                    trajectories=slice(trajectory, trajectory + 1))
-        time, dt = ds.time(split)[: steps + 1], ds.dt
-    predictions, velocities = {}, {}
-    for run in runs:
-        model, _ = load_learner(run.path)
-        x0 = np.concatenate([a[q_key][:, 0], a[state_keys(q_key, model.state)[1]][:, 0]], axis=-1)
-        x = predict(model, x0, a["ctrl"][:, :steps], dt)[0]
-        to_mujoco = mechanics.velocity_state if model.state == "velocity" else mechanics.full_state
-        predictions[run.name], velocities[run.name] = to_mujoco(x[:, : model.n], x[:, model.n :])
+        truth = ds.read(split, ["q", "qdot"], trajectories=slice(trajectory, trajectory + 1),
+                        samples=slice(0, steps + 1))
+        time = ds.time(split)[: steps + 1]
+        predicted = folder.rollout(split, np.array([trajectory]), steps)
+        states = {name: folder.mujoco_states(prediction) for name, prediction in predicted.items()}
+        provenance = folder.provenance()
+        mj = folder.mj
     title = f"{Path(runs_dir).name}: {split} trajectory {trajectory}"
     # What the recording was made from, so that a .rrd handed on says which data and weights it shows.
-    properties = {"dataset": {**provenance, "resolved_path": str(path), "split": split, "trajectory": trajectory,
-                              "horizon_s": steps * dt}}
-    for run in runs:
-        checkpoint = run.path / CHECKPOINT
-        properties[f"model_{run.name}"] = {"kind": run.kind, "checkpoint": str(checkpoint),
-                                           "checkpoint_sha256": sha256(checkpoint), "train_config": run.train_config}
-    return write_recording(mechanics.mj, time, a["q"][0, : steps + 1], predictions, out,
-                           truth_qvel=a["qdot"][0, : steps + 1], predicted_qvel=velocities, spawn=spawn, title=title,
-                           properties=properties)
+    properties = {"dataset": {**provenance["dataset"], "split": split, "trajectory": trajectory,
+                              "horizon_s": steps * ds.dt}}
+    properties |= {f"model_{name}": run for name, run in provenance["runs"].items()}
+    return write_recording(mj, time, truth["q"][0], {name: qpos[0] for name, (qpos, _) in states.items()}, out,
+                           truth_qvel=truth["qdot"][0], predicted_qvel={name: qvel[0] for name, (_, qvel) in
+                                                                         states.items()},
+                           spawn=spawn, title=title, properties=properties)

@@ -153,33 +153,48 @@ def rms_error(truth_qpos: np.ndarray, qpos: np.ndarray) -> np.ndarray:
 
 
 def qpos_branches(mj: mujoco.MjModel) -> list[str]:
-    """One group name per qpos coordinate: the kinematic branch its joint sits on.
+    """One group name per qpos coordinate: the kinematic branch its joint sits on, read off the body tree.
 
-    The branches are the subtrees below the deepest body that every joint hangs from (a hand's
-    palm: its fingers), named by each subtree's first body; joints on that body itself form the
-    group named by it. A serial chain (a single finger) is one group. Read off the body tree,
-    never from names.
+    The tree is followed down from the world while only one child subtree carries joints: that
+    path is the trunk (a forearm and its wrist joints). Where it first splits into several
+    jointed subtrees (a palm into fingers), each subtree is a group named by its first body, and
+    the trunk's own joints form one more group, named by the first trunk body with a joint. A tree
+    that never splits (a single finger) is one group, named the same way. Never read from names.
     """
-    def chain(body: int) -> list[int]:  # world ... body
-        path = [body]
-        while path[-1] != 0:
-            path.append(int(mj.body_parentid[path[-1]]))
-        return path[::-1]
-
-    chains = [chain(int(mj.jnt_bodyid[j])) for j in range(mj.njnt)]
-    if not chains:
+    if mj.njnt == 0:
         return []
-    depth = 0  # the deepest body on every joint's chain
-    while all(len(c) > depth + 1 for c in chains) and len({c[depth + 1] for c in chains}) == 1:
-        depth += 1
-    serial = len({c[depth + 1] for c in chains if len(c) > depth + 1}) < 2
+    jointed = np.zeros(mj.nbody, dtype=bool)  # a joint on the body or anywhere below it
+    for j in range(mj.njnt):
+        body = int(mj.jnt_bodyid[j])
+        while True:
+            jointed[body] = True
+            if body == 0:
+                break
+            body = int(mj.body_parentid[body])
+    children: dict[int, list[int]] = {b: [] for b in range(mj.nbody)}
+    for b in range(1, mj.nbody):
+        children[int(mj.body_parentid[b])].append(b)
+    trunk, body = [0], 0
+    while len(branches := [c for c in children[body] if jointed[c]]) == 1:
+        body = branches[0]
+        trunk.append(body)
     name = lambda b: mujoco.mj_id2name(mj, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}"  # noqa: E731
+    with_joint = {int(mj.jnt_bodyid[j]) for j in range(mj.njnt)}
+    trunk_group = name(next(b for b in trunk if b in with_joint)) if with_joint & set(trunk) else ""
+    group_of = {b: trunk_group for b in trunk}
+
+    def label(b: int, group: str) -> None:
+        group_of[b] = group
+        for c in children[b]:
+            label(c, group)
+
+    for branch in branches:
+        label(branch, name(branch))
     groups = [""] * mj.nq
-    for j, c in enumerate(chains):
-        branch = c[depth] if serial or len(c) == depth + 1 else c[depth + 1]
+    for j in range(mj.njnt):
         adr = int(mj.jnt_qposadr[j])
         for i in range(adr, adr + _width(mj, j)):
-            groups[i] = name(branch)
+            groups[i] = group_of[int(mj.jnt_bodyid[j])]
     return groups
 
 

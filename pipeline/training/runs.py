@@ -1,17 +1,28 @@
-"""Folders of runs: finding the runs of a folder and the one dataset they were trained on."""
+"""A folder of runs (``runs/<dataset>/<learner>/``) as one object: its runs, the one dataset they
+were trained on and its coordinates, MuJoCo's mechanics in them, the loaded and checked learners,
+their rollouts from recorded initial states, MuJoCo's floors from the same states, and where all
+of it came from. The evaluation and the replay both read a folder through ``RunsFolder``.
+"""
 
 from __future__ import annotations
 
 import collections
 import dataclasses
 import json
-from collections.abc import Sequence
+import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline import learners
-from pipeline.data.dataset import sha256
-from pipeline.training.checkpoint import CHECKPOINT, RUN_JSON, upgrade_train_config
+from pipeline.data.dataset import Coordinates, Dataset, coordinates, sha256
+from pipeline.sim import floors
+from pipeline.sim.mechanics import Mechanics
+from pipeline.sim.models import from_xml
+from pipeline.training.checkpoint import CHECKPOINT, RUN_JSON, check_compatible, load_learner, upgrade_train_config
+from pipeline.training.predictions import learned_energy, predict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +45,18 @@ class Run:
     def family(self) -> str:
         """``plain``, ``hamiltonian`` or ``physical``: the learner class's own metadata."""
         return learners.LEARNERS[self.kind].family
+
+    @property
+    def coordinate_system(self) -> str:
+        """``independent`` or ``full``: the coordinates it learned in, as its record says.
+
+        Records written before the system itself was recorded name only the arrays the run read;
+        theirs is independent where that array is the independent coordinates' ``q_ind``.
+        """
+        dataset = self.record["dataset"]
+        if "coordinate_system" in dataset:
+            return dataset["coordinate_system"]["system"]
+        return "independent" if dataset["coordinates"][0] == "q_ind" else "full"
 
     @property
     def preset(self) -> str | None:
@@ -96,7 +119,7 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
                            for sha, rs in by_sha.items())
         raise ValueError(f"runs in {runs_dir} were trained on different datasets ({groups}): "
                          f"evaluate each dataset's runs in its own folder or pass --models")
-    coords = {r.record["dataset"]["coordinates"][0] for r in runs}  # each run's state may differ, not its q
+    coords = {r.coordinate_system for r in runs}  # each run's state may differ, not its coordinates
     if len(coords) > 1:
         raise ValueError(f"runs in {runs_dir} use different coordinates {sorted(coords)}: "
                          f"their errors are not comparable")
@@ -113,3 +136,166 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
         raise ValueError(f"dataset {path} changed since training: sha256 {digest[:12]}, runs trained on "
                          f"{provenance['sha256'][:12]}")
     return path, provenance
+
+
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """One learner's rollout in its folder's coordinates.
+
+    Attributes:
+        q, p: (N, steps + 1, n) coordinates and momenta; NaN after a rollout diverges. A learner whose
+            state is (q, q') is mapped to momenta by MuJoCo's M(q), so that every learner compares in (q, p).
+        energy: (N, steps + 1) its own H along the rollout, for the learners that have one.
+        seconds: the rollout's wall time.
+    """
+
+    q: np.ndarray
+    p: np.ndarray
+    energy: np.ndarray | None
+    seconds: float
+
+
+class RunsFolder:
+    """A folder of runs, resolved once: its runs, their dataset, coordinates, mechanics and learners.
+
+    Args:
+        path: the folder, one subfolder per run (``checkpoint.pt`` and ``run.json``).
+        models: only these run folders (by name); default all.
+        device: torch device of the learners.
+
+    Attributes:
+        path, runs: the folder and its runs (ordered by learner kind as registered).
+        ds: the dataset every run was trained on (found, unchanged since, every value finite).
+        coordinates: the coordinate system the runs learned in.
+        mechanics: MuJoCo's mechanics of the dataset's model in those coordinates.
+        learners: {run name: the loaded learner, checked against the dataset's dimensions}.
+
+    Raises:
+        ValueError: no runs, unknown model folders, runs of different datasets or coordinates, a
+            dataset that cannot be found, has changed or holds non-finite values, or a checkpoint
+            that does not fit it (one-line messages).
+    """
+
+    def __init__(self, path: Path, *, models: Sequence[str] | None = None, device: str = "cpu"):
+        self.path = Path(path)
+        self.runs = discover_runs(self.path, models)
+        data_path, self._trained_on = common_dataset(self.runs, self.path)
+        self.ds = Dataset(data_path)
+        self.ds.check_finite()
+        self.coordinates: Coordinates = coordinates(self.ds, self.runs[0].coordinate_system)
+        mj = from_xml(self.ds.model_xml)
+        if int(self.ds.attrs["record_every"]) != round(self.ds.dt / mj.opt.timestep):
+            raise ValueError(f"dataset {self.ds.path}: record_every {self.ds.attrs['record_every']} does not match "
+                             f"dt / timestep")
+        self.mechanics = Mechanics(mj, reduced=self.coordinates.reduced)
+        self.learners: dict[str, learners.Learner] = {}
+        for run in self.runs:
+            model, payload = load_learner(run.path, device=device)
+            check_compatible(payload, self.ds, self.coordinates.keys())
+            self.learners[run.name] = model.eval()
+
+    def __enter__(self) -> RunsFolder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.ds.close()
+
+    @property
+    def mj(self):
+        """The dataset's compiled model (energies on)."""
+        return self.mechanics.mj
+
+    def state_keys(self) -> list[str]:
+        """Every array the learners' states and rates are read from (each in its own state kind)."""
+        return list(dict.fromkeys(k for m in self.learners.values() for k in self.coordinates.keys(m.state)))
+
+    def _initial(self, selection: Mapping[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
+        """The selected trajectories' first records and their ``steps + 1`` controls (the last one is
+        held after the last record: MuJoCo's rollout takes it, a learner's does not), the splits
+        concatenated."""
+        keys = [*self.state_keys(), "q", "qdot"]
+        parts = [(self.ds.read(split, [*keys, "ctrl"], trajectories=np.asarray(idx), samples=slice(0, steps + 1)))
+                 for split, idx in selection.items()]
+        out = {k: np.concatenate([a[k][:, 0] for a in parts]) for k in keys}
+        out["ctrl"] = np.concatenate([a["ctrl"] for a in parts])
+        return out
+
+    @staticmethod
+    def _split_back(selection: Mapping[str, np.ndarray], values: np.ndarray) -> dict[str, np.ndarray]:
+        bounds = np.cumsum([0] + [len(idx) for idx in selection.values()])
+        return {split: values[bounds[k] : bounds[k + 1]] for k, split in enumerate(selection)}
+
+    def rollout(self, split: str, indices: np.ndarray, steps: int) -> dict[str, Prediction]:
+        """Every learner rolled out over ``steps`` records from each selected trajectory's recorded
+        initial state under its recorded controls: {run name: Prediction}."""
+        return self.rollouts({split: indices}, steps)[split]
+
+    def rollouts(self, selection: Mapping[str, np.ndarray], steps: int) -> dict[str, dict[str, Prediction]]:
+        """``rollout`` of several splits at once, {split: {run name: Prediction}}.
+
+        The splits go through one batched rollout per learner (a learned rollout's per-step cost is
+        Python's, whatever the batch), then are split back.
+        """
+        start = self._initial(selection, steps)
+        dt, out = self.ds.dt, {split: {} for split in selection}
+        for name, model in self.learners.items():
+            qk, sk = self.coordinates.keys(model.state)[:2]
+            t0 = time.perf_counter()
+            pred = predict(model, np.concatenate([start[qk], start[sk]], axis=-1), start["ctrl"][:, :steps], dt)
+            seconds = time.perf_counter() - t0
+            n = pred.shape[-1] // 2
+            own = learned_energy(model, pred) if model.has_hamiltonian else None
+            if model.state == "velocity":
+                pred = np.concatenate([pred[..., :n], self._momenta(pred[..., :n], pred[..., n:])], axis=-1)
+            pieces = self._split_back(selection, pred)
+            energies = self._split_back(selection, own) if own is not None else {}
+            share = seconds / len(pred)  # each split's part of the one batched rollout
+            for split, piece in pieces.items():
+                out[split][name] = Prediction(q=piece[..., :n], p=piece[..., n:], energy=energies.get(split),
+                                              seconds=share * len(piece))
+        return out
+
+    def _momenta(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """MuJoCo's momenta of (..., n) coordinates and velocities; NaN where either is not finite."""
+        n = q.shape[-1]
+        flat_q, flat_v = q.reshape(-1, n), v.reshape(-1, n)
+        finite = np.isfinite(flat_q).all(-1) & np.isfinite(flat_v).all(-1)
+        momenta = np.full(flat_q.shape, np.nan)
+        momenta[finite] = self.mechanics.momenta(flat_q[finite], flat_v[finite])
+        return momenta.reshape(q.shape)
+
+    def floor_rollouts(self, selection: Mapping[str, np.ndarray],
+                       steps: int) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """MuJoCo's floors (``pipeline.sim.floors``) from the same initial states and controls, in the
+        folder's coordinates: {split: {floor name: (q, p)}}, each (N, steps + 1, n)."""
+        start = self._initial(selection, steps)
+        rolled = floors.floor_rollouts(self.ds.model_xml, start["q"], start["qdot"], start["ctrl"],
+                                       int(self.ds.attrs["record_every"]), reduced=self.coordinates.reduced)
+        out: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {split: {} for split in selection}
+        for name, (q, p) in rolled.items():
+            for split, (qs, ps) in zip(selection, zip(self._split_back(selection, q).values(),
+                                                      self._split_back(selection, p).values(), strict=True),
+                                       strict=True):
+                out[split][name] = (qs, ps)
+        return out
+
+    def mujoco_states(self, prediction: Prediction) -> tuple[np.ndarray, np.ndarray]:
+        """A prediction's (N, T, nq) qpos and (N, T, nv) qvel, through the coordinates' map to MuJoCo's."""
+        n, lead, mj = prediction.q.shape[-1], prediction.q.shape[:-1], self.mj
+        q, p = prediction.q.reshape(-1, n), prediction.p.reshape(-1, n)
+        finite = np.isfinite(q).all(-1) & np.isfinite(p).all(-1)  # a diverged rollout stays NaN
+        qpos, qvel = np.full((len(q), mj.nq), np.nan), np.full((len(q), mj.nv), np.nan)
+        qpos[finite], qvel[finite] = self.mechanics.full_state(q[finite], p[finite])
+        return qpos.reshape(*lead, mj.nq), qvel.reshape(*lead, mj.nv)
+
+    def provenance(self) -> dict[str, Any]:
+        """Where the folder's results come from: the dataset (as trained on, and where it was found
+        now), its coordinates, and each run's kind, checkpoint (path and sha256) and config."""
+        runs = {run.name: {"kind": run.kind, "checkpoint": str(run.path / CHECKPOINT),
+                           "checkpoint_sha256": sha256(run.path / CHECKPOINT), "train_config": run.train_config}
+                for run in self.runs}
+        return {"dataset": {**self._trained_on, "resolved_path": str(self.ds.path),
+                            "coordinate_system": self.coordinates.to_dict()}, "runs": runs}

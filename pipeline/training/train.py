@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from pipeline import learners
-from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, sha256
+from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
 from pipeline.training.checkpoint import (
@@ -141,15 +141,14 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
     if cfg.paper_table and state != "momentum":
         raise ValueError(f"the paper table holds [q, p, q', p']: {cfg.kind}'s state is (q, q'), train it on the "
                          f"trajectories instead")
+    coords = coordinates(ds, cfg.coordinates)
     keys = coordinate_keys(ds, cfg.coordinates, state)
     train = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
     val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
     if cfg.rollout_steps >= train.x.shape[1]:
         raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "
                          f"({train.x.shape[1]} records)")
-    provenance = {"path": str(data_path), "sha256": sha256(Path(data_path)),
-                  "schema_version": ds.attrs["schema_version"], "model_name": ds.attrs["model_name"],
-                  "model_sha256": ds.attrs["model_sha256"], "coordinates": list(keys), "dt": ds.dt}
+    provenance = {**ds.provenance(), "coordinates": list(keys), "coordinate_system": coords.to_dict()}
     return TrainingData(ds=ds, keys=keys, train=train, val=val, dt=ds.dt,
                         val_steps=max(1, round(cfg.val_horizon_s / ds.dt)), provenance=provenance)
 

@@ -5,15 +5,13 @@ from __future__ import annotations
 import json
 import shutil
 
-import mujoco
 import numpy as np
 import pytest
 import torch
 
 from pipeline.data import dataset
-from pipeline.data.dataset import coordinate_keys
-from pipeline.evaluation.evaluate import evaluate_runs, mujoco_floor, perturb, select_trajectories
-from pipeline.evaluation.metrics import per_trajectory_errors, power_balance, relative_energy_error
+from pipeline.evaluation.evaluate import evaluate_runs, select_trajectories
+from pipeline.evaluation.metrics import power_balance, relative_energy_error
 from pipeline.evaluation.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, readme_summary, results_markdown
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
@@ -71,9 +69,10 @@ def test_trajectory_selection_by_excitation():
 @pytest.mark.parametrize("name", ["joint", "finger"])
 def test_the_truth_through_the_q_p_map_keeps_mujocos_energy_and_power_balance(name, joint_h5, finger_h5):
     ds = dataset.Dataset({"joint": joint_h5, "finger": finger_h5}[name])
-    qk, pk = coordinate_keys(ds, "auto")[:2]
+    coords = dataset.coordinates(ds, "auto")
+    qk, pk = coords.keys()[:2]
     a = ds.read("test", [qk, pk, "ctrl", "energy_kinetic", "energy_potential"])
-    mech = Mechanics(from_xml(ds.model_xml), reduced=qk == "q_ind")
+    mech = Mechanics(from_xml(ds.model_xml), reduced=coords.reduced)
     truth = mech.motion(a[qk], a[pk], a["ctrl"])
     recorded = a["energy_kinetic"] + a["energy_potential"]
     # the (q, p) -> (qpos, qvel) map reproduces the simulated energy up to the soft equality's violation
@@ -89,26 +88,6 @@ def test_diverged_states_give_nan_energy_not_an_error(joint_h5):
     q = np.array([[[0.1], [np.nan], [1e12]]])
     m = mech.motion(q, np.zeros_like(q), np.zeros((1, 3, 1)))
     assert np.isfinite(m.total[0, 0]) and np.isnan(m.total[0, 1:]).all()
-
-
-def test_mujoco_floor_against_itself_is_exactly_zero(finger_h5):
-    ds = dataset.Dataset(finger_h5)
-    a = ds.read("test", ["q", "qdot", "ctrl", "q_ind", "p_ind"])
-    args = (ds.model_xml, a["q"][:, 0], a["qdot"][:, 0], a["ctrl"], int(ds.attrs["record_every"]), ("q_ind", "p_ind"))
-    one, two = mujoco_floor(*args, threads=1), mujoco_floor(*args, threads=2)
-    for k in range(2):
-        errors = per_trajectory_errors(two[k], one[k])
-        assert np.all(errors["rmse"] == 0) and np.all(errors["mae"] == 0)
-        # the floor recompiles the stored MJCF, whose text rounds a few derived fields (body_iquat ~1e-17)
-        np.testing.assert_allclose(one[k], a[("q_ind", "p_ind")[k]], rtol=0, atol=1e-12)
-    mj = from_xml(ds.model_xml)
-    q0, _ = perturb(mj, a["q"][:, 0], a["qdot"][:, 0], 1e-6)
-    assert q0[0, 3] == pytest.approx(0.7 * q0[0, 2], abs=1e-15)  # the dependent joint follows the equality
-    moved = mujoco_floor(*args, perturbation=1e-6)
-    other = mujoco_floor(*args, integrator=mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
-    for q, bound in ((moved[0], 1e-4), (other[0], 1e-2)):
-        rmse = per_trajectory_errors(q, a["q_ind"])["rmse"]
-        assert 0 < rmse.max() < bound
 
 
 # ----------------------------------------------------------------------------- the report

@@ -435,6 +435,54 @@ def _blueprint_parts(path: Path) -> tuple[list[str], int]:
     return names, hidden
 
 
+WRIST_HAND = """
+<mujoco>
+  <worldbody>
+    <body name="forearm">
+      <geom type="capsule" size="0.02 0.1"/>
+      <body name="carpus" pos="0 0 0.2">
+        <joint name="flex" type="hinge" axis="0 1 0"/>
+        <geom type="sphere" size="0.02"/>
+        <body name="hub" pos="0 0 0.05">
+          <joint name="deviate" type="hinge" axis="1 0 0"/>
+          <geom type="box" size="0.04 0.01 0.04"/>
+          <body name="first" pos="-0.03 0 0.05">
+            <joint name="first_a" type="hinge" axis="0 1 0"/>
+            <geom type="capsule" size="0.008 0.02"/>
+            <body name="first_tip" pos="0 0 0.04">
+              <joint name="first_b" type="hinge" axis="0 1 0"/>
+              <geom type="capsule" size="0.007 0.015"/>
+            </body>
+          </body>
+          <body name="second" pos="0.03 0 0.05">
+            <joint name="second_a" type="hinge" axis="0 1 0"/>
+            <geom type="capsule" size="0.008 0.02"/>
+          </body>
+          <body name="rigid" pos="0 0.02 0">
+            <geom type="sphere" size="0.01"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_fingers_below_a_wrist_are_a_tab_each_and_the_wrist_one_more(tmp_path: Path) -> None:
+    """The branching is found wherever the tree splits, below jointed trunk bodies (a wrist), whatever
+    the bodies are called; a jointless branch (a rigid pad on the palm) makes no tab."""
+    from pipeline.replay.scene import qpos_branches
+
+    mj = mujoco.MjModel.from_xml_string(WRIST_HAND)
+    groups = dict(zip(qpos_labels(mj), qpos_branches(mj), strict=True))
+    assert groups == {"flex": "carpus", "deviate": "carpus", "first_a": "first", "first_b": "first",
+                      "second_a": "second"}
+    q = np.tile(mj.qpos0, (3, 1))
+    names, _ = _blueprint_parts(write_recording(mj, np.arange(3) * 0.01, q, {"nn": q}, tmp_path / "wrist.rrd"))
+    assert {"joints", "carpus", "first", "second"} <= set(names)
+
+
 def test_the_hands_joint_plots_are_a_tab_per_finger_without_legends(tmp_path: Path) -> None:
     from pipeline.replay.scene import qpos_branches
 
