@@ -55,7 +55,7 @@ class RayConfig:
     address: str | None = None  # None: start a local instance; "auto", "HOST:PORT" or "ray://HOST:PORT"
     num_cpus: int | None = None  # CPUs of a local instance (None: every core); a cluster has its own
     # Trajectories per data task: small enough to spread a few dozen over the workers evenly, large
-    # enough that a task's overhead (~10 ms) is small: the hand's 10 s take ~0.5 s each, ~5 MB of arrays.
+    # enough that a task's fixed overhead is small against its simulation time.
     chunk: int = 2
     max_in_flight: int = 0  # tasks submitted and not yet consumed; 0: two per CPU of the cluster
 

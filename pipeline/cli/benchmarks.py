@@ -65,7 +65,9 @@ def add_benchmark(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_benchmark)
 
 
-BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}  # ~1-3 s of bare rollout each on 2 cores
+# Trajectories per data-throughput measurement, for the shipped models: enough that the timed part
+# dwarfs the start-up, few enough for make bench to stay short. Another model takes the default.
+BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -261,8 +261,8 @@ def _figure_data(record: Mapping, motion: SplitMotion, growth: Mapping, energy_q
                  joints: Sequence[str], dt: float) -> dict[str, Any]:
     """The arrays the split's figures draw, from the first selected trajectory and the summaries."""
     traj, truth = 0, motion.truth
-    # Drawn series keep at most FIGURE_POINTS instants (always the first and last): a 400 s
-    # trajectory's 40,001 records are ~10 per pixel column, and cost the figures 10x the time.
+    # Drawn series keep at most FIGURE_POINTS instants (always the first and last): a long conservative
+    # trajectory has several records per pixel column, which only cost the figures time.
     T = truth.q.shape[1]
     shown = np.unique(np.linspace(0, T - 1, min(T, FIGURE_POINTS)).round().astype(int))
     state = lambda m: {"q": m.q[traj, shown], "p": m.p[traj, shown], "kinetic": m.kinetic[traj, shown],  # noqa: E731

@@ -139,8 +139,8 @@ class HamiltonianLearner(Learner):
 
     has_hamiltonian: ClassVar[bool] = True
     family: ClassVar[str] = "hamiltonian"
-    # The fields are gradients of one energy and learn slowly at the plain models' rate (joint phnn,
-    # 1 s val rollout: 0.011 rad at 3e-3, 0.0025 at 1e-2).
+    # The fields are gradients of one energy: a step moves every field component at once through H,
+    # and at the plain models' rate they learn several times slower.
     default_lr: ClassVar[float] = 1e-2
 
     def hamiltonian(self, x: torch.Tensor) -> torch.Tensor:
@@ -224,9 +224,9 @@ class HNN(HamiltonianLearner):
 
     kind: ClassVar[str] = "hnn"
     uses_control: ClassVar[bool] = False
-    # A free-form H(q, p) starts as a random surface with random minima: on the conservative finger
-    # (1 s validation rollout) hnn reached 0.032 rad as one MLP, 0.0098 as T(p) + V(q) started near
-    # a quadratic; the same two made phnn learn the finger at all (0.451 -> 0.0156 rad).
+    # A free-form H(q, p) starts as a random surface with random minima, whose rollouts wander off:
+    # T(p) + V(q) started near a quadratic starts as an oscillator at the data's own time scale, and
+    # it is what lets phnn learn the finger at all (docs/learners.md, training methods).
     default_options: ClassVar[dict] = {"quadratic_init": True, "separable": True}
 
     def __init__(self, config: LearnerConfig) -> None:

@@ -36,8 +36,8 @@ class Structured(HamiltonianLearner):
     kind: ClassVar[str] = "structured"
     family: ClassVar[str] = "hamiltonian"
     default_lr: ClassVar[float] = 1e-2
-    # V(q) started near a quadratic: finger, 1 s validation rollout 0.159 -> 0.064 rad (0.0173 in
-    # float64, at twice the time, so float64 stays an option).
+    # V(q) started near a quadratic rather than a random surface (docs/learners.md, training
+    # methods); float64 helps it further at twice the time, so float64 stays an option.
     default_options: ClassVar[dict] = {"quadratic_init": True}
 
     def __init__(self, config: LearnerConfig) -> None:

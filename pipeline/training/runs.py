@@ -108,8 +108,8 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
     """The one dataset all runs were trained on: its resolved path and run.json provenance.
 
     Raises:
-        ValueError: runs of different datasets or coordinates, a missing dataset file, or a file
-            whose sha256 differs from the one trained on.
+        ValueError: runs of different datasets or coordinates, a missing dataset file, a file with a
+            non-finite value anywhere, or a file whose sha256 differs from the one trained on.
     """
     by_sha: dict[str, list[Run]] = collections.defaultdict(list)
     for run in runs:
@@ -131,6 +131,8 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
     path = next((c for c in candidates if c.is_file()), None)
     if path is None:
         raise ValueError(f"dataset {recorded} of the runs in {runs_dir} not found")
+    with Dataset(path) as ds:  # a value that is not finite is named where it is, whatever else changed
+        ds.check_finite()
     digest = sha256(path)
     if digest != provenance["sha256"]:
         raise ValueError(f"dataset {path} changed since training: sha256 {digest[:12]}, runs trained on "
@@ -181,7 +183,6 @@ class RunsFolder:
         self.runs = discover_runs(self.path, models)
         data_path, self._trained_on = common_dataset(self.runs, self.path)
         self.ds = Dataset(data_path)
-        self.ds.check_finite()
         self.coordinates: Coordinates = coordinates(self.ds, self.runs[0].coordinate_system)
         mj = from_xml(self.ds.model_xml)
         if int(self.ds.attrs["record_every"]) != round(self.ds.dt / mj.opt.timestep):

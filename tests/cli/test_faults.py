@@ -48,6 +48,54 @@ def test_nan_in_a_dataset_is_refused_before_training_naming_where(joint_h5, tmp_
     assert "val/ctrl holds inf at trajectory 1, sample 7" in _one_line(capsys)
 
 
+def test_nan_in_an_array_no_run_reads_is_caught_by_train_evaluate_and_check(finger_h5, tmp_path, capsys, fast):
+    """The finger learns in q_ind and p_ind; a NaN in its q (which it is judged on, and which every
+    other array was derived from) stops training, evaluation and ``pipeline check`` alike."""
+    data = tmp_path / "finger.h5"
+    shutil.copy(finger_h5, data)
+    runs = tmp_path / "runs"
+    assert main(["train", "--data", str(data), "--learner", "nn", "--runs", str(runs), "--quiet", "--epochs", "1",
+                 "--steps-per-epoch", "2", "--val-trajectories", "1"]) == 0
+    assert main(["check", "--data", str(data)]) == 0
+    assert "ok." in capsys.readouterr().out
+    with h5py.File(data, "r+") as f:
+        f["train/q"][1, 3, 2] = np.nan
+    where = "train/q holds nan at trajectory 1, sample 3"
+    assert main(["check", "--data", str(data)]) == 1
+    assert where in _one_line(capsys)
+    assert main(["train", "--data", str(data), "--learner", "nn", "--out", str(tmp_path / "r"), "--quiet"]) == 1
+    assert where in _one_line(capsys)
+    assert not (tmp_path / "r").exists()
+    assert main(["evaluate", "--runs", str(runs)]) == 1
+    assert where in _one_line(capsys)
+    assert not (runs / "results.json").exists()
+
+
+def test_check_refuses_momenta_that_are_not_the_models(finger_h5, tmp_path, capsys):
+    data = tmp_path / "finger.h5"
+    shutil.copy(finger_h5, data)
+    with h5py.File(data, "r+") as f:
+        f["test/p"][...] = 1.001 * f["test/p"][()]  # a model 0.1 % heavier than the stored one
+    assert main(["check", "--data", str(data)]) == 1
+    err = _one_line(capsys)
+    assert "test: p differs from M(q) q' by" in err and "the momenta are not this model's" in err
+
+
+def test_check_refuses_a_broken_schema_in_one_line(finger_h5, tmp_path, capsys):
+    cases = {
+        "a dropped array": (lambda f: f["val"].__delitem__("pdot"), "split 'val' lacks the arrays ['pdot']"),
+        "wrong units": (lambda f: f["test/qdot"].attrs.__setitem__("units", ["rad"] * 4), "test/qdot's units"),
+        "another model's text": (lambda f: f.attrs.__setitem__("model_sha256", "0" * 64), "model_xml's sha256"),
+    }
+    for name, (corrupt, message) in cases.items():
+        data = tmp_path / f"{name}.h5"
+        shutil.copy(finger_h5, data)
+        with h5py.File(data, "r+") as f:
+            corrupt(f)
+        assert main(["check", "--data", str(data)]) == 1, name
+        assert message in _one_line(capsys), name
+
+
 class _Payload:
     """Unpickling this would create a marker file: it must never happen."""
 
