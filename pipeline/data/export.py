@@ -93,32 +93,91 @@ def _frames(ds: Dataset, split: str) -> dict[str, np.ndarray]:
             for feature, arrays in exported.items()}
 
 
-class _Stats:
-    """Running min, max, mean and std over frames (LeRobot's stats.json), exact in float64."""
+# LeRobot's statistics (lerobot/datasets/compute_stats.py): per feature min, max, mean, std, count and
+# the quantiles of DEFAULT_QUANTILES, keyed as its RunningQuantileStats names them.
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+# RunningQuantileStats' num_quantile_bins: its quantiles are read off a histogram of this many bins.
+QUANTILE_BINS = 5000
+# The margin it puts around [min, max] for the histogram's outer edges.
+QUANTILE_EDGE_PAD = 1e-10
 
-    def __init__(self):
-        self.min, self.max, self.sum, self.sumsq, self.count = {}, {}, {}, {}, 0
 
-    def add(self, columns: dict[str, np.ndarray]) -> None:
-        for key, v in columns.items():
-            v = np.asarray(v, dtype=np.float64).reshape(len(v), -1)
-            lo, hi, total, squares = v.min(0), v.max(0), v.sum(0), (v * v).sum(0)
-            if key not in self.min:
-                self.min[key], self.max[key], self.sum[key], self.sumsq[key] = lo, hi, total, squares
+def _histogram_quantiles(x: np.ndarray) -> dict[str, np.ndarray]:
+    """Each column's QUANTILES of ``x`` (n >= 2, d), by LeRobot's histogram method.
+
+    Followed step for step (``RunningQuantileStats`` over one batch, as ``compute_episode_stats``
+    calls it), so that QUANTILES normalization and LeRobot's tools see the numbers its own writer
+    would store: ``QUANTILE_BINS`` equal bins over [min - pad, max + pad], the first bin whose
+    cumulative count reaches ``q * n``, and linear interpolation inside it. The estimate lies in the
+    bin that holds the ``ceil(q n)``-th smallest value, so it is within one bin width of it.
+    """
+    n = len(x)
+    out = {key: np.empty(x.shape[1]) for key in QUANTILES}
+    for j, column in enumerate(x.T):
+        edges = np.linspace(column.min() - QUANTILE_EDGE_PAD, column.max() + QUANTILE_EDGE_PAD, QUANTILE_BINS + 1)
+        cumsum = np.cumsum(np.histogram(column, bins=edges)[0])
+        for key, q in QUANTILES.items():
+            target = q * n
+            i = int(np.searchsorted(cumsum, target))
+            if i == 0:
+                out[key][j] = edges[0]
+            elif i >= len(cumsum):
+                out[key][j] = edges[-1]
             else:
-                self.min[key] = np.minimum(self.min[key], lo)
-                self.max[key] = np.maximum(self.max[key], hi)
-                self.sum[key], self.sumsq[key] = self.sum[key] + total, self.sumsq[key] + squares
-        self.count += len(next(iter(columns.values())))
+                before, inside = cumsum[i - 1], cumsum[i] - cumsum[i - 1]
+                fraction = (target - before) / inside if inside else 0.0
+                out[key][j] = edges[i] + fraction * (edges[i + 1] - edges[i])
+    return out
 
-    def to_dict(self) -> dict[str, dict[str, list]]:
-        out = {}
-        for key in self.min:
-            mean = self.sum[key] / self.count
-            std = np.sqrt(np.maximum(self.sumsq[key] / self.count - mean * mean, 0.0))
-            out[key] = {"min": self.min[key].tolist(), "max": self.max[key].tolist(), "mean": mean.tolist(),
-                        "std": std.tolist(), "count": [self.count]}
-        return out
+
+def _feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
+    """One feature's statistics over one episode's frames, each an array of the feature's width.
+
+    As LeRobot's ``get_feature_stats`` (axis 0): ``min``/``max`` keep the feature's dtype (integers
+    stay integers), ``count`` is ``[n]``, and an episode of fewer than 2 frames takes its mean for
+    every quantile. Mean and std are computed in float64 on the stored values (LeRobot accumulates in
+    the feature's dtype, float32 by default; these are the exact values its rounding approximates).
+    """
+    x = values.reshape(len(values), -1)
+    wide = x.astype(np.float64)
+    stats = {"min": x.min(0), "max": x.max(0), "mean": wide.mean(0), "std": wide.std(0),
+             "count": np.array([len(x)], dtype=np.int64)}
+    quantiles = _histogram_quantiles(wide) if len(x) >= 2 else {key: stats["mean"].copy() for key in QUANTILES}
+    return {**stats, **quantiles}
+
+
+def _aggregate(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """One feature's dataset-wide statistics from its per-episode ones, as LeRobot's
+    ``aggregate_feature_stats`` merges them: its writer (``save_episode``), ``split_dataset`` and
+    ``aggregate_datasets`` all rebuild ``stats.json`` this way from ``meta/episodes``.
+
+    Min and max are exact; mean and std are exact too (the count-weighted mean, and the parallel
+    variance: within-episode variance plus the spread of the episode means). The quantiles are the
+    count-weighted mean of the episodes' quantiles, not quantiles of all frames: what LeRobot stores.
+    """
+    counts = np.array([e["count"] for e in episodes], dtype=np.int64)  # (episodes, 1): broadcasts over columns
+    total = counts.sum()
+    means = np.stack([e["mean"] for e in episodes])
+    mean = (means * counts).sum(0) / total
+    variance = ((np.stack([e["std"] for e in episodes]) ** 2 + (means - mean) ** 2) * counts).sum(0) / total
+    out = {"min": np.min([e["min"] for e in episodes], axis=0), "max": np.max([e["max"] for e in episodes], axis=0),
+           "mean": mean, "std": np.sqrt(variance), "count": np.array([total], dtype=np.int64)}
+    for key in QUANTILES:
+        out[key] = (np.stack([e[key] for e in episodes]) * counts).sum(0) / total
+    return out
+
+
+def _episode_columns(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, list]:
+    """An episode's statistics as ``meta/episodes`` columns, ``stats/<feature>/<stat>``: LeRobot's
+    ``flatten_dict({"stats": ...})`` of them, each a list (float64, or int64 for ``count`` and an
+    integer feature's ``min``/``max``), as its ``_flush_metadata_buffer`` writes them with pyarrow."""
+    return {f"stats/{feature}/{stat}": value.tolist() for feature, s in stats.items() for stat, value in s.items()}
+
+
+def _stats_json(episodes: list[dict[str, dict[str, np.ndarray]]]) -> dict[str, dict[str, list]]:
+    """``meta/stats.json``: every feature's per-episode statistics merged (``_aggregate``)."""
+    return {feature: {stat: value.tolist() for stat, value in _aggregate([e[feature] for e in episodes]).items()}
+            for feature in episodes[0]}
 
 
 def _tasks_table(pa, kinds: list[str]):
@@ -137,6 +196,65 @@ def _tasks_table(pa, kinds: list[str]):
     }
     table = pa.table({"task_index": pa.array(range(len(kinds)), pa.int64()), "task": pa.array(kinds, pa.string())})
     return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
+# The dataset card's front matter, as LeRobot's ``create_lerobot_dataset_card`` fills huggingface_hub's
+# DatasetCardData. The project declares no license, and "unknown" is the hub's identifier for that.
+CARD_LICENSE = "unknown"
+CARD_TAGS = ("LeRobot", "tendon-finger", "mujoco", "simulation")
+CARD_DATA_FILES = "data/*/*.parquet"
+
+
+def _yaml_scalar(text: str) -> str:
+    # JSON strings are YAML scalars: quote only what plain YAML could misread.
+    return text if text.replace("-", "").replace("_", "").replace(".", "").isalnum() else json.dumps(text)
+
+
+def dataset_card(info: dict) -> str:
+    """The folder's ``README.md``: a Hugging Face dataset card laid out as LeRobot's own.
+
+    Its front matter carries LeRobot's keys (``license``, ``task_categories: [robotics]``, ``tags``
+    starting with ``LeRobot``, and a ``default`` config over ``data/*/*.parquet``); its body gives the
+    provenance (source file and sha256, model and its hash), the splits as episode ranges, each
+    feature's names and units, and ``meta/info.json`` whole, as LeRobot's card shows it.
+
+    Args:
+        info: the export's ``meta/info.json``.
+    """
+    source = info["source"]
+    tags = [*CARD_TAGS, source["model_name"]]
+    front = ["---",
+             "# For reference on dataset card metadata, see the spec: "
+             "https://github.com/huggingface/hub-docs/blob/main/datasetcard.md?plain=1",
+             "# Doc / guide: https://huggingface.co/docs/hub/datasets-cards",
+             f"license: {CARD_LICENSE}", "task_categories:", "- robotics", "tags:",
+             *(f"- {_yaml_scalar(t)}" for t in tags),
+             "configs:", "- config_name: default", f"  data_files: {CARD_DATA_FILES}", "---"]
+    splits = ["| split | episodes (first:last+1) |", "|---|---|",
+              *(f"| {name} | {span} |" for name, span in info["splits"].items())]
+    feats = ["| feature | dtype | shape | names | units |", "|---|---|---|---|---|",
+             *(f"| `{k}` | {f['dtype']} | {f['shape']} | {', '.join(f['names'] or []) or '-'} | "
+               f"{', '.join(f.get('units', [])) or '-'} |" for k, f in info["features"].items())]
+    body = [
+        "This dataset was exported by tendon-finger (`python -m pipeline export --format lerobot`) in the "
+        f"[LeRobot](https://github.com/huggingface/lerobot) {info['codebase_version']} format.", "",
+        "## Dataset Description", "",
+        f"MuJoCo simulation of the `{source['model_name']}` model: {info['total_episodes']} episodes (one per "
+        f"trajectory), {info['total_frames']} frames at {info['fps']} fps; a task is the excitation kind.", "",
+        f"- **Source file:** `{source['path']}`",
+        f"- **Source sha256:** `{source['sha256']}`",
+        f"- **Model:** `{source['model_name']}` (MJCF sha256 `{source['model_sha256']}`)",
+        f"- **Schema version:** {source['schema_version']}, created {source['created_utc']} (UTC)",
+        f"- **License:** {CARD_LICENSE}", "",
+        "### Splits", "", *splits, "",
+        "### Features", "", *feats, "",
+        "`meta/stats.json` and the `stats/<feature>/<stat>` columns of `meta/episodes` hold min, max, mean, std, "
+        "count and the quantiles " + ", ".join(QUANTILES) + " (LeRobot's histogram estimates; dataset-wide, "
+        "the count-weighted mean of the episodes' quantiles, as LeRobot merges them).", "",
+        "## Dataset Structure", "",
+        "[meta/info.json](meta/info.json):", "```json", json.dumps(info, indent=4), "```",
+    ]
+    return "\n".join(front + [""] + body) + "\n"
 
 
 def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: bool = False) -> dict:
@@ -172,7 +290,7 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
     float_type = pa.float32() if dtype == "float32" else pa.float64()
     schema = pa.schema([(k, pa.list_(float_type, f["shape"][0])) for k, f in feats.items() if k not in INDEX_FEATURES]
                        + [("timestamp", pa.float32())] + [(k, pa.int64()) for k in INDEX_FEATURES if k != "timestamp"])
-    stats, episodes, splits = _Stats(), [], {}
+    stats, episodes, splits = [], [], {}
     with atomic_dir(out) as tmp:
         writer, file_bytes, chunk, file = None, 0, 0, 0
         frame = 0
@@ -198,11 +316,11 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
                     writer = pq.ParquetWriter(path, schema)
                 writer.write_table(table)
                 file_bytes += table.nbytes
-                stats.add(columns)
+                stats.append({k: _feature_stats(v) for k, v in columns.items()})
                 episodes.append({"episode_index": len(episodes), "tasks": [excitation[e]["kind"]], "length": T,
                                  "data/chunk_index": chunk, "data/file_index": file, "dataset_from_index": frame,
-                                 "dataset_to_index": frame + T, "meta/episodes/chunk_index": 0,
-                                 "meta/episodes/file_index": 0, "split": split})
+                                 "dataset_to_index": frame + T, **_episode_columns(stats[-1]),
+                                 "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0, "split": split})
                 frame += T
             splits[split] = f"{first}:{len(episodes)}"
         if writer is not None:
@@ -220,6 +338,7 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
                        "record_dt": ds.dt, "created_utc": ds.attrs["created_utc"]},
         }
         (tmp / "meta/info.json").write_text(json.dumps(info, indent=4) + "\n")
-        (tmp / "meta/stats.json").write_text(json.dumps(stats.to_dict(), indent=4) + "\n")
+        (tmp / "meta/stats.json").write_text(json.dumps(_stats_json(stats), indent=4) + "\n")
+        (tmp / "README.md").write_text(dataset_card(info))
     ds.close()
     return info
