@@ -25,7 +25,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data export train evaluate replay bench scaling benchmark clean
+.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -85,6 +85,26 @@ export: $(MODELS:%=exports/%/meta/info.json)
 
 exports/%/meta/info.json: data/%.h5 pipeline/data/export.py | setup
 	$(PY) -m pipeline export --data $< --format lerobot --out exports/$* --overwrite
+
+# The export read by the real LeRobot (tools/lerobot_check.py), in a venv of its own: lerobot's pins
+# conflict with ours. A small finger dataset is written with .venv, then checked offline. Not part of test.
+LEROBOT_VENV := .venv-lerobot
+LEROBOT_PY := $(LEROBOT_VENV)/bin/python
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed-stamp
+LEROBOT_CHECK := exports/lerobot-check
+
+$(LEROBOT_STAMP): tools/lerobot-requirements.txt
+	test -x $(LEROBOT_PY) || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_PY) -m pip install --quiet --disable-pip-version-check --no-deps -r tools/lerobot-requirements.txt
+	@# lerobot's own requirements (torch<2.11, rerun-sdk, opencv, wandb, ...) are not what it needs here.
+	$(LEROBOT_PY) -m pip install --quiet --disable-pip-version-check --no-deps lerobot==0.4.4
+	touch $@
+
+lerobot-check: setup $(LEROBOT_STAMP)
+	rm -rf $(LEROBOT_CHECK) && mkdir -p $(LEROBOT_CHECK)
+	$(PY) -m pipeline data --model finger --out $(LEROBOT_CHECK)/finger.h5 --trajectories 12 --seconds 1 --overwrite
+	$(PY) -m pipeline export --data $(LEROBOT_CHECK)/finger.h5 --format lerobot --out $(LEROBOT_CHECK)/finger
+	HF_HUB_OFFLINE=1 HF_HOME=$(LEROBOT_CHECK)/hf-home $(LEROBOT_PY) tools/lerobot_check.py $(LEROBOT_CHECK)/finger
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
