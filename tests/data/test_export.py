@@ -1,4 +1,8 @@
-"""The LeRobot v3 export: its metadata, its frames against the HDF5 file, and Rerun's own loader."""
+"""The LeRobot v3 export: its metadata, its frames against the HDF5 file, its statistics (per episode
+and merged, as LeRobot computes them) against numpy, its dataset card, and Rerun's own loader.
+
+LeRobot itself is not installed here (its pins conflict with ours): ``make lerobot-check`` runs
+LeRobot 0.4.4's own code on an export (tools/lerobot_check.py)."""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from rerun.chunk import RrdReader
@@ -17,6 +22,12 @@ from pipeline.data.dataset import Dataset, DatasetError, sha256
 from pipeline.data.export import export_lerobot
 
 RERUN = Path(sys.executable).with_name("rerun")
+# LeRobot's statistics (lerobot/datasets/compute_stats.py): DEFAULT_QUANTILES under their keys, read
+# off a histogram of RunningQuantileStats' 5000 bins.
+MOMENTS = ("min", "max", "mean", "std", "count")
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+BINS = 5000
+EPS = np.finfo(np.float64).eps
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +40,21 @@ def exported(finger_h5, tmp_path_factory) -> tuple[Dataset, Path, dict]:
 def _frames(out: Path) -> dict[str, np.ndarray]:
     table = pq.read_table(sorted((out / "data").glob("chunk-*/file-*.parquet")))
     return {name: np.array(table.column(name).to_pylist()) for name in table.column_names}
+
+
+def _episode_frames(out: Path, info: dict) -> list[tuple[dict, dict[str, np.ndarray]]]:
+    """Each episode's meta/episodes row with its frames of every feature, (T, width) in float64."""
+    frames = _frames(out)
+    rows = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    return [(row, {k: frames[k][row["dataset_from_index"]:row["dataset_to_index"]].reshape(row["length"], -1)
+                   .astype(np.float64) for k in info["features"]}) for row in rows]
+
+
+def _quantile_tolerance(x: np.ndarray) -> np.ndarray:
+    """How far LeRobot's quantile of each column of x may be from the ``ceil(q n)``-th smallest value:
+    it interpolates inside the histogram bin that holds that value, so by one bin width (its span over
+    BINS, with the 1e-10 margins), plus the float64 rounding of the bin edges."""
+    return (x.max(0) - x.min(0) + 2e-10) / BINS + 4 * EPS * np.abs(x).max(0)
 
 
 def test_info_counts_every_sample_and_names_every_column(exported):
@@ -149,3 +175,98 @@ def test_a_killed_exports_leftover_folder_is_removed_by_the_next_export(finger_h
     (leftover / "data").mkdir(parents=True)
     export_lerobot(finger_h5, tmp_path / "out")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_quantiles_are_lerobots_histogram_estimates_of_the_frames(exported):
+    _, out, info = exported
+    stats = json.loads((out / "meta/stats.json").read_text())
+    episodes = _episode_frames(out, info)
+    for feature in info["features"]:
+        centre, tolerance, total = 0.0, 0.0, 0
+        for row, frames in episodes:
+            x = np.sort(frames[feature], axis=0)
+            n, tol = len(x), _quantile_tolerance(x)
+            for key, q in QUANTILES.items():
+                kth = x[int(np.ceil(q * n)) - 1]  # the ceil(q n)-th smallest, as LeRobot's target count q n
+                got = np.asarray(row[f"stats/{feature}/{key}"])
+                assert np.all(np.abs(got - kth) <= tol), (row["episode_index"], feature, key, got - kth, tol)
+            centre = centre + n * x[np.ceil(np.array(list(QUANTILES.values())) * n).astype(int) - 1]
+            tolerance, total = tolerance + n * tol, total + n
+        # Dataset-wide, LeRobot averages the episodes' quantiles weighted by their frame counts
+        # (aggregate_feature_stats), so stats.json is within the same average of the bin widths.
+        got = np.array([stats[feature][key] for key in QUANTILES])
+        assert np.all(np.abs(got - centre / total) <= tolerance / total), feature
+
+
+def test_every_episode_carries_lerobots_stats_columns(exported):
+    _, out, info = exported
+    schema = pq.read_schema(out / "meta/episodes/chunk-000/file-000.parquet")
+    for feature, spec in info["features"].items():
+        integer = spec["dtype"] == "int64"
+        for stat in (*MOMENTS, *QUANTILES):
+            # As LeRobot's writer stores them: lists of doubles, of int64 for count and for an integer
+            # feature's min and max (pyarrow's types for numpy's tolist()).
+            whole = stat == "count" or (integer and stat in ("min", "max"))
+            assert schema.field(f"stats/{feature}/{stat}").type == pa.list_(pa.int64() if whole else pa.float64())
+    for row, frames in _episode_frames(out, info):
+        for feature, x in frames.items():
+            s = {stat: np.asarray(row[f"stats/{feature}/{stat}"]) for stat in (*MOMENTS, *QUANTILES)}
+            width = info["features"][feature]["shape"][0]
+            assert all(v.shape == (width,) for k, v in s.items() if k != "count"), feature
+            assert s["count"].tolist() == [row["length"]] == [len(x)]
+            assert np.array_equal(s["min"], x.min(0)) and np.array_equal(s["max"], x.max(0)), feature
+            scale = np.abs(x).max(0)
+            assert np.all(np.abs(s["mean"] - x.mean(0)) <= 1e-12 * scale), feature
+            assert np.all(np.abs(s["std"] - x.std(0)) <= 1e-12 * scale), feature
+
+
+def test_per_episode_stats_merge_into_stats_json(exported):
+    _, out, info = exported
+    stats = json.loads((out / "meta/stats.json").read_text())
+    episodes = _episode_frames(out, info)
+    everything = {k: np.concatenate([frames[k] for _, frames in episodes]) for k in info["features"]}
+    for feature in info["features"]:
+        col = {stat: np.array([row[f"stats/{feature}/{stat}"] for row, _ in episodes], dtype=np.float64)
+               for stat in (*MOMENTS, *QUANTILES)}
+        n = col["count"]  # (episodes, 1): each episode's weight
+        total = n.sum()
+        mean = (col["mean"] * n).sum(0) / total
+        # The parallel variance: within-episode variance plus the spread of the episode means.
+        std = np.sqrt(((col["std"] ** 2 + (col["mean"] - mean) ** 2) * n).sum(0) / total)
+        s = {k: np.asarray(v, dtype=np.float64) for k, v in stats[feature].items()}
+        x = everything[feature]
+        scale = np.abs(x).max(0)
+        assert s["count"].tolist() == [total] == [len(x)] == [info["total_frames"]]
+        assert np.array_equal(s["min"], col["min"].min(0)) and np.array_equal(s["max"], col["max"].max(0))
+        assert np.array_equal(s["min"], x.min(0)) and np.array_equal(s["max"], x.max(0)), feature
+        for name, merged, direct in (("mean", mean, x.mean(0)), ("std", std, x.std(0))):
+            assert np.all(np.abs(s[name] - merged) <= 1e-12 * scale), (feature, name)
+            assert np.all(np.abs(s[name] - direct) <= 1e-12 * scale), (feature, name)
+        for key in QUANTILES:
+            assert np.all(np.abs(s[key] - (col[key] * n).sum(0) / total) <= 1e-12 * scale), (feature, key)
+
+
+def test_an_episode_of_one_frame_takes_its_mean_for_every_quantile():
+    from pipeline.data.export import _feature_stats
+
+    s = _feature_stats(np.array([[1.5, -2.0]], dtype=np.float32))  # LeRobot's _compute_basic_stats
+    assert s["count"].tolist() == [1] and s["std"].tolist() == [0.0, 0.0]
+    assert all(s[key].tolist() == [1.5, -2.0] for key in QUANTILES)
+
+
+def test_the_dataset_card_names_the_source_and_reads_as_lerobots(exported):
+    ds, out, info = exported
+    card = (out / "README.md").read_text()
+    front, body = card.split("\n---\n", 1)
+    assert front.startswith("---\n")
+    front = front.splitlines()
+    for block in (["task_categories:", "- robotics"], ["tags:", "- LeRobot"],
+                  ["configs:", "- config_name: default", "  data_files: data/*/*.parquet"]):
+        i = front.index(block[0])
+        assert front[i : i + len(block)] == block
+    assert any(line.startswith("license: ") for line in front)
+    assert sorted(out.glob("data/*/*.parquet")) == sorted((out / "data").glob("chunk-*/file-*.parquet"))
+    assert sha256(ds.path) in body and ds.attrs["model_sha256"] in body and str(ds.path) in body
+    for split, span in info["splits"].items():
+        assert f"| {split} | {span} |" in body
+    assert "| rad, rad, rad, rad, rad/s, rad/s, rad/s, rad/s |" in body  # observation.state's units
