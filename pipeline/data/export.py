@@ -14,6 +14,12 @@ Each feature carries LeRobot's ``dtype``, ``shape`` and ``names``, and, beyond L
 ``units`` of each column from the file's schema-2 attributes. A task is the trajectory's
 excitation kind (``free``, ``noise``, ``chirp``, ...). ``info.json["source"]`` names the HDF5 file
 (path, sha256, schema version, model and its hash) the export came from.
+
+Statistics follow LeRobot's writer (lerobot 0.4.4, ``datasets/compute_stats.py``): each episode's
+min, max, mean, std, count and quantiles q01, q10, q50, q90, q99 (histogram estimates) go into
+``meta/episodes`` as ``stats/<feature>/<stat>`` columns, and ``stats.json`` is their merge, the way
+LeRobot's own tools (``split_dataset``, ``aggregate_datasets``) rebuild it. ``README.md`` is a
+Hugging Face dataset card laid out as LeRobot's, with the provenance.
 """
 
 from __future__ import annotations
@@ -103,13 +109,15 @@ QUANTILE_EDGE_PAD = 1e-10
 
 
 def _histogram_quantiles(x: np.ndarray) -> dict[str, np.ndarray]:
-    """Each column's QUANTILES of ``x`` (n >= 2, d), by LeRobot's histogram method.
+    """Each column's QUANTILES of ``x`` (n, d), n >= 2, by LeRobot's histogram method.
 
     Followed step for step (``RunningQuantileStats`` over one batch, as ``compute_episode_stats``
     calls it), so that QUANTILES normalization and LeRobot's tools see the numbers its own writer
     would store: ``QUANTILE_BINS`` equal bins over [min - pad, max + pad], the first bin whose
     cumulative count reaches ``q * n``, and linear interpolation inside it. The estimate lies in the
-    bin that holds the ``ceil(q n)``-th smallest value, so it is within one bin width of it.
+    bin that holds the ``ceil(q n)``-th smallest value, so it is within one bin width of it. ``x`` is
+    float64: from float32 frames LeRobot's edges round differently, which can move an estimate by up
+    to two bin widths (each estimate is within one of the same value).
     """
     n = len(x)
     out = {key: np.empty(x.shape[1]) for key in QUANTILES}
@@ -135,8 +143,9 @@ def _feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
 
     As LeRobot's ``get_feature_stats`` (axis 0): ``min``/``max`` keep the feature's dtype (integers
     stay integers), ``count`` is ``[n]``, and an episode of fewer than 2 frames takes its mean for
-    every quantile. Mean and std are computed in float64 on the stored values (LeRobot accumulates in
-    the feature's dtype, float32 by default; these are the exact values its rounding approximates).
+    every quantile. Mean and std are numpy's, in float64 on the stored values: LeRobot's one-pass
+    ``sqrt(E[x^2] - mean^2)``, accumulated in the feature's dtype (float32 by default), approximates
+    the same numbers.
     """
     x = values.reshape(len(values), -1)
     wide = x.astype(np.float64)
@@ -153,7 +162,9 @@ def _aggregate(episodes: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
     Min and max are exact; mean and std are exact too (the count-weighted mean, and the parallel
     variance: within-episode variance plus the spread of the episode means). The quantiles are the
-    count-weighted mean of the episodes' quantiles, not quantiles of all frames: what LeRobot stores.
+    count-weighted mean of the episodes' quantiles, not quantiles of all frames: what LeRobot stores,
+    and what its tools would write again from these columns. (Its writer merges one episode at a time,
+    ``aggregate_stats([stats, episode])``; that is the same sums, in another rounding order.)
     """
     counts = np.array([e["count"] for e in episodes], dtype=np.int64)  # (episodes, 1): broadcasts over columns
     total = counts.sum()
@@ -259,6 +270,9 @@ def dataset_card(info: dict) -> str:
 
 def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: bool = False) -> dict:
     """Writes a dataset file as a LeRobot v3 folder, atomically (nothing is left of a failed export).
+
+    The folder holds the frames, LeRobot's metadata and statistics (per episode in ``meta/episodes``,
+    merged in ``meta/stats.json``) and a dataset card, ``README.md``.
 
     Args:
         data: the schema-2 ``.h5`` file.
