@@ -29,7 +29,6 @@ import pyarrow.parquet as pq
 REPO_ID = "local/tendon-finger-check"
 QUANTILE_KEYS = ("q01", "q10", "q50", "q90", "q99")
 BINS = 5000  # RunningQuantileStats' default num_quantile_bins
-F32 = float(np.finfo(np.float32).eps)
 
 
 class CheckFailed(AssertionError):
@@ -100,12 +99,18 @@ def check_frames(ctx: dict) -> str:
         item = ds[i]
         for k in keys:
             got[k].append(item[k].numpy())
+    narrowed = []
     for k in keys:
         want = table[k]
         have = np.array(got[k]).reshape(want.shape)
+        # LeRobot hands float64 columns out as float32 (hf_transform_to_torch: torch.tensor of lists).
+        if want.dtype == np.float64 and have.dtype == np.float32:
+            narrowed.append(k)
+            want = want.astype(np.float32)
         expect(have.dtype == want.dtype, f"{k}: LeRobotDataset gives {have.dtype}, the parquet holds {want.dtype}")
         expect(np.array_equal(have, want), f"{k}: LeRobotDataset's frames differ from the parquet's")
-    return f"every frame of {len(keys)} features equal to the parquet"
+    note = f" (float64 read as float32: {', '.join(narrowed)})" if narrowed else ""
+    return f"every frame of {len(keys)} features equal to the parquet{note}"
 
 
 def check_episode_stats_are_lerobots(ctx: dict) -> str:
@@ -120,7 +125,7 @@ def check_episode_stats_are_lerobots(ctx: dict) -> str:
         for key in keys:
             column = f"stats/{key}/q01"
             expect(column in row, f"meta/episodes lacks {column}")
-        # The same steps in float64 (this export's precision) must give the same numbers.
+        # The same steps in float64 (the precision of these columns) must give the same numbers.
         exact = compute_episode_stats({k: table[k][span].astype(np.float64) for k in keys}, info["features"])
         # As LeRobot's writer would have them: the stored dtype (float32 accumulates in float32).
         stored = compute_episode_stats({k: table[k][span] for k in keys}, info["features"])
@@ -195,10 +200,11 @@ def check_quantiles_normalizer(ctx: dict) -> str:
         q01, q99 = np.asarray(stats[key]["q01"]), np.asarray(stats[key]["q99"])
         denom = np.where(q99 == q01, eps, q99 - q01)
         want = 2.0 * (x - q01) / denom - 1.0
-        # LeRobot computes in the frames' float32: a few roundings of x, q01 and the quotient.
-        tol = 8 * F32 * (1.0 + (np.abs(x) + np.abs(q01) + np.abs(q99)) / np.abs(denom))
         y = got[key].numpy()
-        expect(y.dtype == np.float32, f"{key}: normalized dtype {y.dtype}, expected float32")
+        expect(y.dtype == table[key].dtype, f"{key}: normalized dtype {y.dtype}, the frames' {table[key].dtype}")
+        # LeRobot computes in the frames' dtype: a few roundings of x, q01 and the quotient.
+        rounding = float(np.finfo(y.dtype).eps)
+        tol = 8 * rounding * (1.0 + (np.abs(x) + np.abs(q01) + np.abs(q99)) / np.abs(denom))
         expect_close(f"QUANTILES {key}", y, want, atol=tol)
         # Not a pass mark: q01 and q99 are averages of the episodes' quantiles (LeRobot's merge), so
         # where episodes differ they lie well inside the dataset's own 1 % and 99 % points.

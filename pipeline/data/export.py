@@ -302,7 +302,10 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
     kinds = sorted({e["kind"] for s in ds.splits for e in ds.excitation(s)})
     task_of = {kind: i for i, kind in enumerate(kinds)}
     float_type = pa.float32() if dtype == "float32" else pa.float64()
-    schema = pa.schema([(k, pa.list_(float_type, f["shape"][0])) for k, f in feats.items() if k not in INDEX_FEATURES]
+    # A feature of shape [1] is a plain value per frame: LeRobot's reader (get_hf_features_from_features)
+    # declares it a scalar and cannot cast a one-element list to one.
+    schema = pa.schema([(k, pa.list_(float_type, f["shape"][0]) if f["shape"][0] > 1 else float_type)
+                        for k, f in feats.items() if k not in INDEX_FEATURES]
                        + [("timestamp", pa.float32())] + [(k, pa.int64()) for k in INDEX_FEATURES if k != "timestamp"])
     stats, episodes, splits = [], [], {}
     with atomic_dir(out) as tmp:
@@ -318,7 +321,8 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
                 columns.update(timestamp=t, frame_index=np.arange(T), episode_index=np.full(T, len(episodes)),
                                index=frame + np.arange(T), task_index=np.full(T, task_of[excitation[e]["kind"]]))
                 table = pa.table({k: (pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1)), v.shape[1])
-                                      if v.ndim == 2 else pa.array(v)) for k, v in columns.items()}, schema=schema)
+                                      if v.ndim == 2 and v.shape[1] > 1 else pa.array(v.reshape(-1)))
+                                  for k, v in columns.items()}, schema=schema)
                 if writer is not None and file_bytes + table.nbytes > DATA_FILE_MB * 2**20:
                     writer.close()
                     writer, file_bytes = None, 0

@@ -270,3 +270,19 @@ def test_the_dataset_card_names_the_source_and_reads_as_lerobots(exported):
     for split, span in info["splits"].items():
         assert f"| {split} | {span} |" in body
     assert "| rad, rad, rad, rad, rad/s, rad/s, rad/s, rad/s |" in body  # observation.state's units
+
+
+def test_a_feature_of_width_one_is_a_plain_value_per_frame(joint_h5, tmp_path):
+    # LeRobot's reader (get_hf_features_from_features) declares a shape-[1] feature a scalar, and
+    # cannot cast a one-element list to it: the joint's single actuator and momentum are plain floats.
+    info = export_lerobot(joint_h5, tmp_path / "joint")
+    assert info["features"]["action"]["shape"] == info["features"]["observation.momentum"]["shape"] == [1]
+    schema = pq.read_schema(tmp_path / "joint/data/chunk-000/file-000.parquet")
+    for feature, spec in info["features"].items():
+        if spec["dtype"] == "float32":
+            width = spec["shape"][0]
+            assert schema.field(feature).type == (pa.list_(pa.float32(), width) if width > 1 else pa.float32())
+    ds = Dataset(joint_h5)
+    n = ds.trajectories("train") * len(ds.time("train"))
+    ctrl = ds.read("train", ["ctrl"])["ctrl"].reshape(n)
+    assert np.array_equal(_frames(tmp_path / "joint")["action"][:n], ctrl.astype(np.float32))
