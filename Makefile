@@ -87,11 +87,13 @@ exports/%/meta/info.json: data/%.h5 pipeline/data/export.py | setup
 	$(PY) -m pipeline export --data $< --format lerobot --out exports/$* --overwrite
 
 # The export read by the real LeRobot (tools/lerobot_check.py), in a venv of its own: lerobot's pins
-# conflict with ours. A small finger dataset is written with .venv, then checked offline. Not part of test.
+# conflict with ours. Small datasets are written with .venv, then checked offline. Not part of test.
 LEROBOT_VENV := .venv-lerobot
 LEROBOT_PY := $(LEROBOT_VENV)/bin/python
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed-stamp
 LEROBOT_CHECK := exports/lerobot-check
+# finger: vector features and a joint equality; joint: features of width one (plain values per frame).
+LEROBOT_CHECK_MODELS := finger joint
 
 $(LEROBOT_STAMP): tools/lerobot-requirements.txt
 	test -x $(LEROBOT_PY) || $(PYTHON) -m venv $(LEROBOT_VENV)
@@ -102,9 +104,11 @@ $(LEROBOT_STAMP): tools/lerobot-requirements.txt
 
 lerobot-check: setup $(LEROBOT_STAMP)
 	rm -rf $(LEROBOT_CHECK) && mkdir -p $(LEROBOT_CHECK)
-	$(PY) -m pipeline data --model finger --out $(LEROBOT_CHECK)/finger.h5 --trajectories 12 --seconds 1 --overwrite
-	$(PY) -m pipeline export --data $(LEROBOT_CHECK)/finger.h5 --format lerobot --out $(LEROBOT_CHECK)/finger
-	HF_HUB_OFFLINE=1 HF_HOME=$(LEROBOT_CHECK)/hf-home $(LEROBOT_PY) tools/lerobot_check.py $(LEROBOT_CHECK)/finger
+	set -e; for m in $(LEROBOT_CHECK_MODELS); do \
+	    $(PY) -m pipeline data --model $$m --out $(LEROBOT_CHECK)/$$m.h5 --trajectories 12 --seconds 1 --overwrite; \
+	    $(PY) -m pipeline export --data $(LEROBOT_CHECK)/$$m.h5 --format lerobot --out $(LEROBOT_CHECK)/$$m; \
+	    HF_HUB_OFFLINE=1 HF_HOME=$(LEROBOT_CHECK)/hf-home $(LEROBOT_PY) tools/lerobot_check.py $(LEROBOT_CHECK)/$$m; \
+	done
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
