@@ -117,7 +117,7 @@ def add_upgrade(sub: argparse._SubParsersAction) -> None:
 def _export(args: argparse.Namespace) -> int:
     from pipeline.data.export import export_lerobot
 
-    info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite)
+    info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite, license=args.license)
     splits = ", ".join(f"{s} {r}" for s, r in info["splits"].items())
     print(f"wrote {args.out}: LeRobot {info['codebase_version']}, {info['total_episodes']} episodes "
           f"({splits}), {info['total_frames']} frames at {info['fps']} fps")
@@ -132,4 +132,6 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                    help="of the float features: float32 (LeRobot's convention) or float64 (exact)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    p.add_argument("--license", default="unknown", help="the dataset card's license, a Hugging Face identifier "
+                                                        "such as mit or cc-by-4.0 (default: unknown, none chosen)")
     p.set_defaults(run=_export)

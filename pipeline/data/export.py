@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.data.dataset import Dataset, DatasetError, sha256
+from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.files import atomic_dir
 
 CODEBASE_VERSION = "v3.0"
@@ -210,7 +210,8 @@ def _tasks_table(pa, kinds: list[str]):
 
 
 # The dataset card's front matter, as LeRobot's ``create_lerobot_dataset_card`` fills huggingface_hub's
-# DatasetCardData. The project declares no license, and "unknown" is the hub's identifier for that.
+# DatasetCardData. A dataset's license is its owner's to choose (the data of a user's own MJCF is
+# theirs): "unknown", the hub's identifier for none chosen, unless ``--license`` says.
 CARD_LICENSE = "unknown"
 CARD_TAGS = ("LeRobot", "tendon-finger", "mujoco", "simulation")
 CARD_DATA_FILES = "data/*/*.parquet"
@@ -221,7 +222,7 @@ def _yaml_scalar(text: str) -> str:
     return text if text.replace("-", "").replace("_", "").replace(".", "").isalnum() else json.dumps(text)
 
 
-def dataset_card(info: dict) -> str:
+def dataset_card(info: dict, *, license: str = CARD_LICENSE) -> str:
     """The folder's ``README.md``: a Hugging Face dataset card laid out as LeRobot's own.
 
     Its front matter carries LeRobot's keys (``license``, ``task_categories: [robotics]``, ``tags``
@@ -231,6 +232,7 @@ def dataset_card(info: dict) -> str:
 
     Args:
         info: the export's ``meta/info.json``.
+        license: the card's license identifier (the hub's, e.g. ``mit``, ``cc-by-4.0``).
     """
     source = info["source"]
     tags = [*CARD_TAGS, source["model_name"]]
@@ -238,7 +240,7 @@ def dataset_card(info: dict) -> str:
              "# For reference on dataset card metadata, see the spec: "
              "https://github.com/huggingface/hub-docs/blob/main/datasetcard.md?plain=1",
              "# Doc / guide: https://huggingface.co/docs/hub/datasets-cards",
-             f"license: {CARD_LICENSE}", "task_categories:", "- robotics", "tags:",
+             f"license: {_yaml_scalar(license)}", "task_categories:", "- robotics", "tags:",
              *(f"- {_yaml_scalar(t)}" for t in tags),
              "configs:", "- config_name: default", f"  data_files: {CARD_DATA_FILES}", "---"]
     splits = ["| split | episodes (first:last+1) |", "|---|---|",
@@ -256,7 +258,7 @@ def dataset_card(info: dict) -> str:
         f"- **Source sha256:** `{source['sha256']}`",
         f"- **Model:** `{source['model_name']}` (MJCF sha256 `{source['model_sha256']}`)",
         f"- **Schema version:** {source['schema_version']}, created {source['created_utc']} (UTC)",
-        f"- **License:** {CARD_LICENSE}", "",
+        f"- **License:** {license}", "",
         "### Splits", "", *splits, "",
         "### Features", "", *feats, "",
         "`meta/stats.json` and the `stats/<feature>/<stat>` columns of `meta/episodes` hold min, max, mean, std, "
@@ -268,7 +270,8 @@ def dataset_card(info: dict) -> str:
     return "\n".join(front + [""] + body) + "\n"
 
 
-def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: bool = False) -> dict:
+def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: bool = False,
+                   license: str = CARD_LICENSE) -> dict:
     """Writes a dataset file as a LeRobot v3 folder, atomically (nothing is left of a failed export).
 
     The folder holds the frames, LeRobot's metadata and statistics (per episode in ``meta/episodes``,
@@ -280,6 +283,7 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
         dtype: of the float features: ``float32`` (LeRobot's convention: what its policies take) or
             ``float64`` (every value exactly as MuJoCo computed it).
         overwrite: replace an existing ``out``.
+        license: the dataset card's license identifier (default: none chosen).
 
     Returns:
         The written ``meta/info.json``.
@@ -351,12 +355,10 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
             "total_episodes": len(episodes), "total_frames": frame, "total_tasks": len(kinds),
             "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILE_MB, "video_files_size_in_mb": 500,
             "fps": fps, "splits": splits, "data_path": DATA_PATH, "video_path": None, "features": feats,
-            "source": {"path": str(ds.path), "sha256": sha256(ds.path), "schema_version": ds.attrs["schema_version"],
-                       "model_name": ds.attrs["model_name"], "model_sha256": ds.attrs["model_sha256"],
-                       "record_dt": ds.dt, "created_utc": ds.attrs["created_utc"]},
+            "source": ds.provenance(),
         }
         (tmp / "meta/info.json").write_text(json.dumps(info, indent=4) + "\n")
         (tmp / "meta/stats.json").write_text(json.dumps(_stats_json(stats), indent=4) + "\n")
-        (tmp / "README.md").write_text(dataset_card(info))
+        (tmp / "README.md").write_text(dataset_card(info, license=license))
     ds.close()
     return info

@@ -264,12 +264,19 @@ def test_the_dataset_card_names_the_source_and_reads_as_lerobots(exported):
                   ["configs:", "- config_name: default", "  data_files: data/*/*.parquet"]):
         i = front.index(block[0])
         assert front[i : i + len(block)] == block
-    assert any(line.startswith("license: ") for line in front)
+    assert "license: unknown" in front  # none chosen unless the exporter says
     assert sorted(out.glob("data/*/*.parquet")) == sorted((out / "data").glob("chunk-*/file-*.parquet"))
     assert sha256(ds.path) in body and ds.attrs["model_sha256"] in body and str(ds.path) in body
     for split, span in info["splits"].items():
         assert f"| {split} | {span} |" in body
     assert "| rad, rad, rad, rad, rad/s, rad/s, rad/s, rad/s |" in body  # observation.state's units
+
+
+def test_the_cards_license_is_the_exporters_choice(joint_h5, tmp_path):
+    assert main(["export", "--data", str(joint_h5), "--format", "lerobot", "--out", str(tmp_path / "j"),
+                 "--license", "cc-by-4.0"]) == 0
+    card = (tmp_path / "j" / "README.md").read_text()
+    assert "\nlicense: cc-by-4.0\n" in card.split("\n---\n", 1)[0] + "\n" and "**License:** cc-by-4.0" in card
 
 
 def test_a_feature_of_width_one_is_a_plain_value_per_frame(joint_h5, tmp_path):
