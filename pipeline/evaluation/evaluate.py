@@ -179,10 +179,8 @@ def _split_inputs(folder: RunsFolder, split: str, indices: np.ndarray, horizons_
                   extra_horizons: Sequence[float]) -> SplitInputs:
     """The split's selected trajectories: every array the comparison in (q, p) and the learners'
     own states and rates need, with the horizons clipped to them."""
-    names = list(dict.fromkeys([*folder.coordinates.keys(), *folder.state_keys(), "ctrl", "q", "qdot",
-                                "energy_kinetic", "energy_potential"]))
-    a = folder.ds.read(split, names, trajectories=indices)
-    horizons = make_horizons(horizons_s, a["q"].shape[1], folder.ds.dt, extra=extra_horizons)
+    a = folder.read(split, indices)
+    horizons = make_horizons(horizons_s, a["q"].shape[1], folder.dt, extra=extra_horizons)
     return SplitInputs(split=split, indices=indices, arrays=a, horizons=horizons)
 
 
@@ -287,8 +285,9 @@ def _figure_data(record: Mapping, motion: SplitMotion, growth: Mapping, energy_q
 
 def evaluate_split(folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> SplitResult:
     """Every metric of one split, from its learners' and floors' rollouts (``roll_out``)."""
-    ds, joints = folder.ds, list(folder.coordinates.joints)
-    dt, a, indices, horizons, steps = ds.dt, inp.arrays, inp.indices, inp.horizons, inp.steps
+    joints = list(folder.coordinates.joints)
+    dt, a, indices, horizons, steps = folder.dt, inp.arrays, inp.indices, inp.horizons, inp.steps
+    kinds = folder.excitation_kinds(inp.split)
     motion = SplitMotion.of(folder, inp, rolled)
     truth = motion.truth
     T = a["q"].shape[1]
@@ -298,7 +297,7 @@ def evaluate_split(folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> Spli
 
     record: dict[str, Any] = {
         "trajectories": len(indices), "indices": indices.tolist(),
-        "excitation": dict(collections.Counter(ds.excitation(inp.split)[i]["kind"] for i in indices)),
+        "excitation": dict(collections.Counter(kinds[i] for i in indices)),
         "records": T, "duration_s": (T - 1) * dt, "horizons": [h.to_dict() for h in horizons],
         # MuJoCo's energy of the truth mapped through the same (q, p) -> (qpos, qvel) as the models,
         # against the energy recorded at the simulated state: checks the mapping.
@@ -437,14 +436,12 @@ def _protocol(folder: RunsFolder) -> dict[str, Any]:
     """The protocol as recorded: the runs' training preset (run.json) and the dataset's own config."""
     paper = all(r.preset == "paper" for r in folder.runs)
     return {"paper": paper, "paper_reason": "every run trained with --preset paper" if paper else "",
-            "conservative": folder.ds.conservative}
+            "conservative": folder.conservative}
 
 
 def _identified(folder: RunsFolder) -> dict[str, Any]:
-    ds = folder.ds
-    constraint = ds.root("constraint_matrix") if folder.coordinates.reduced else None
-    return {run.name: parameter_comparison(run.record["identified"], folder.mj, list(ds.attrs["independent_joints"]),
-                                           constraint)
+    independent = list(folder.ds.attrs["independent_joints"])
+    return {run.name: parameter_comparison(run.record["identified"], folder.mj, independent, folder.constraint_matrix)
             for run in folder.runs if run.family == "physical" and "identified" in run.record}
 
 
@@ -471,11 +468,11 @@ def _evaluate(folder: RunsFolder, request: Request) -> dict[str, Any]:
     missing = [s for s in splits if s not in ds.splits]
     if missing:
         raise ValueError(f"dataset {ds.path} has no split(s) {missing}: it has {list(ds.splits)}")
-    selected = {split: select_trajectories([e["kind"] for e in ds.excitation(split)], excitation,
+    selected = {split: select_trajectories(folder.excitation_kinds(split), excitation,
                                            request.max_trajectories, split)
                 for split in splits}  # every selection checked before any work
     protocol = _protocol(folder)
-    duration = (len(ds.time(splits[0])) - 1) * ds.dt
+    duration = folder.duration(splits[0])
     extra = target_horizons(protocol, duration)
     inputs = [_split_inputs(folder, split, indices, request.horizons_s, extra) for split, indices in selected.items()]
     rolled = roll_out(folder, inputs)

@@ -209,6 +209,37 @@ class RunsFolder:
         """The dataset's compiled model (energies on)."""
         return self.mechanics.mj
 
+    @property
+    def dt(self) -> float:
+        """The dataset's record interval (s)."""
+        return self.ds.dt
+
+    @property
+    def conservative(self) -> bool:
+        """Whether the dataset was made under the conservative protocol (``DataConfig.conservative``)."""
+        return self.ds.conservative
+
+    @property
+    def constraint_matrix(self) -> np.ndarray | None:
+        """A (n_full, n) with q_full = A q in the folder's coordinates, or None in full coordinates."""
+        return self.ds.root("constraint_matrix") if self.coordinates.reduced else None
+
+    def excitation_kinds(self, split: str) -> list[str]:
+        """Each trajectory's excitation kind in ``split`` (free, noise, chirp, ...)."""
+        return [e["kind"] for e in self.ds.excitation(split)]
+
+    def duration(self, split: str) -> float:
+        """The length of ``split``'s trajectories (s)."""
+        return (len(self.ds.time(split)) - 1) * self.ds.dt
+
+    def read(self, split: str, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """The selected trajectories' arrays a comparison in the folder's coordinates needs: (q, p) and
+        their rates, every learner's own state and rate, the controls, every joint's q and q', and
+        the recorded energies; each (N, T[, dim])."""
+        names = [*self.coordinates.keys(), *self.state_keys(), "ctrl", "q", "qdot", "energy_kinetic",
+                 "energy_potential"]
+        return self.ds.read(split, list(dict.fromkeys(names)), trajectories=indices)
+
     def state_keys(self) -> list[str]:
         """Every array the learners' states and rates are read from (each in its own state kind)."""
         return list(dict.fromkeys(k for m in self.learners.values() for k in self.coordinates.keys(m.state)))
