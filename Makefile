@@ -158,10 +158,10 @@ recordings/%.rrd: $$(RUNS_$$*)
 bench: setup
 	$(PY) -m pipeline bench
 
-# The README's "Scaling" table: the hand's trajectories per second per core with 1 and 2 Ray workers and
+# docs/scaling.md's table: the hand's trajectories per second per core with 1 and 2 Ray workers and
 # in process, the HDF5 write rate, and the file size per 1,000 trajectories (about 80 s on 2 cores), into the README.
 scaling: $(RAY_STAMP)
-	$(PY) -m pipeline scaling --readme README.md
+	$(PY) -m pipeline scaling --readme docs/scaling.md
 
 # The protocol behind the README's headline (pipeline/benchmarks/protocol.py): every learner tuned by the
 # same search on val, 3 seeds, one budget, plateau stopping; benchmark/<dataset>/results.json.
