@@ -36,11 +36,18 @@ import numpy as np
 
 from pipeline import learners
 from pipeline.evaluation.report import RESULTS_JSON
-from pipeline.files import atomic_write_text
+from pipeline.evaluation.results import (
+    BENCHMARK_SCHEMA,
+    BenchmarkModel,
+    BenchmarkProtocol,
+    BenchmarkResults,
+    EvaluationResults,
+    Spread,
+    load,
+)
+from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.options import option
 from pipeline.training.checkpoint import RUN_JSON
-
-SCHEMA_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +75,9 @@ class Protocol:
                                                                             cli=False)
     workers: int = option(0, help="local: parallel runs, each single-threaded (0: one per core); ray runs one "
                                   "per CPU of the cluster")
+    # What the dataset is judged on is recorded here, never read from its name.
+    judged_on: tuple[str, ...] = option((), help="the target sets the datasets are judged on, comma-separated, "
+                                                 f"among {', '.join(BENCHMARK_TARGET_SETS)} (default: none)")
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in learners.LEARNERS]
@@ -78,6 +88,10 @@ class Protocol:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr_factors or min(self.lr_factors) <= 0:
             raise ValueError(f"lr_factors must be positive, got {self.lr_factors}")
+        unknown = [s for s in self.judged_on if s not in BENCHMARK_TARGET_SETS]
+        if unknown:
+            raise ValueError(f"judged_on: unknown target set(s) {unknown}: expected some of "
+                             f"{list(BENCHMARK_TARGET_SETS)}")
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "evaluate_kwargs": dict(self.evaluate_kwargs),
@@ -201,7 +215,7 @@ def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str,
     return out
 
 
-def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> dict[str, Any]:
+def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> EvaluationResults:
     import torch
 
     from pipeline.evaluation.evaluate import evaluate_runs
@@ -210,57 +224,55 @@ def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> dict[str, Any]:
     folder, kwargs = args
     path = folder / RESULTS_JSON
     if path.is_file():
-        return json.loads(path.read_text())
-    return evaluate_runs(folder, **kwargs)
+        return load(path)
+    return EvaluationResults.from_dict(evaluate_runs(folder, **kwargs))
 
 
-def _spread(values: Sequence[float | None]) -> dict[str, Any]:
+def _spread(values: Sequence[float | None]) -> Spread:
+    """Over the seeds; None (a diverged seed) counts as inf, and a non-finite statistic is None."""
     v = np.array([np.inf if x is None else x for x in values], dtype=float)
-    finite = v[np.isfinite(v)]
-    return {"values": [None if not np.isfinite(x) else float(x) for x in v], "median": float(np.median(v)),
-            "min": float(v.min()), "max": float(v.max()), "diverged": int((~np.isfinite(v)).sum()),
-            "n_finite": int(finite.size)}
+    return Spread(values=tuple(_finite(x) for x in v), median=_finite(np.median(v)), min=_finite(v.min()),
+                  max=_finite(v.max()), diverged=int((~np.isfinite(v)).sum()), n_finite=int(np.isfinite(v).sum()))
+
+
+def _over_seeds(evaluations: Sequence[EvaluationResults], kind: str,
+                metric: Callable[[Any], Any]) -> dict[str, dict[str, Spread]]:
+    """{split: {horizon: spread over the seeds of each seed's median ``metric``}} where every seed has it."""
+    first = evaluations[0].splits
+    labels = [h.label for h in next(iter(first.values())).horizons]
+    out: dict[str, dict[str, Spread]] = {}
+    for split in first:
+        for label in labels:
+            entries = [metric(e.splits[split].models[kind].horizons[label]) for e in evaluations]
+            if all(x is not None for x in entries):
+                out.setdefault(split, {})[label] = _spread([x.median for x in entries])
+    return out
 
 
 def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], seeds: Mapping[str, list[dict]],
-              evaluations: Sequence[Mapping[str, Any]], seconds: float) -> dict[str, Any]:
+              evaluations: Sequence[EvaluationResults], seconds: float) -> BenchmarkResults:
     """The benchmark's results.json for one dataset (docs/results.md, "Benchmark")."""
-    splits = list(evaluations[0]["splits"])
-    labels = [h["label"] for h in evaluations[0]["splits"][splits[0]]["horizons"]]
-    def over_seeds(kind: str, metric: str) -> dict[str, dict[str, Any]]:
-        """{split: {horizon: spread over the seeds of each seed's median ``metric``}}."""
-        out: dict[str, dict[str, Any]] = {}
-        for split in splits:
-            for label in labels:
-                entries = [e["splits"][split]["models"][kind]["horizons"][label].get(metric) for e in evaluations]
-                if all(x is not None for x in entries):
-                    out.setdefault(split, {})[label] = _spread([x["median"] for x in entries])
-        return out
-
+    splits = list(evaluations[0].splits)
     models = {}
     for kind, records in seeds.items():
-        models[kind] = {
-            "family": learners.LEARNERS[kind].family,
-            "setting": searched[kind]["chosen"], "search": searched[kind]["candidates"],
-            "steps": [_steps(r) for r in records],
-            "seconds": [r["seconds"] for r in records],
-            "val_rollout_rmse": [_finite(r["best"]["val_rollout_rmse"]) for r in records],
-            "stopped": [r["stopped"] for r in records],
-            "q_rmse": over_seeds(kind, "q_rmse"),
-            "energy_error": over_seeds(kind, "energy_error"),
-        }
-        drift = over_seeds(kind, "learned_energy_drift")
-        if drift:
-            models[kind]["learned_energy_drift"] = drift
-        identified = [e["identified"][kind] for e in evaluations if kind in e.get("identified", {})]
-        if identified:
-            models[kind]["identified_worst_pct"] = _spread([max(
-                (abs(r["error_pct"]) for r in ident["parameters"] if r["error_pct"] is not None and not r["dependent"]),
-                default=None) for ident in identified])
-    return {"schema_version": SCHEMA_VERSION, "dataset": dataset, "protocol": protocol.to_dict(),
-            "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "seconds": seconds,
-            "splits": splits, "horizons": labels, "models": models,
-            "seed_results": [str(Path(e["runs_dir"]) / RESULTS_JSON) for e in evaluations]}
+        identified = [e.identified[kind] for e in evaluations if kind in e.identified]
+        models[kind] = BenchmarkModel(
+            family=learners.LEARNERS[kind].family,
+            setting=searched[kind]["chosen"], search=searched[kind]["candidates"],
+            steps=tuple(_steps(r) for r in records),
+            seconds=tuple(r["seconds"] for r in records),
+            val_rollout_rmse=tuple(_finite(r["best"]["val_rollout_rmse"]) for r in records),
+            stopped=tuple(r["stopped"] for r in records),
+            q_rmse=_over_seeds(evaluations, kind, lambda m: m.q_rmse),
+            energy_error=_over_seeds(evaluations, kind, lambda m: m.energy_error),
+            learned_energy_drift=_over_seeds(evaluations, kind, lambda m: m.learned_energy_drift) or None,
+            identified_worst_pct=_spread([i.worst_separable_pct for i in identified]) if identified else None,
+        )
+    return BenchmarkResults(
+        schema_version=BENCHMARK_SCHEMA, dataset=dataset, protocol=BenchmarkProtocol(**protocol.to_dict()),
+        created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), seconds=seconds,
+        splits=tuple(splits), horizons=tuple(h.label for h in evaluations[0].splits[splits[0]].horizons),
+        models=models, seed_results=tuple(str(Path(e.runs_dir) / RESULTS_JSON) for e in evaluations))
 
 
 def _steps(record: Mapping[str, Any]) -> int:
@@ -286,10 +298,9 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *,
                for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")
     evaluations = mapper(_evaluate_seed, folders, protocol.pool_size)
-    results = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
-    text = json.dumps(results, indent=1, allow_nan=False)
-    atomic_write_text(out / RESULTS_JSON, text + "\n")
-    return json.loads(text)
+    record = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
+    record.write(out / RESULTS_JSON)
+    return record.to_dict()
 
 
 def clean(out: Path) -> None:

@@ -4,7 +4,6 @@ README's and the docs' generated blocks from evaluated folders or benchmarks).""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from pipeline.cli.common import BENCHMARK_BLOCK, RESULTS_BLOCK, UsageError, floats, names, small_batch_threads
@@ -36,15 +35,15 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _results(args: argparse.Namespace) -> int:
-    from pipeline.evaluation import report
+    from pipeline.evaluation import report, results
 
     loaded = []
     for folder in args.runs:
         path = folder / report.RESULTS_JSON
         if not path.is_file():
             raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} (or benchmark) first")
-        loaded.append(json.loads(path.read_text()))
-    kinds = {report.is_benchmark(r) for r in loaded}
+        loaded.append(results.load(path))
+    kinds = {isinstance(r, results.BenchmarkResults) for r in loaded}
     if len(kinds) > 1:
         raise UsageError("give either evaluated runs folders or benchmark folders, not both")
     benchmark = kinds.pop()

@@ -18,7 +18,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import datetime
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -47,6 +46,7 @@ from pipeline.evaluation.metrics import (
     summarize,
 )
 from pipeline.evaluation.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, results_markdown
+from pipeline.evaluation.results import EVALUATION_SCHEMA, EvaluationResults
 from pipeline.evaluation.targets import PAPER_TARGET_RATIO, REFERENCE_HORIZON_S, TARGET_RATIO, target_horizons, targets
 from pipeline.files import atomic_write_text
 from pipeline.sim import constraints
@@ -59,7 +59,6 @@ from pipeline.training.checkpoint import check_compatible, load_learner
 from pipeline.training.predictions import learned_energy, predict, vector_field
 from pipeline.training.runs import Run, common_dataset, discover_runs
 
-SCHEMA_VERSION = 1
 PERTURBATION = 1e-6  # rad and rad/s added to each independent coordinate for the sensitivity floor
 GROWTH_POINTS = 40  # log-spaced prefix lengths of the error-growth curves in results.json
 FIGURE_POINTS = 4000  # instants drawn per series in the figures (results.json keeps every one)
@@ -470,12 +469,12 @@ def evaluate_runs(runs_dir: Path, *, models: list[str] | None = None, horizons_s
     with Dataset(data_path) as ds:
         results = _evaluate(runs_dir, runs, ds, provenance, horizons_s, tuple(splits), excitation, max_trajectories,
                             device)
-    results["seconds"] = time.perf_counter() - t_start
-    text = json.dumps(_json_ready(results), indent=1, allow_nan=False)
-    clean = json.loads(text)  # results.md comes from exactly what results.json holds
-    atomic_write_text(runs_dir / RESULTS_JSON, text + "\n")
-    atomic_write_text(runs_dir / RESULTS_MD, results_markdown(clean))
-    return clean
+    # The targets are judged on the record, exactly what results.json holds, as results.md is written from it.
+    record = EvaluationResults.from_dict(_json_ready({**results, "seconds": time.perf_counter() - t_start}))
+    record = dataclasses.replace(record, targets=tuple(targets(record)))
+    record.write(runs_dir / RESULTS_JSON)
+    atomic_write_text(runs_dir / RESULTS_MD, results_markdown(record))
+    return record.to_dict()
 
 
 def _json_ready(value: Any) -> Any:
@@ -557,7 +556,7 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
                                                energies[inp.split], joints, mechanics) for inp in inputs}
     identified = _identified(runs, ds, mj, reduced)
     results: dict[str, Any] = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": EVALUATION_SCHEMA,
         "runs_dir": str(runs_dir),
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "dataset": _dataset_record(ds, provenance, keys, joints),
@@ -571,9 +570,9 @@ def _evaluate(runs_dir: Path, runs: Sequence[Run], ds: Dataset, provenance: Mapp
         "rollout_seconds": seconds,
         "identified": identified,
         "notes": _notes(split_results, protocol["paper"], excitation, reduced, identified),
+        "targets": [],  # judged by evaluate_runs on the finished record
+        "figures": _write_figures(runs_dir / FIGURES_DIR, runs, split_results, identified, joints),
     }
-    results["targets"] = [t.to_dict() for t in targets(results)]
-    results["figures"] = _write_figures(runs_dir / FIGURES_DIR, runs, split_results, identified, joints)
     return results
 
 

@@ -1,7 +1,8 @@
-"""The evaluation's report: results.md and the README's results block, generated from results.json alone.
+"""The evaluation's report: results.md and the README's results blocks, generated from results.json alone.
 
-Nothing here computes a metric: every number comes from the results dict exactly as
-``results.json`` holds it (non-finite values are ``null`` there and shown as ∞).
+Nothing here computes a metric: every number comes from the records (``pipeline.evaluation.results``)
+exactly as ``results.json`` holds them (non-finite values are ``null`` there, None in the records,
+and shown as ∞).
 """
 
 from __future__ import annotations
@@ -12,6 +13,18 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.evaluation.metrics import Horizon
+from pipeline.evaluation.results import (
+    BenchmarkResults,
+    EvaluationResults,
+    Identified,
+    ModelInfo,
+    Source,
+    SplitResults,
+    Spread,
+    Summary,
+    Target,
+)
 from pipeline.evaluation.targets import PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
 
 RESULTS_JSON = "results.json"
@@ -28,35 +41,38 @@ def _g(x: Any) -> str:
     return f"{x:.3g}"
 
 
-def _cell(entry: Mapping | None, *path: str) -> str:
-    value: Any = entry
-    for key in path:
-        if not isinstance(value, Mapping) or key not in value:
-            return "n/a"
-        value = value[key]
-    return _g(value)
+def _median(summary: Summary | None) -> str:
+    """A summary's median; ``n/a`` where the metric does not apply."""
+    return "n/a" if summary is None else _g(summary.median)
 
 
-def _horizon_text(h: Mapping) -> str:
-    text = f"{h['seconds']:g} s"
-    if h["clipped"]:
-        text += f" (requested {h['requested_s']:g} s, clipped to the trajectories)"
-    if h["for_targets"]:
+def _q_median(entry: Source | None, label: str) -> str:
+    """A source's median q RMSE at horizon ``label``; ``n/a`` where it was not evaluated."""
+    if entry is None or label not in entry.horizons:
+        return "n/a"
+    return _g(entry.horizons[label].q_rmse.median)
+
+
+def _horizon_text(h: Horizon) -> str:
+    text = f"{h.seconds:g} s"
+    if h.clipped:
+        text += f" (requested {h.requested_s:g} s, clipped to the trajectories)"
+    if h.for_targets:
         text += " (added for the targets)"
     return text
 
 
-def _horizon_head(h: Mapping) -> str:
+def _horizon_head(h: Horizon) -> str:
     """A column's horizon: the requested value, with the clipped one in brackets."""
-    return f"{h['requested_s']:g} s" + (f" [{h['seconds']:g} s]" if h["clipped"] else "")
+    return f"{h.requested_s:g} s" + (f" [{h.seconds:g} s]" if h.clipped else "")
 
 
-def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
-    horizons = rec["horizons"]
-    ref = next((h for h in horizons if h["requested_s"] == REFERENCE_HORIZON_S), horizons[-1])  # as _reference
-    rl = ref["label"]
+def _split_table(split: str, rec: SplitResults, models: Mapping[str, ModelInfo]) -> list[str]:
+    horizons = rec.horizons
+    ref = next((h for h in horizons if h.requested_s == REFERENCE_HORIZON_S), horizons[-1])  # as _reference
+    rl = ref.label
     rs = _horizon_head(ref)
-    plain = [n for n, m in models.items() if m["family"] == "plain" and n in rec["models"]]
+    plain = [n for n, m in models.items() if m.family == "plain" and n in rec.models]
     best = best_model(rec, plain, rl) if plain else None
     head = (["model"] + [f"q RMSE {_horizon_head(h)} (rad)" for h in horizons]
             + [f"IQR {rs} (rad)", f"q MAE {rs} (rad)", f"p RMSE {rs} (N m s)", f"energy error {rs}",
@@ -64,54 +80,52 @@ def _split_table(split: str, rec: Mapping, models: Mapping) -> list[str]:
     if best is not None:
         head.append(f"ratio vs {best[0]} {rs}")
     lines = [f"## {split}", ""]
-    kinds = ", ".join(f"{k} {v}" for k, v in sorted(rec["excitation"].items()))
-    lines += [f"{rec['trajectories']} trajectories ({kinds}) of {rec['duration_s']:g} s; "
+    kinds = ", ".join(f"{k} {v}" for k, v in sorted(rec.excitation.items()))
+    lines += [f"{rec.trajectories} trajectories ({kinds}) of {rec.duration_s:g} s; "
               f"horizons {', '.join(_horizon_text(h) for h in horizons)}. Columns after the RMSEs are at {rs}.", ""]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    rows = [(n, e, False) for n, e in rec["models"].items()] + [(n, e, True) for n, e in rec["floors"].items()]
+    rows = [(n, e, False) for n, e in rec.models.items()] + [(n, e, True) for n, e in rec.floors.items()]
     for name, entry, is_floor in rows:
-        at = entry["horizons"][rl]
+        at = entry.horizons[rl]
         cells = [f"floor: {name}" if is_floor else name]
-        cells += [_cell(entry, "horizons", h["label"], "q_rmse", "median") for h in horizons]
-        cells += [_cell(at, "q_rmse", "iqr"), _cell(at, "q_mae", "median"), _cell(at, "p_rmse", "median"),
-                  _cell(at, "energy_error", "median"), _cell(at, "learned_energy_drift", "median"),
-                  _cell(at, "power_residual", "median")]
-        cells.append(f"{_cell(entry, 'one_step', 'qdot')} / {_cell(entry, 'one_step', 'pdot')}"
-                     if "one_step" in entry else "n/a")
+        cells += [_q_median(entry, h.label) for h in horizons]
+        cells += [_g(at.q_rmse.iqr), _median(at.q_mae), _median(at.p_rmse), _median(at.energy_error),
+                  _median(at.learned_energy_drift), _median(at.power_residual)]
+        cells.append(f"{_g(entry.one_step.qdot)} / {_g(entry.one_step.pdot)}" if entry.one_step else "n/a")
         if best is not None:
-            value = at["q_rmse"]["median"]
+            value = at.q_rmse.median
             cells.append("n/a" if best[1] in (None, 0) else _g(None if value is None else value / best[1]))
         lines.append("| " + " | ".join(cells) + " |")
-    truth = rec["truth"]["horizons"].get(rl, {})
-    cells = (["MuJoCo (truth)"] + ["0"] * (len(horizons) + 4) + ["n/a", _cell(truth, "power_residual", "median"),
-                                                                  "n/a"])
+    truth = rec.truth.horizons.get(rl)
+    cells = (["MuJoCo (truth)"] + ["0"] * (len(horizons) + 4)
+             + ["n/a", _median(None if truth is None else truth.power_residual), "n/a"])
     if best is not None:
         cells.append("0")
     lines += ["| " + " | ".join(cells) + " |", ""]
-    diverged = [n for n, e, _ in rows if e["horizons"][rl]["q_rmse"]["diverged"]]
+    diverged = [(n, e.horizons[rl].q_rmse.diverged) for n, e, _ in rows if e.horizons[rl].q_rmse.diverged]
     if diverged:
-        lines += ["Diverged rollouts at " + rs + ": " + ", ".join(
-            f"{n} {rec['models'].get(n, rec['floors'].get(n))['horizons'][rl]['q_rmse']['diverged']}" for n in diverged)
-            + " (counted as ∞).", ""]
+        lines += ["Diverged rollouts at " + rs + ": " + ", ".join(f"{n} {count}" for n, count in diverged)
+                  + " (counted as ∞).", ""]
     lines += [f"Energy of the truth through the (q, p) -> (qpos, qvel) map against the recorded energy: "
-              f"max relative mismatch {_g(rec['energy_mapping_mismatch'])}.", ""]
+              f"max relative mismatch {_g(rec.energy_mapping_mismatch)}.", ""]
     return lines
 
 
-def _identified_table(identified: Mapping) -> list[str]:
+def _identified_table(identified: Mapping[str, Identified]) -> list[str]:
     lines = ["## Identified parameters", "",
              "In reduced coordinates only A^T X A is identifiable: the joints an equality ties together (the "
              "follower and the joint it follows) enter it only in combination, so their own values, flagged "
              "*combined*, are not separately identifiable; the reduced-matrix errors are the test. J is compared "
              "with M_ii at qpos0.", ""]
     for name, entry in identified.items():
-        lines += [f"**{name}**: error of A^T M A {_g(entry['reduced']['M'])} %, A^T K A {_g(entry['reduced']['K'])} %, "
-                  f"A^T D A {_g(entry['reduced']['D'])} % (relative Frobenius).", "",
+        red = entry.reduced
+        lines += [f"**{name}**: error of A^T M A {_g(red.M)} %, A^T K A {_g(red.K)} %, "
+                  f"A^T D A {_g(red.D)} % (relative Frobenius).", "",
                   "| parameter | joint / coupling | MJCF | identified | error % | note |", "|---|---|---|---|---|---|"]
-        for r in entry["parameters"]:
-            err = "n/a" if "error_pct" not in r else _g(r["error_pct"]) if r["error_pct"] is not None else "n/a"
-            lines.append(f"| {r['parameter']} ({r['unit']}) | {r['element']} | {r['true']:.4g} | {_g(r['identified'])} "
-                         f"| {err} | {'combined' if r['dependent'] else ''} |")
+        for r in entry.parameters:
+            err = "n/a" if r.error_pct is None else _g(r.error_pct)
+            lines.append(f"| {r.parameter} ({r.unit}) | {r.element} | {r.true:.4g} | {_g(r.identified)} "
+                         f"| {err} | {'combined' if r.dependent else ''} |")
         lines.append("")
     return lines
 
@@ -119,58 +133,61 @@ def _identified_table(identified: Mapping) -> list[str]:
 _TARGET_TITLES = {"hamiltonian_vs_plain": "Hamiltonian vs plain", "paper_hamiltonian_vs_nn": "paper: Hamiltonian vs nn"}
 
 
-def _energy_target_text(t: Mapping) -> str:
-    plain = ", ".join(f"{n} {_g(v)}" for n, v in t["plain_energy_error"].items())
-    own = f", its own H drifts {_g(t['learned_energy_drift'])}" if "learned_energy_drift" in t else ""
-    return (f"{t['hamiltonian_model']} relative energy error {_g(t['energy_error'])} after {t['horizon_s']:g} s"
-            f"{own} (target <= {t['threshold']:g}); plain models: {plain or 'none'}")
+def _energy_target_text(t: Target) -> str:
+    d = t.details
+    plain = ", ".join(f"{n} {_g(v)}" for n, v in d["plain_energy_error"].items())
+    own = f", its own H drifts {_g(d['learned_energy_drift'])}" if "learned_energy_drift" in d else ""
+    return (f"{d['hamiltonian_model']} relative energy error {_g(t.value)} after {d['horizon_s']:g} s"
+            f"{own} (target <= {t.threshold:g}); plain models: {plain or 'none'}")
 
 
-def _target_line(t: Mapping) -> str:
-    if t["name"] == "hnn_energy_conservation":
-        where = f"energy conservation, {t['split']}"
-        if t["status"] == "NOT EVALUATED":
-            return f"- **NOT EVALUATED** ({where}): {t['reason']}."
-        return f"- **{t['status']}** ({where}): {_energy_target_text(t)}."
-    where = f"{_TARGET_TITLES.get(t['name'], t['name'])}, {t['split']}, {t['requested_horizon_s']:g} s"
-    if t["status"] == "NOT EVALUATED":
-        return f"- **NOT EVALUATED** ({where}): {t['reason']}."
-    clipped = f" (clipped to {t['horizon_s']:g} s)" if t["clipped"] else ""
-    ref = t["reference_model"] if t["reference"] == t["reference_model"] else f"{t['reference']} {t['reference_model']}"
-    return (f"- **{t['status']}** ({where}{clipped}): best Hamiltonian {t['hamiltonian_model']} "
-            f"{_g(t['hamiltonian_q_rmse'])} rad vs {ref} {_g(t['reference_q_rmse'])} rad: "
-            f"ratio {_g(t['ratio'])} (target <= {t['threshold']:g}).")
+def _target_line(t: Target) -> str:
+    d = t.details
+    if t.name == "hnn_energy_conservation":
+        where = f"energy conservation, {t.split}"
+        if t.status == "NOT EVALUATED":
+            return f"- **NOT EVALUATED** ({where}): {t.reason}."
+        return f"- **{t.status}** ({where}): {_energy_target_text(t)}."
+    where = f"{_TARGET_TITLES.get(t.name, t.name)}, {t.split}, {d['requested_horizon_s']:g} s"
+    if t.status == "NOT EVALUATED":
+        return f"- **NOT EVALUATED** ({where}): {t.reason}."
+    clipped = f" (clipped to {d['horizon_s']:g} s)" if d["clipped"] else ""
+    ref = d["reference_model"] if d["reference"] == d["reference_model"] else f"{d['reference']} {d['reference_model']}"
+    return (f"- **{t.status}** ({where}{clipped}): best Hamiltonian {d['hamiltonian_model']} "
+            f"{_g(d['hamiltonian_q_rmse'])} rad vs {ref} {_g(d['reference_q_rmse'])} rad: "
+            f"ratio {_g(t.value)} (target <= {t.threshold:g}).")
 
 
-def _protocol_text(proto: Mapping[str, Any]) -> str:
-    parts = [f"paper preset ({proto['paper_reason']})"] if proto["paper"] else []
-    if proto.get("conservative"):
+def _protocol_text(results: EvaluationResults) -> str:
+    proto = results.protocol
+    parts = [f"paper preset ({proto.paper_reason})"] if proto.paper else []
+    if proto.conservative:
         parts.append("conservative data (free responses without dissipation, judged on energy conservation)")
     return "; ".join(parts) or "project"
 
 
-def results_markdown(results: Mapping[str, Any]) -> str:
+def results_markdown(results: EvaluationResults) -> str:
     """The markdown report, generated from ``results.json``'s content alone.
 
     Args:
-        results: the dict ``evaluate_runs`` returns (equal to ``json.loads`` of results.json).
+        results: an evaluation's record (``results.load`` of its results.json).
 
     Returns:
         The text of results.md.
     """
-    ds, proto = results["dataset"], results["protocol"]
-    excitation = ", ".join(proto["excitation"]) if proto["excitation"] else "all kinds"
-    splits = ", ".join(f"{s} ({r['trajectories']} trajectories)" for s, r in results["splits"].items())
-    first = next(iter(results["splits"].values()))
-    lines = [f"# Evaluation of {results['runs_dir']}", "",
-             f"- dataset: `{ds['path']}` ({ds['model_name']}, sha256 `{ds['sha256'][:12]}`), coordinates "
-             f"{', '.join(ds['coordinates'][:2])}, record interval {ds['dt']:g} s",
+    ds, proto = results.dataset, results.protocol
+    excitation = ", ".join(proto.excitation) if proto.excitation else "all kinds"
+    splits = ", ".join(f"{s} ({r.trajectories} trajectories)" for s, r in results.splits.items())
+    first = next(iter(results.splits.values()))
+    lines = [f"# Evaluation of {results.runs_dir}", "",
+             f"- dataset: `{ds.path}` ({ds.model_name}, sha256 `{ds.sha256[:12]}`), coordinates "
+             f"{', '.join(ds.coordinates[:2])}, record interval {ds.dt:g} s",
              f"- splits: {splits}; excitation: {excitation}"
-             + (f"; at most {proto['max_trajectories']} per split" if proto["max_trajectories"] else ""),
-             f"- horizons: {', '.join(_horizon_text(h) for h in first['horizons'])}",
-             "- models: " + ", ".join(f"{n}{'' if n == m['kind'] else ' (' + m['kind'] + ')'} "
-                                      f"(best epoch {m['best_epoch']})" for n, m in results["models"].items()),
-             f"- protocol: {_protocol_text(proto)}", "",
+             + (f"; at most {proto.max_trajectories} per split" if proto.max_trajectories else ""),
+             f"- horizons: {', '.join(_horizon_text(h) for h in first.horizons)}",
+             "- models: " + ", ".join(f"{n}{'' if n == m.kind else ' (' + m.kind + ')'} "
+                                      f"(best epoch {m.best_epoch})" for n, m in results.models.items()),
+             f"- protocol: {_protocol_text(results)}", "",
              "Errors are medians over trajectories of each trajectory's RMSE over the horizon; IQR is that "
              "RMSE's interquartile range. Energy error is |H(pred) - H(truth)| / |H(truth)| at the horizon's end, "
              "with H MuJoCo's total energy. Learned H drift is the same for the model's own energy H_theta along its "
@@ -180,108 +197,101 @@ def results_markdown(results: Mapping[str, Any]) -> str:
              "own row is what soft constraints and finite differences leave. "
              "One-step is the RMSE of q' and p' over their standard deviation. Floors are MuJoCo itself with another "
              "integrator or a 1e-6 perturbed initial state. ∞: a diverged rollout.", ""]
-    for split, rec in results["splits"].items():
-        lines += _split_table(split, rec, results["models"])
-    if results.get("identified"):
-        lines += _identified_table(results["identified"])
-    lines += ["## Targets", ""] + [_target_line(t) for t in results["targets"]] + [""]
-    if results["notes"]:
-        lines += ["## Notes", ""] + [f"- {n}" for n in results["notes"]] + [""]
-    lines += ["## Figures", ""] + [f"- [{Path(f).stem}]({f})" for f in results["figures"]] + [""]
+    for split, rec in results.splits.items():
+        lines += _split_table(split, rec, results.models)
+    if results.identified:
+        lines += _identified_table(results.identified)
+    lines += ["## Targets", ""] + [_target_line(t) for t in results.targets] + [""]
+    if results.notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in results.notes] + [""]
+    lines += ["## Figures", ""] + [f"- [{Path(f).stem}]({f})" for f in results.figures] + [""]
     return "\n".join(lines)
 
 
-def readme_summary(results: Mapping[str, Any]) -> str:
+def readme_summary(results: EvaluationResults) -> str:
     """A short markdown block for the README: median q RMSE per model and split, and the targets.
 
     Generated from ``results.json`` alone, like ``results_markdown``.
     """
-    name = Path(results["runs_dir"]).name
-    lines = [f"**{name}** ({results['dataset']['model_name']}; `python -m pipeline evaluate --runs "
-             f"{results['runs_dir']}`; full report in `{results['runs_dir']}/{RESULTS_MD}`)", ""]
-    columns = [(split, h) for split, rec in results["splits"].items() for h in rec["horizons"]
-               if h["requested_s"] in (1.0, REFERENCE_HORIZON_S, PAPER_HORIZON_S)]
+    name = Path(results.runs_dir).name
+    lines = [f"**{name}** ({results.dataset.model_name}; `python -m pipeline evaluate --runs "
+             f"{results.runs_dir}`; full report in `{results.runs_dir}/{RESULTS_MD}`)", ""]
+    columns = [(split, h) for split, rec in results.splits.items() for h in rec.horizons
+               if h.requested_s in (1.0, REFERENCE_HORIZON_S, PAPER_HORIZON_S)]
     lines += ["| model | " + " | ".join(f"{s} {_horizon_head(h)}" for s, h in columns) + " |",
               "|---|" + "---|" * len(columns)]
-    for model in results["models"]:
-        cells = [_cell(results["splits"][s]["models"].get(model), "horizons", h["label"], "q_rmse", "median")
-                 for s, h in columns]
+    for model in results.models:
+        cells = [_q_median(results.splits[s].models.get(model), h.label) for s, h in columns]
         lines.append(f"| {model} | " + " | ".join(cells) + " |")
-    for floor in next(iter(results["splits"].values()))["floors"]:
-        cells = [_cell(results["splits"][s]["floors"].get(floor), "horizons", h["label"], "q_rmse", "median")
-                 for s, h in columns]
+    for floor in next(iter(results.splits.values())).floors:
+        cells = [_q_median(results.splits[s].floors.get(floor), h.label) for s, h in columns]
         lines.append(f"| floor: {floor} | " + " | ".join(cells) + " |")
     lines += ["", "Median over trajectories of the q RMSE (rad) over each horizon.", ""]
-    for t in results["targets"]:
-        if t["status"] == "NOT EVALUATED":
-            lines.append(f"- {t['name']} ({t['split']}): NOT EVALUATED ({t['reason']})")
+    for t in results.targets:
+        if t.status == "NOT EVALUATED":
+            lines.append(f"- {t.name} ({t.split}): NOT EVALUATED ({t.reason})")
             continue
-        if t["name"] == "hnn_energy_conservation":
-            lines.append(f"- {t['name']} ({t['split']}): **{t['status']}**, {_energy_target_text(t)}")
+        if t.name == "hnn_energy_conservation":
+            lines.append(f"- {t.name} ({t.split}): **{t.status}**, {_energy_target_text(t)}")
             continue
-        lines.append(f"- {t['name']} ({t['split']}, {t['horizon_s']:g} s): **{t['status']}**, "
-                     f"{t['hamiltonian_model']} / {t['reference_model']} = {_g(t['ratio'])} "
-                     f"(target <= {t['threshold']:g})")
-    if results.get("identified"):
-        for run, ident in results["identified"].items():
-            worst = max((abs(r["error_pct"]) for r in ident["parameters"]
-                         if r.get("error_pct") is not None and not r.get("dependent")), default=None)
-            red = ident["reduced"]
-            lines.append(f"- {run}: identified A^T M A, A^T K A, A^T D A within {_g(red['M'])} %, {_g(red['K'])} %, "
-                         f"{_g(red['D'])} %; largest error of a separately identifiable parameter {_g(worst)} %")
+        d = t.details
+        lines.append(f"- {t.name} ({t.split}, {d['horizon_s']:g} s): **{t.status}**, "
+                     f"{d['hamiltonian_model']} / {d['reference_model']} = {_g(t.value)} "
+                     f"(target <= {t.threshold:g})")
+    for run, ident in results.identified.items():
+        red = ident.reduced
+        lines.append(f"- {run}: identified A^T M A, A^T K A, A^T D A within {_g(red.M)} %, {_g(red.K)} %, "
+                     f"{_g(red.D)} %; largest error of a separately identifiable parameter "
+                     f"{_g(ident.worst_separable_pct)} %")
     return "\n".join(lines) + "\n"
 
 
-def is_benchmark(results: Mapping[str, Any]) -> bool:
-    """Whether a results.json is a benchmark's (``pipeline.benchmarks.protocol``) rather than one evaluation's."""
-    return "seed_results" in results
+def _range(spread: Spread) -> str:
+    return f"{_g(spread.median)} [{_g(spread.min)}, {_g(spread.max)}]"
 
 
-def _range(spread: Mapping[str, Any]) -> str:
-    return f"{_g(spread['median'])} [{_g(spread['min'])}, {_g(spread['max'])}]"
+def _ratio(value: float | None, best: float | None) -> float | None:
+    """``value`` over ``best``; None (∞) where either is non-finite or ``best`` is 0."""
+    return None if value is None or not best else value / best
 
 
-def benchmark_summary(results: Mapping[str, Any], *, horizon: str = f"{REFERENCE_HORIZON_S:g}s",
+def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_HORIZON_S:g}s",
                       references: tuple[str, ...] = ("nn", "node")) -> str:
     """The README's headline block for one dataset's benchmark: every learner's median q RMSE at
     ``horizon`` over its seeds (with their range), and its ratio to the best of ``references``."""
-    proto, models = results["protocol"], results["models"]
-    lines = [f"**{results['dataset']}** (benchmark: {proto['seeds']} seeds per learner, setting chosen on val among "
-             f"{len(proto['lr_factors'])} learning rates and the multi-step loss; at most "
-             f"{proto['epochs'] * proto['steps_per_epoch']} steps, plateau stopping)", ""]
+    proto, models = results.protocol, results.models
+    lines = [f"**{results.dataset}** (benchmark: {proto.seeds} seeds per learner, setting chosen on val among "
+             f"{len(proto.lr_factors)} learning rates and the multi-step loss; at most "
+             f"{proto.epochs * proto.steps_per_epoch} steps, plateau stopping)", ""]
     head = ["learner", "setting", "steps", "train s"]
-    for split in results["splits"]:
+    for split in results.splits:
         head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best of {', '.join(references)}"]
     # Free responses of a conservative system are judged on energy after their whole length.
-    longest = results["horizons"][-1]
-    energy = any("energy_error" in m for m in models.values())
-    if energy:
-        head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
+    longest = results.horizons[-1]
+    head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    best = {}
-    for split in results["splits"]:
-        values = [models[r]["q_rmse"][split][horizon]["median"] for r in references if r in models]
-        best[split] = min(values) if values else None
+    best: dict[str, float | None] = {}
+    for split in results.splits:
+        values = [models[r].q_rmse[split][horizon].median for r in references if r in models]
+        best[split] = min(values, key=lambda v: np.inf if v is None else v) if values else None
     for name, m in models.items():
-        cells = [name, m["setting"], f"{int(np.median(m['steps']))}", f"{np.median(m['seconds']):.0f}"]
-        for split in results["splits"]:
-            spread = m["q_rmse"][split][horizon]
-            ratio = None if not best[split] else spread["median"] / best[split]
-            cells += [_range(spread), _g(ratio)]
-        if energy:
-            drift = m.get("learned_energy_drift", {}).get("test", {}).get(longest)
-            cells += [_range(m["energy_error"]["test"][longest]) if "energy_error" in m else "-",
-                      _range(drift) if drift else "-"]
+        cells = [name, m.setting, f"{int(np.median(m.steps))}", f"{np.median(m.seconds):.0f}"]
+        for split in results.splits:
+            spread = m.q_rmse[split][horizon]
+            cells += [_range(spread), _g(_ratio(spread.median, best[split]))]
+        drift = (m.learned_energy_drift or {}).get("test", {}).get(longest)
+        cells += [_range(m.energy_error["test"][longest]), _range(drift) if drift else "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def benchmark_targets_summary(results: Sequence[Mapping[str, Any]]) -> str:
-    """The benchmark's targets (``targets.benchmark_targets``) as README lines."""
+def benchmark_targets_summary(results: Sequence[BenchmarkResults]) -> str:
+    """The benchmark's targets (``targets.benchmark_targets``, on the sets each dataset's protocol
+    names) as README lines."""
     from pipeline.evaluation.targets import benchmark_targets
 
     lines = ["Targets (median over seeds; ratios against the best of nn and node at 5 s):", ""]
-    for t in benchmark_targets({r["dataset"]: r for r in results}):
+    for t in benchmark_targets(results):
         d = t.details
         where = ", ".join(str(x) for x in (d.get("dataset"), t.split) if x)
         if t.status == "NOT EVALUATED":

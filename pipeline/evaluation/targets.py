@@ -1,72 +1,47 @@
-"""The project's targets: what is judged, against what, and the one place that says what MET means.
+"""The project's targets: what is judged, against what, and on which data.
 
-Every target compares one measured number with a threshold (``Target``). The protocol they
-depend on (the paper's preset, the conservative data) is read from the evaluated results, which
-take it from run.json and the dataset, never from a folder or model name:
+Every target compares one measured number with a threshold (``results.Target``, the one place that
+says what MET means). Which targets apply is read from the evaluated results, which take it from
+run.json, the dataset and the benchmark's protocol, never from a folder, dataset or model name.
+
+An evaluation (``targets``):
 
 - ``hamiltonian_vs_plain`` (test, test_ood): the best structured model's (Hamiltonian or
-  physical family) median q RMSE at 5 s over the best plain model's, at most 0.5;
-- ``paper_hamiltonian_vs_nn`` (paper preset only): the same against ``nn`` at 10 s, at most 0.2
-  (the paper itself reports 0.83);
+  physical family) median q RMSE at ``REFERENCE_HORIZON_S`` over the best plain model's, at most
+  ``TARGET_RATIO``;
+- ``paper_hamiltonian_vs_nn`` (paper preset only): the same against ``nn`` at ``PAPER_HORIZON_S``,
+  at most ``PAPER_TARGET_RATIO`` (stricter than the paper's own result);
 - ``hnn_energy_conservation`` (conservative data only, instead of the accuracy target): hnn's
-  median relative energy error after the whole trajectory (about 100 periods), at most 1e-3.
+  median relative energy error after the whole trajectory (about 100 periods), at most
+  ``CONSERVATIVE_ENERGY_TARGET``.
+
+A benchmark (``benchmark_targets``): every learner tuned on val, medians over seeds, on the target
+sets its protocol names (``Protocol.judged_on``, ``BENCHMARK_TARGET_SETS``):
+
+- ``vs_plain``: structured, phnn and physical against the best of ``BENCHMARK_REFERENCES`` at
+  ``REFERENCE_HORIZON_S`` (``BENCHMARK_RATIO_TARGETS``);
+- ``identified``: the physical learner's largest error (%) of a separately identifiable parameter,
+  at most ``IDENTIFIED_TARGET_PCT``;
+- ``hnn_energy``: hnn's relative energy error after the whole trajectory, at most
+  ``BENCHMARK_ENERGY_TARGET``;
+- ``hnn_energy_vs_plain``: the same over the best plain learner's, at most ``HNN_ENERGY_RATIO``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from pipeline.evaluation.metrics import horizon_label
+from pipeline.evaluation.results import BenchmarkResults, EvaluationResults, SplitResults, Target
 
 REFERENCE_HORIZON_S = 5.0  # main comparison horizon (ratio column, targets)
 PAPER_HORIZON_S = 10.0  # the paper protocol's comparison horizon
 TARGET_RATIO = 0.5
 PAPER_TARGET_RATIO = 0.2
-CONSERVATIVE_ENERGY_TARGET = 1e-3  # hnn's relative energy error after ~100 periods without damping
+CONSERVATIVE_ENERGY_TARGET = 1e-3  # hnn's relative energy error after the whole trajectory without damping
 STRUCTURED_FAMILIES = ("hamiltonian", "physical")  # judged against the plain family
-
-
-@dataclasses.dataclass(frozen=True)
-class Target:
-    """One target: a measured value against a threshold.
-
-    Attributes:
-        name: which target (see the module docstring).
-        split: the split it is judged on.
-        threshold: the largest value that meets it.
-        measure: the name of the measured value in ``to_dict`` (``ratio``, ``energy_error``).
-        value: the measured value; None when it is not finite (a diverged rollout).
-        reason: why it could not be evaluated, or None.
-        details: what the report shows beside it (models, horizons, the compared values).
-    """
-
-    name: str
-    split: str
-    threshold: float
-    measure: str
-    value: float | None = None
-    reason: str | None = None
-    details: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-    @property
-    def status(self) -> str:
-        """``MET`` when the value is finite and at most the threshold, ``MISSED`` otherwise, and
-        ``NOT EVALUATED`` when there was nothing to measure."""
-        if self.reason is not None:
-            return "NOT EVALUATED"
-        return "MET" if self.value is not None and self.value <= self.threshold else "MISSED"
-
-    def to_dict(self) -> dict[str, Any]:
-        out = {"name": self.name, "split": self.split, "threshold": self.threshold, **self.details}
-        if self.reason is not None:
-            out["reason"] = self.reason
-        else:
-            out[self.measure] = self.value
-        out["status"] = self.status
-        return out
 
 
 def target_horizons(protocol: Mapping[str, Any], duration_s: float) -> list[float]:
@@ -79,28 +54,28 @@ def target_horizons(protocol: Mapping[str, Any], duration_s: float) -> list[floa
     return out
 
 
-def _median(split_record: Mapping, name: str, label: str) -> float | None:
-    entry = split_record["models"].get(name)
-    if entry is None or label not in entry["horizons"]:
+def _median(split: SplitResults, name: str, label: str) -> float | None:
+    entry = split.models.get(name)
+    if entry is None or label not in entry.horizons:
         return None
-    return entry["horizons"][label]["q_rmse"]["median"]
+    return entry.horizons[label].q_rmse.median
 
 
-def best_model(split_record: Mapping, names: Sequence[str], label: str) -> tuple[str, float | None] | None:
+def best_model(split: SplitResults, names: Sequence[str], label: str) -> tuple[str, float | None] | None:
     """The model among ``names`` with the lowest median q RMSE at horizon ``label`` (None counts as inf)."""
-    scored = [(n, _median(split_record, n, label)) for n in names if n in split_record["models"]]
+    scored = [(n, _median(split, n, label)) for n in names if n in split.models]
     if not scored:
         return None
     return min(scored, key=lambda kv: math.inf if kv[1] is None else kv[1])
 
 
-def _ratio_target(results: Mapping[str, Any], name: str, split: str, horizon_s: float, structured: Sequence[str],
+def _ratio_target(results: EvaluationResults, name: str, split: str, horizon_s: float, structured: Sequence[str],
                   refs: Sequence[str], ref_label: str, threshold: float) -> Target:
     base = dict(name=name, split=split, threshold=threshold, measure="ratio")
     details: dict[str, Any] = {"requested_horizon_s": horizon_s, "reference": ref_label}
-    rec = results["splits"].get(split)
+    rec = results.splits.get(split)
     label = horizon_label(horizon_s)
-    horizon = None if rec is None else next((h for h in rec["horizons"] if h["label"] == label), None)
+    horizon = None if rec is None else rec.horizon(label)
     best_h = None if rec is None else best_model(rec, structured, label)
     best_r = None if rec is None else best_model(rec, refs, label)
     if rec is None or horizon is None or best_h is None or best_r is None:
@@ -113,121 +88,152 @@ def _ratio_target(results: Mapping[str, Any], name: str, split: str, horizon_s: 
         ratio = h_value / r_value
     elif h_value is not None and r_value is None:
         ratio = 0.0  # the reference diverged, the structured model did not
-    details.update(horizon_s=horizon["seconds"], clipped=horizon["clipped"], hamiltonian_model=h_name,
+    details.update(horizon_s=horizon.seconds, clipped=horizon.clipped, hamiltonian_model=h_name,
                    hamiltonian_q_rmse=h_value, reference_model=r_name, reference_q_rmse=r_value)
     return Target(**base, value=ratio, details=details)
 
 
-def _energy_target(split: str, rec: Mapping, hnns: Sequence[str], plain: Sequence[str]) -> Target:
+def _energy_target(split: str, rec: SplitResults, hnns: Sequence[str], plain: Sequence[str]) -> Target:
     """hnn's relative energy error at the longest horizon (about 100 periods), with the plain models' beside it."""
-    horizon = max(rec["horizons"], key=lambda h: h["seconds"])
+    horizon = max(rec.horizons, key=lambda h: h.seconds)
     base = dict(name="hnn_energy_conservation", split=split, threshold=CONSERVATIVE_ENERGY_TARGET,
                 measure="energy_error")
-    details: dict[str, Any] = {"horizon_s": horizon["seconds"], "reference": "relative energy error"}
+    details: dict[str, Any] = {"horizon_s": horizon.seconds, "reference": "relative energy error"}
 
     def error(name: str) -> float | None:
-        entry = rec["models"].get(name)
-        return None if entry is None else entry["horizons"][horizon["label"]]["energy_error"]["median"]
+        entry = rec.models.get(name)
+        return None if entry is None else entry.horizons[horizon.label].energy_error.median
 
     if not hnns:
         return Target(**base, reason="no hnn run", details=details)
     best = min(hnns, key=lambda n: math.inf if error(n) is None else error(n))
-    own = rec["models"][best]["horizons"][horizon["label"]].get("learned_energy_drift", {}).get("median")
-    details.update(hamiltonian_model=best, learned_energy_drift=own, plain_energy_error={n: error(n) for n in plain})
+    drift = rec.models[best].horizons[horizon.label].learned_energy_drift
+    details.update(hamiltonian_model=best, learned_energy_drift=None if drift is None else drift.median,
+                   plain_energy_error={n: error(n) for n in plain})
     return Target(**base, value=error(best), details=details)
 
 
-def targets(results: Mapping[str, Any]) -> list[Target]:
-    """Every target that applies to evaluated results (``results.json`` without its targets).
+def targets(results: EvaluationResults) -> list[Target]:
+    """Every target that applies to evaluated results (their own ``targets`` are not read).
 
     A conservative dataset is judged on energy conservation alone (and a paper-preset folder also
-    on its own target); the 0.5x accuracy target is the damped, actuated models'.
+    on its own target); the accuracy target is the damped, actuated models'.
     """
-    models, protocol = results["models"], results["protocol"]
-    structured = [n for n, m in models.items() if m["family"] in STRUCTURED_FAMILIES]
-    plain = [n for n, m in models.items() if m["family"] == "plain"]
-    nn = [n for n, m in models.items() if m["kind"] == "nn"]
+    models, protocol = results.models, results.protocol
+    structured = [n for n, m in models.items() if m.family in STRUCTURED_FAMILIES]
+    plain = [n for n, m in models.items() if m.family == "plain"]
+    nn = [n for n, m in models.items() if m.kind == "nn"]
     out = []
-    if not protocol.get("conservative"):
+    if not protocol.conservative:
         out += [_ratio_target(results, "hamiltonian_vs_plain", s, REFERENCE_HORIZON_S, structured, plain,
                               "best plain", TARGET_RATIO) for s in ("test", "test_ood")]
-    if protocol.get("paper"):
+    if protocol.paper:
         out += [_ratio_target(results, "paper_hamiltonian_vs_nn", s, PAPER_HORIZON_S, structured, nn, "nn",
                               PAPER_TARGET_RATIO) for s in ("test", "test_ood")]
-    if protocol.get("conservative"):
-        hnns = [n for n, m in models.items() if m["kind"] == "hnn"]
-        out += [_energy_target(split, rec, hnns, plain) for split, rec in results["splits"].items()]
+    if protocol.conservative:
+        hnns = [n for n, m in models.items() if m.kind == "hnn"]
+        out += [_energy_target(split, rec, hnns, plain) for split, rec in results.splits.items()]
     return out
 
 
-# Issue 10's targets, judged on the benchmark (every learner tuned on val, median over seeds):
-# (name, learner, split, threshold) against the best of nn and node at 5 s, on the finger and the hand.
+# ----------------------------------------------------------------------------- the benchmark's targets
+
+# (name, learner, split, threshold) of the vs_plain set: the learner's median over seeds of its
+# median q RMSE at REFERENCE_HORIZON_S over the best of BENCHMARK_REFERENCES'.
 BENCHMARK_RATIO_TARGETS = (
     ("structured_vs_plain", "structured", "test", 1.0), ("structured_vs_plain", "structured", "test_ood", 0.5),
     ("phnn_vs_plain", "phnn", "test", 2.0),
     ("physical_vs_plain", "physical", "test", 0.2), ("physical_vs_plain", "physical", "test_ood", 0.2),
 )
-BENCHMARK_DATASETS = ("finger", "hand")
 BENCHMARK_REFERENCES = ("nn", "node")
-IDENTIFIED_TARGET_PCT = 5.0  # the hand's separately identifiable parameters, physical model
-BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after ~100 periods
-MASS_SPRING_ENERGY_RATIO = 0.01  # hnn's energy error at least 100x below the best plain learner's
+IDENTIFIED_TARGET_PCT = 5.0  # the physical learner's separately identifiable parameters
+BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after the whole trajectory
+HNN_ENERGY_RATIO = 0.01  # hnn's energy error at least 100x below the best plain learner's
+
+_NOT_BENCHMARKED = "not benchmarked"
 
 
-def benchmark_targets(results: Mapping[str, Mapping[str, Any]]) -> list[Target]:
-    """Issue 10's targets from benchmark results by dataset name (``benchmark/<dataset>/results.json``)."""
+def _inf(value: float | None) -> float:
+    return math.inf if value is None else value
+
+
+def _vs_plain(rec: BenchmarkResults) -> list[Target]:
     label = horizon_label(REFERENCE_HORIZON_S)
     out = []
-    for dataset in BENCHMARK_DATASETS:
-        rec = results.get(dataset)
-        for name, kind, split, threshold in BENCHMARK_RATIO_TARGETS:
-            base = dict(name=name, split=split, threshold=threshold, measure="ratio")
-            details: dict[str, Any] = {"dataset": dataset, "model": kind, "horizon_s": REFERENCE_HORIZON_S}
-            if rec is None or kind not in rec["models"]:
-                out.append(Target(**base, reason="not benchmarked", details=details))
-                continue
-            refs = {r: rec["models"][r]["q_rmse"][split][label]["median"] for r in BENCHMARK_REFERENCES
-                    if r in rec["models"]}
-            value = rec["models"][kind]["q_rmse"][split][label]["median"]
-            best = min(refs, key=refs.get) if refs else None
-            ratio = None if best is None or not math.isfinite(value) else value / refs[best]
-            details.update(q_rmse=value, reference_model=best, reference_q_rmse=refs.get(best))
-            out.append(Target(**base, value=ratio, details=details))
-    hand = results.get("hand", {}).get("models", {}).get("physical", {})
-    worst = hand.get("identified_worst_pct")
-    out.append(Target("physical_identified", "train", IDENTIFIED_TARGET_PCT, "error_pct",
-                      value=None if worst is None else worst["median"],
-                      reason=None if worst is not None else "not benchmarked", details={"dataset": "hand"}))
-    for dataset in ("joint_conservative", "finger_conservative"):
-        rec = results.get(dataset)
-        details = {"dataset": dataset, "model": "hnn"}
-        if rec is None or "hnn" not in rec["models"]:
-            out.append(Target("hnn_energy_100_periods", "test", BENCHMARK_ENERGY_TARGET, "energy_error",
-                              reason="not benchmarked", details=details))
+    for name, kind, split, threshold in BENCHMARK_RATIO_TARGETS:
+        base = dict(name=name, split=split, threshold=threshold, measure="ratio")
+        details: dict[str, Any] = {"dataset": rec.dataset, "model": kind, "horizon_s": REFERENCE_HORIZON_S}
+        if kind not in rec.models:
+            out.append(Target(**base, reason=_NOT_BENCHMARKED, details=details))
             continue
-        longest = rec["horizons"][-1]
-        value = rec["models"]["hnn"]["energy_error"]["test"][longest]["median"]
-        details.update(horizon=longest, plain={k: m["energy_error"]["test"][longest]["median"]
-                                               for k, m in rec["models"].items() if m["family"] == "plain"})
-        out.append(Target("hnn_energy_100_periods", "test", BENCHMARK_ENERGY_TARGET, "energy_error",
-                          value=value if math.isfinite(value) else None, details=details))
-    out.append(_mass_spring_target(results.get("mass_spring_conservative")))
+        refs = {r: rec.models[r].q_rmse[split][label].median for r in BENCHMARK_REFERENCES if r in rec.models}
+        value = rec.models[kind].q_rmse[split][label].median
+        best = min(refs, key=lambda r: _inf(refs[r])) if refs else None
+        ratio = None if best is None or value is None else value / _inf(refs[best])
+        details.update(q_rmse=value, reference_model=best, reference_q_rmse=refs.get(best))
+        out.append(Target(**base, value=ratio, details=details))
     return out
 
 
-def _mass_spring_target(rec: Mapping[str, Any] | None) -> Target:
-    """hnn's energy error after ~100 periods of the ideal mass-spring, over the best plain learner's."""
-    base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=MASS_SPRING_ENERGY_RATIO, measure="ratio")
-    details: dict[str, Any] = {"dataset": "mass_spring_conservative", "model": "hnn"}
-    if rec is None or "hnn" not in rec["models"]:
-        return Target(**base, reason="not benchmarked", details=details)
-    longest = rec["horizons"][-1]
-    errors = {k: m["energy_error"]["test"][longest]["median"] for k, m in rec["models"].items()}
-    plain = {k: v for k, v in errors.items() if rec["models"][k]["family"] == "plain" and math.isfinite(v)}
+def _identified(rec: BenchmarkResults) -> list[Target]:
+    physical = rec.models.get("physical")
+    worst = None if physical is None else physical.identified_worst_pct
+    return [Target("physical_identified", "train", IDENTIFIED_TARGET_PCT, "error_pct",
+                   value=None if worst is None else worst.median,
+                   reason=None if worst is not None else _NOT_BENCHMARKED, details={"dataset": rec.dataset})]
+
+
+def _hnn_energy(rec: BenchmarkResults) -> list[Target]:
+    details: dict[str, Any] = {"dataset": rec.dataset, "model": "hnn"}
+    base = dict(name="hnn_energy_100_periods", split="test", threshold=BENCHMARK_ENERGY_TARGET,
+                measure="energy_error")
+    if "hnn" not in rec.models:
+        return [Target(**base, reason=_NOT_BENCHMARKED, details=details)]
+    longest = rec.horizons[-1]
+    details.update(horizon=longest, plain={k: m.energy_error["test"][longest].median
+                                           for k, m in rec.models.items() if m.family == "plain"})
+    return [Target(**base, value=rec.models["hnn"].energy_error["test"][longest].median, details=details)]
+
+
+def _hnn_energy_vs_plain(rec: BenchmarkResults) -> list[Target]:
+    """hnn's energy error after the whole trajectory over the best plain learner's."""
+    base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=HNN_ENERGY_RATIO, measure="ratio")
+    details: dict[str, Any] = {"dataset": rec.dataset, "model": "hnn"}
+    if "hnn" not in rec.models:
+        return [Target(**base, reason=_NOT_BENCHMARKED, details=details)]
+    longest = rec.horizons[-1]
+    errors = {k: m.energy_error["test"][longest].median for k, m in rec.models.items()}
+    plain = {k: v for k, v in errors.items() if rec.models[k].family == "plain" and v is not None}
     if not plain:
-        return Target(**base, reason="no plain learner benchmarked", details=details)
+        return [Target(**base, reason="no plain learner benchmarked", details=details)]
     best = min(plain, key=plain.get)
-    value = errors["hnn"] / plain[best] if math.isfinite(errors["hnn"]) and plain[best] > 0 else None
+    value = errors["hnn"] / plain[best] if errors["hnn"] is not None and plain[best] > 0 else None
     details.update(horizon=longest, energy_error=errors["hnn"], reference_model=best,
                    reference_energy_error=plain[best])
-    return Target(**base, value=value, details=details)
+    return [Target(**base, value=value, details=details)]
+
+
+# The target sets a benchmark's protocol can name (Protocol.judged_on), each judging one dataset.
+BENCHMARK_TARGET_SETS: Mapping[str, Callable[[BenchmarkResults], list[Target]]] = {
+    "vs_plain": _vs_plain, "identified": _identified, "hnn_energy": _hnn_energy,
+    "hnn_energy_vs_plain": _hnn_energy_vs_plain,
+}
+
+
+def benchmark_targets(results: Sequence[BenchmarkResults]) -> list[Target]:
+    """The targets of benchmarked datasets, each judged on the sets its protocol records
+    (``protocol.judged_on``, in ``BENCHMARK_TARGET_SETS``' order), dataset by dataset in the order given.
+
+    Raises:
+        ValueError: a recorded set that is not in ``BENCHMARK_TARGET_SETS``.
+    """
+    out = []
+    for rec in results:
+        unknown = [s for s in rec.protocol.judged_on if s not in BENCHMARK_TARGET_SETS]
+        if unknown:
+            raise ValueError(f"{rec.dataset}: unknown target set(s) {unknown}: expected some of "
+                             f"{list(BENCHMARK_TARGET_SETS)}")
+        for name, judge in BENCHMARK_TARGET_SETS.items():
+            if name in rec.protocol.judged_on:
+                out += judge(rec)
+    return out
