@@ -148,12 +148,16 @@ BENCHMARK_CONSERVATIVE := --learners nn,node,accel,hnn --set hnn:integrator=midp
 
 BENCHMARK_DATASETS := $(DATASETS) data/mass_spring_conservative.h5
 BENCHMARK_BACKEND := --backend $(BACKEND)$(if $(RAY_ADDRESS), --address $(RAY_ADDRESS))
+# --judged-on: the target sets (pipeline/evaluation/targets.py) each group's datasets are judged on,
+# recorded in their results.json, from which pipeline results reads them back.
 benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
-	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --data data/finger.h5 --data data/joint.h5 \
-	    $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --judged-on vs_plain,identified $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/finger.h5 --judged-on vs_plain $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/joint.h5 $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline benchmark --out benchmark --data data/joint_conservative.h5 \
-	    --data data/finger_conservative.h5 --data data/mass_spring_conservative.h5 $(BENCHMARK_CONSERVATIVE) \
-	    $(BENCHMARK_BACKEND)
+	    --data data/finger_conservative.h5 $(BENCHMARK_CONSERVATIVE) --judged-on hnn_energy $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/mass_spring_conservative.h5 \
+	    $(BENCHMARK_CONSERVATIVE) --judged-on hnn_energy_vs_plain $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline results --readme README.md benchmark/finger benchmark/hand benchmark/joint \
 	    benchmark/joint_conservative benchmark/finger_conservative benchmark/mass_spring_conservative
 

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 from pipeline.benchmarks.protocol import Protocol, run_dataset
 from pipeline.evaluation.report import RESULTS_JSON
+from pipeline.evaluation.results import BenchmarkProtocol, BenchmarkResults, load
 from pipeline.training.checkpoint import RUN_JSON
 
 TINY = dict(learners=("nn", "hnn"), seeds=2, lr_factors=(1.0, 3.0), rollout_steps=4, search_epochs=2, epochs=2,
@@ -37,6 +39,8 @@ def test_every_learner_gets_the_same_search_and_seeds(bench):
     hnn_run = json.loads((out / "seed1" / "hnn" / RUN_JSON).read_text())
     assert hnn_run["train_config"]["integrator"] == "midpoint" and hnn_run["train_config"]["seed"] == 1
     assert json.loads((out / RESULTS_JSON).read_text()) == results
+    record = load(out / RESULTS_JSON)
+    assert isinstance(record, BenchmarkResults) and record.models["hnn"].setting == hnn["setting"]
 
 
 def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
@@ -52,6 +56,14 @@ def test_bad_protocols_are_rejected():
         Protocol(learners=("lstm",))
     with pytest.raises(ValueError, match="seeds must be >= 1"):
         Protocol(seeds=0)
+    with pytest.raises(ValueError, match=r"judged_on: unknown target set\(s\) \['hand'\]: expected some of"):
+        Protocol(judged_on=("vs_plain", "hand"))
+
+
+def test_results_json_records_every_field_of_the_protocol():
+    assert [f.name for f in dataclasses.fields(BenchmarkProtocol)] == [f.name for f in dataclasses.fields(Protocol)]
+    protocol = Protocol(judged_on=("hnn_energy",), overrides=(("hnn", (("integrator", "midpoint"),)),))
+    assert BenchmarkProtocol(**protocol.to_dict()).to_dict() == json.loads(json.dumps(protocol.to_dict()))
 
 
 def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
@@ -62,13 +74,19 @@ def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
     assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--learners", "nn,node", "--seeds", "1",
                  "--lr-factors", "1", "--rollout-steps", "0", "--search-epochs", "1", "--epochs", "1",
                  "--steps-per-epoch", "3", "--horizons", "0.5,5", "--max-trajectories", "1", "--workers", "1",
-                 "--set", "node:batch_size=64"]) == 0
+                 "--set", "node:batch_size=64", "--judged-on", "vs_plain"]) == 0
     record = json.loads((out / "joint" / "seed0" / "node" / RUN_JSON).read_text())
     assert record["train_config"]["batch_size"] == 64
+    assert json.loads((out / "joint" / RESULTS_JSON).read_text())["protocol"]["judged_on"] == ["vs_plain"]
     readme = tmp_path / "README.md"
     readme.write_text(f"x\n{BENCHMARK_BLOCK.begin}\nold\n{BENCHMARK_BLOCK.end}\ny\n")
     assert main(["results", str(out / "joint"), "--readme", str(readme)]) == 0
     text = readme.read_text()
     assert "| node | lr1x_roll0 |" in text and "x best of nn, node" in text and "old" not in text
+    # judged on the recorded set, under the dataset's own name: no structured learner was benchmarked
+    assert "- structured_vs_plain (joint, test): NOT EVALUATED (not benchmarked)" in text
+    assert "physical_identified" not in text
     assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--set", "nn-batch"]) == 2
     assert "LEARNER:FIELD=VALUE" in capsys.readouterr().err
+    assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--judged-on", "joint"]) == 1
+    assert "judged_on: unknown target set(s) ['joint']" in capsys.readouterr().err

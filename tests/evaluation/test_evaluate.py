@@ -15,6 +15,7 @@ from pipeline.data.dataset import coordinate_keys
 from pipeline.evaluation.evaluate import evaluate_runs, mujoco_floor, perturb, select_trajectories
 from pipeline.evaluation.metrics import per_trajectory_errors, power_balance, relative_energy_error
 from pipeline.evaluation.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, readme_summary, results_markdown
+from pipeline.evaluation.results import EvaluationResults, load
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
 from pipeline.training.train import config, train
@@ -117,7 +118,7 @@ def test_mujoco_floor_against_itself_is_exactly_zero(finger_h5):
 def _check_outputs(runs_dir, results):
     on_disk = json.loads((runs_dir / RESULTS_JSON).read_text())
     assert on_disk == results
-    assert (runs_dir / RESULTS_MD).read_text() == results_markdown(on_disk)
+    assert (runs_dir / RESULTS_MD).read_text() == results_markdown(load(runs_dir / RESULTS_JSON))
     for rel in results["figures"]:
         data = (runs_dir / rel).read_bytes()
         assert len(data) > 1000 and data.startswith(b"\x89PNG"), rel
@@ -253,7 +254,7 @@ def test_renaming_folders_changes_no_judged_target(joint_runs, finger_runs, tmp_
 def test_readme_summary_and_results_cli(joint_runs, joint_results, tmp_path, capsys):
     from pipeline.cli.main import main
 
-    summary = readme_summary(joint_results)
+    summary = readme_summary(EvaluationResults.from_dict(joint_results))
     for model in joint_results["models"]:
         assert f"| {model} |" in summary
     assert all(t["name"] in summary for t in joint_results["targets"])
