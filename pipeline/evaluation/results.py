@@ -271,8 +271,8 @@ class Target(Record):
         rest = dict(_expect(dict, d, where))
         missing = [k for k in ("name", "split", "threshold", "measure", "status") if k not in rest]
         reason = rest.pop("reason", None)
-        if reason is None and rest.get("measure") not in rest:
-            missing.append(str(rest.get("measure")))
+        if reason is None and "measure" in rest and rest["measure"] not in rest:
+            missing.append(rest["measure"])  # the measured value
         if missing:
             raise ValueError(f"{where} lacks {', '.join(map(repr, missing))}")
         name, split, threshold, measure, status = (rest.pop(k) for k in ("name", "split", "threshold", "measure",

@@ -30,7 +30,7 @@ from pipeline.evaluation.targets import benchmark_targets
 from pipeline.training.checkpoint import RUN_JSON
 from pipeline.training.train import config, train
 
-# Written by the schema-1 code (commit a50f058): a tiny evaluation of nn and physical runs on the
+# Written by the code of schema 1: a tiny evaluation of nn and physical runs on the
 # joint, and a tiny benchmark of a dataset named hand; stored without the indentation.
 DATA = Path(__file__).parent / "data"
 

@@ -21,8 +21,8 @@ from pipeline.evaluation.results import (
     HorizonMetrics,
     ModelInfo,
     Source,
-    Spread,
     SplitResults,
+    Spread,
     Summary,
     Truth,
 )
