@@ -19,7 +19,6 @@ from __future__ import annotations
 import collections
 import dataclasses
 import datetime
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -45,6 +44,7 @@ from pipeline.evaluation.metrics import (
     summarize,
 )
 from pipeline.evaluation.report import FIGURES_DIR, RESULTS_JSON, RESULTS_MD, results_markdown
+from pipeline.evaluation.results import EVALUATION_SCHEMA, EvaluationResults
 from pipeline.evaluation.targets import PAPER_TARGET_RATIO, REFERENCE_HORIZON_S, TARGET_RATIO, target_horizons, targets
 from pipeline.files import atomic_write_text
 from pipeline.sim.excitation import KINDS as EXCITATION_KINDS
@@ -54,7 +54,6 @@ from pipeline.sim.plan import SPLITS
 from pipeline.training.predictions import vector_field
 from pipeline.training.runs import Prediction, Run, RunsFolder
 
-SCHEMA_VERSION = 1
 GROWTH_POINTS = 40  # log-spaced prefix lengths of the error-growth curves in results.json
 FIGURE_POINTS = 4000  # instants drawn per series in the figures (results.json keeps every one)
 
@@ -403,12 +402,12 @@ def evaluate_runs(runs_dir: Path, *, models: list[str] | None = None, horizons_s
                       max_trajectories=max_trajectories)
     with RunsFolder(runs_dir, models=models, device=device) as folder:
         results = _evaluate(folder, request)
-    results["seconds"] = time.perf_counter() - t_start
-    text = json.dumps(_json_ready(results), indent=1, allow_nan=False)
-    clean = json.loads(text)  # results.md comes from exactly what results.json holds
-    atomic_write_text(runs_dir / RESULTS_JSON, text + "\n")
-    atomic_write_text(runs_dir / RESULTS_MD, results_markdown(clean))
-    return clean
+    # The targets are judged on the record, exactly what results.json holds, as results.md is written from it.
+    record = EvaluationResults.from_dict(_json_ready({**results, "seconds": time.perf_counter() - t_start}))
+    record = dataclasses.replace(record, targets=tuple(targets(record)))
+    record.write(runs_dir / RESULTS_JSON)
+    atomic_write_text(runs_dir / RESULTS_MD, results_markdown(record))
+    return record.to_dict()
 
 
 def _json_ready(value: Any) -> Any:
@@ -480,7 +479,7 @@ def _evaluate(folder: RunsFolder, request: Request) -> dict[str, Any]:
     identified = _identified(folder)
     reduced = folder.coordinates.reduced
     results: dict[str, Any] = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": EVALUATION_SCHEMA,
         "runs_dir": str(folder.path),
         "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "dataset": _dataset_record(folder),
@@ -495,10 +494,10 @@ def _evaluate(folder: RunsFolder, request: Request) -> dict[str, Any]:
         "rollout_seconds": _rollout_seconds(rolled),
         "identified": identified,
         "notes": _notes(split_results, protocol["paper"], excitation, reduced, identified),
+        "targets": [],  # judged by evaluate_runs on the finished record
+        "figures": _write_figures(folder.path / FIGURES_DIR, folder.runs, split_results, identified,
+                                  list(folder.coordinates.joints)),
     }
-    results["targets"] = [t.to_dict() for t in targets(results)]
-    results["figures"] = _write_figures(folder.path / FIGURES_DIR, folder.runs, split_results, identified,
-                                        list(folder.coordinates.joints))
     return results
 
 
