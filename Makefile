@@ -182,8 +182,11 @@ benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STA
 	    --data data/finger_conservative.h5 $(BENCHMARK_CONSERVATIVE) --judged-on hnn_energy $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline benchmark --out benchmark --data data/mass_spring_conservative.h5 \
 	    $(BENCHMARK_CONSERVATIVE) --judged-on hnn_energy_vs_plain $(BENCHMARK_BACKEND)
-	$(PY) -m pipeline results --readme README.md benchmark/finger benchmark/hand benchmark/joint \
-	    benchmark/joint_conservative benchmark/finger_conservative benchmark/mass_spring_conservative
+	@# The records the docs quote are kept with them, so that their blocks are checked anywhere (tests/test_docs.py).
+	mkdir -p docs/benchmark
+	for d in $(BENCHMARK_DATASETS:data/%.h5=%); do cp benchmark/$$d/results.json docs/benchmark/$$d.json; done
+	$(PY) -m pipeline results --readme docs/benchmark.md docs/benchmark/*.json
+	$(PY) -m pipeline results --headline --readme README.md docs/benchmark/*.json
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -6,7 +6,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.cli.common import BENCHMARK_BLOCK, RESULTS_BLOCK, UsageError, floats, names, small_batch_threads
+from pipeline.cli.common import (
+    BENCHMARK_BLOCK,
+    HEADLINE_BLOCK,
+    RESULTS_BLOCK,
+    UsageError,
+    floats,
+    names,
+    small_batch_threads,
+)
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -38,28 +46,37 @@ def _results(args: argparse.Namespace) -> int:
     from pipeline.evaluation import report, results
 
     loaded = []
-    for folder in args.runs:
-        path = folder / report.RESULTS_JSON
+    for given in args.runs:
+        path = given / report.RESULTS_JSON if given.is_dir() else given
         if not path.is_file():
-            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {folder} (or benchmark) first")
+            raise ValueError(f"no {path}: run python -m pipeline evaluate --runs {given} (or benchmark) first")
         loaded.append(results.load(path))
     kinds = {isinstance(r, results.BenchmarkResults) for r in loaded}
     if len(kinds) > 1:
         raise UsageError("give either evaluated runs folders or benchmark folders, not both")
     benchmark = kinds.pop()
-    summary = report.benchmark_summary if benchmark else report.readme_summary
-    text = "\n".join(summary(r) for r in loaded)
-    if benchmark:
-        text += "\n" + report.benchmark_targets_summary(loaded)
+    if args.headline and not benchmark:
+        raise UsageError("--headline summarises benchmarks: give benchmark/<dataset> folders or their results.json")
+    if args.headline:
+        text, block = report.benchmark_headline(loaded), HEADLINE_BLOCK
+    elif benchmark:
+        text = "\n".join(report.benchmark_summary(r) for r in loaded) + "\n" + report.benchmark_targets_summary(loaded)
+        block = BENCHMARK_BLOCK
+    else:
+        text, block = "\n".join(report.readme_summary(r) for r in loaded), RESULTS_BLOCK
     if args.readme is None:
         print(text, end="")
     else:
-        (BENCHMARK_BLOCK if benchmark else RESULTS_BLOCK).write(args.readme, text)
+        block.write(args.readme, text)
     return 0
 
 
 def add_results(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("results", help="summaries of evaluated run folders or benchmarks (for the README)")
-    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders, or benchmark/<dataset> ones")
-    p.add_argument("--readme", type=Path, help="rewrite the block between the results markers in this file")
+    p = sub.add_parser("results", help="the generated blocks of the README and docs, from evaluated run folders or "
+                                       "benchmarks")
+    p.add_argument("runs", nargs="+", type=Path, help="evaluated runs/<dataset> folders, or benchmark/<dataset> ones, "
+                                                      "or their results.json files")
+    p.add_argument("--headline", action="store_true", help="the benchmark's headline table (the README's answer) "
+                                                           "instead of its full tables")
+    p.add_argument("--readme", type=Path, help="rewrite the block (results, benchmark or headline) in this file")
     p.set_defaults(run=_results)

@@ -25,7 +25,7 @@ from pipeline.evaluation.results import (
     Summary,
     Target,
 )
-from pipeline.evaluation.targets import PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
+from pipeline.evaluation.targets import BENCHMARK_REFERENCES, PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
 
 RESULTS_JSON = "results.json"
 RESULTS_MD = "results.md"
@@ -282,6 +282,69 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
         drift = (m.learned_energy_drift or {}).get("test", {}).get(longest)
         cells += [_range(m.energy_error["test"][longest]), _range(drift) if drift else "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# What a benchmark dataset judged on energy is judged on (``Protocol.judged_on``): its headline row is
+# the energy after the whole trajectory, not the accuracy at the reference horizon.
+ENERGY_JUDGEMENTS = ("hnn_energy", "hnn_energy_vs_plain")
+
+
+def _short_range(spread: Spread, scale: float | None) -> str:
+    """``median [min, max]`` of a spread divided by ``scale`` (None: as it is), to 2 significant digits."""
+    def f(x: float | None) -> str:
+        if x is None or scale in (None, 0):
+            return "∞" if x is None else "n/a"
+        return f"{x / scale:.2g}"
+
+    return f"{f(spread.median)} [{f(spread.min)}, {f(spread.max)}]"
+
+
+def benchmark_headline(results: Sequence[BenchmarkResults], *, split: str = "test",
+                       horizon: str = f"{REFERENCE_HORIZON_S:g}s") -> str:
+    """The README's answer: per benchmarked system, each learner's median over seeds of its ``horizon``
+    q RMSE on ``split`` over the best plain reference's (with the seeds' range), and for the systems
+    judged on energy, hnn's energy error after the whole trajectory against the best plain learner's.
+
+    Generated from the benchmark records alone, like ``benchmark_summary``.
+    """
+    accuracy = [r for r in results if not set(r.protocol.judged_on) & set(ENERGY_JUDGEMENTS)]
+    energy = [r for r in results if set(r.protocol.judged_on) & set(ENERGY_JUDGEMENTS)]
+    lines: list[str] = []
+    if accuracy:
+        learners = list(dict.fromkeys(k for r in accuracy for k in r.models))
+        refs = ", ".join(BENCHMARK_REFERENCES)
+        lines += [f"| system | best of {refs}: {split} {horizon} q RMSE (rad) | "
+                  + " | ".join(f"{k} / best plain" for k in learners) + " |",
+                  "|---|---|" + "---|" * len(learners)]
+        for r in accuracy:
+            medians = {k: r.models[k].q_rmse[split][horizon].median for k in BENCHMARK_REFERENCES if k in r.models}
+            finite = {k: v for k, v in medians.items() if v is not None}
+            best = min(finite, key=finite.get) if finite else None
+            scale = finite.get(best)
+            cells = [f"**{r.dataset}**", f"{_g(scale)} ({best})" if best else "n/a"]
+            cells += [_short_range(r.models[k].q_rmse[split][horizon], scale) if k in r.models else "-"
+                      for k in learners]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    if energy:
+        lines += ["| conservative system | after | hnn's relative energy error | best plain learner's | "
+                  "hnn / best plain |", "|---|---|---|---|---|"]
+        for r in energy:
+            longest = r.horizons[-1]
+            plain = {k: m.energy_error[split][longest].median for k, m in r.models.items()
+                     if m.family == "plain" and m.energy_error[split][longest].median is not None}
+            best = min(plain, key=plain.get) if plain else None
+            hnn = r.models.get("hnn")
+            own = hnn.energy_error[split][longest] if hnn is not None else None
+            cells = [f"**{r.dataset}**", longest, _range(own) if own else "-",
+                     f"{_g(plain[best])} ({best})" if best else "n/a",
+                     _g(own.median / plain[best]) if own is not None and own.median is not None and best else "n/a"]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    proto = results[0].protocol
+    lines.append(f"Median over {proto.seeds} seeds [their range]; each learner's setting chosen on val by the "
+                 f"same search, at most {proto.epochs * proto.steps_per_epoch} gradient steps.")
     return "\n".join(lines) + "\n"
 
 

@@ -90,3 +90,35 @@ def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
     assert "LEARNER:FIELD=VALUE" in capsys.readouterr().err
     assert main(["benchmark", "--data", str(joint_h5), "--out", str(out), "--judged-on", "joint"]) == 1
     assert "judged_on: unknown target set(s) ['joint']" in capsys.readouterr().err
+
+
+def test_the_headline_is_each_learners_ratio_to_the_best_plain_one_and_hnns_energy(bench, tmp_path):
+    import dataclasses
+
+    from pipeline.cli.common import HEADLINE_BLOCK
+    from pipeline.cli.main import main
+    from pipeline.evaluation import results as records
+    from pipeline.evaluation.report import benchmark_headline
+
+    out, _, raw = bench
+    record = records.load(out / "results.json")
+    text = benchmark_headline([record])
+    nn, hnn = (raw["models"][k]["q_rmse"]["test"]["5s"] for k in ("nn", "hnn"))
+    row = next(line for line in text.splitlines() if line.startswith("| **joint** |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == f"{nn['median']:.3g} (nn)"  # node is not benchmarked here: nn is the best plain
+    assert cells[2] == f"1 [{nn['min'] / nn['median']:.2g}, {nn['max'] / nn['median']:.2g}]"
+    assert cells[3] == f"{hnn['median'] / nn['median']:.2g} [{hnn['min'] / nn['median']:.2g}, " \
+                       f"{hnn['max'] / nn['median']:.2g}]"
+    assert "conservative system" not in text  # not judged on energy
+    judged = dataclasses.replace(record, protocol=dataclasses.replace(record.protocol, judged_on=("hnn_energy",)))
+    energy = benchmark_headline([judged])
+    longest = raw["horizons"][-1]
+    hnn_energy, nn_energy = (raw["models"][k]["energy_error"]["test"][longest]["median"] for k in ("hnn", "nn"))
+    assert f"| **joint** | {longest} |" in energy and f"{hnn_energy / nn_energy:.3g} |" in energy
+    assert "| **joint** | " + f"{nn['median']:.3g}" not in energy  # judged on energy only
+    readme = tmp_path / "README.md"
+    readme.write_text(f"a\n{HEADLINE_BLOCK.begin}\nold\n{HEADLINE_BLOCK.end}\nb\n")
+    assert main(["results", "--headline", "--readme", str(readme), str(out / "results.json")]) == 0
+    assert readme.read_text() == f"a\n{HEADLINE_BLOCK.begin}\n{text}{HEADLINE_BLOCK.end}\nb\n"
+    assert main(["results", "--headline", str(out.parent / "none")]) == 1

@@ -170,13 +170,3 @@ def test_cli_error_is_one_line(capsys, tmp_path):
     assert main(["models", str(tmp_path / "nothing.xml")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "nothing.xml" in err
-
-
-def test_readme_tables_are_the_generated_ones():
-    from pathlib import Path
-
-    from pipeline.sim.tables import parameter_tables
-
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    for name in model_names():
-        assert parameter_tables(load(name)) in readme, f"README table of {name} is stale: regenerate it"

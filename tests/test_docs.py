@@ -1,0 +1,55 @@
+"""The README and docs/: every generated block is what its command writes now, and every link resolves."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli.common import BENCHMARK_BLOCK, HEADLINE_BLOCK, MODELS_BLOCK, RESULTS_BLOCK, SCALING_BLOCK, Block
+
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK)}
+# The benchmark's records the docs quote (make benchmark copies each dataset's results.json here).
+BENCHMARK_RECORDS = sorted((ROOT / "docs" / "benchmark").glob("*.json"))
+
+
+def _block(path: Path, block: Block) -> str:
+    text = path.read_text()
+    assert text.count(block.begin) == 1 and text.count(block.end) == 1, f"{path.name}: {block.name} markers"
+    return text.split(block.begin + "\n", 1)[1].split(block.end, 1)[0]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_block_is_one_of_the_generated_ones(page):
+    for name, command in re.findall(r"<!-- (\w+):begin \((.*?)\) -->", page.read_text()):
+        assert name in BLOCKS and BLOCKS[name].command == command, f"{page.name}: unknown block {name!r}"
+        _block(page, BLOCKS[name])
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_relative_link_resolves(page):
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+        if "://" not in target:
+            assert (page.parent / target).exists(), f"{page.name} links to {target}, which does not exist"
+
+
+def test_the_model_tables_are_the_generated_ones():
+    from pipeline.sim.models import load, model_names
+    from pipeline.sim.tables import parameter_tables
+
+    tables = "\n".join(parameter_tables(load(name)) for name in model_names())
+    assert _block(ROOT / "docs" / "models.md", MODELS_BLOCK) == tables, "stale: tendon-finger models --readme docs/models.md"
+
+
+def test_the_benchmark_blocks_are_generated_from_the_records_in_docs():
+    from pipeline.evaluation import report, results
+
+    assert BENCHMARK_RECORDS, "docs/benchmark/ holds no benchmark records"
+    loaded = [results.load(p) for p in BENCHMARK_RECORDS]
+    full = "\n".join(report.benchmark_summary(r) for r in loaded) + "\n" + report.benchmark_targets_summary(loaded)
+    assert _block(ROOT / "docs" / "benchmark.md", BENCHMARK_BLOCK) == full, "stale: rerun the results step of " \
+                                                                               "make benchmark"
+    assert _block(ROOT / "README.md", HEADLINE_BLOCK) == report.benchmark_headline(loaded), "stale headline"
