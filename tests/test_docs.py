@@ -41,7 +41,8 @@ def test_the_model_tables_are_the_generated_ones():
     from pipeline.sim.tables import parameter_tables
 
     tables = "\n".join(parameter_tables(load(name)) for name in model_names())
-    assert _block(ROOT / "docs" / "models.md", MODELS_BLOCK) == tables, "stale: tendon-finger models --readme docs/models.md"
+    assert _block(ROOT / "docs" / "models.md", MODELS_BLOCK) == tables, \
+        "stale: tendon-finger models --readme docs/models.md"
 
 
 def test_the_benchmark_blocks_are_generated_from_the_records_in_docs():

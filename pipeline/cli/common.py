@@ -179,6 +179,13 @@ class Block:
     def write(self, path: Path, text: str) -> None:
         replace_block(path, self.begin, self.end, text)
 
+    def emit(self, text: str, path: Path | None) -> None:
+        """Rewrites the block in ``path``, or prints ``text`` when no file is given."""
+        if path is None:
+            print(text, end="", flush=True)
+        else:
+            self.write(path, text)
+
 
 MODELS_BLOCK = Block("models", "python -m pipeline models --readme FILE")
 RESULTS_BLOCK = Block("results", "python -m pipeline results --readme FILE RUNS...")

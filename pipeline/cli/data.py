@@ -18,10 +18,7 @@ from pipeline.sim.tables import parameter_tables
 def _models(args: argparse.Namespace) -> int:
     specs = args.model or model_names()
     tables = "\n".join(parameter_tables(load(spec)) for spec in specs)
-    if args.readme is None:
-        print(tables, end="")
-    else:
-        MODELS_BLOCK.write(args.readme, tables)
+    MODELS_BLOCK.emit(tables, args.readme)
     return 0
 
 

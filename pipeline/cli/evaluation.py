@@ -27,7 +27,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     print(f"wrote {args.runs / report.RESULTS_JSON}, {args.runs / report.RESULTS_MD} and "
           f"{len(results['figures'])} figures in {args.runs / report.FIGURES_DIR}")
     for target in results["targets"]:
-        print(f"target: {target.get('status')}: {target.get('text', target.get('name', ''))}")
+        print(f"target {target['name']} ({target['split']}): {target['status']}")
     return 0
 
 
@@ -64,10 +64,7 @@ def _results(args: argparse.Namespace) -> int:
         block = BENCHMARK_BLOCK
     else:
         text, block = "\n".join(report.readme_summary(r) for r in loaded), RESULTS_BLOCK
-    if args.readme is None:
-        print(text, end="")
-    else:
-        block.write(args.readme, text)
+    block.emit(text, args.readme)
     return 0
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import datetime
+import functools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -120,30 +121,24 @@ def power_summary(motion: Motion, scale: np.ndarray, steps: int, dt: float) -> d
     return summarize(normalised_rms(residual, scale[:, : steps - 1]))
 
 
-def horizon_metrics(motion: Motion, truth: Motion, energy_error: np.ndarray, power_scale: np.ndarray, h: Horizon,
-                    joints: Sequence[str], dt: float, learned_drift: np.ndarray | None = None) -> dict[str, Any]:
-    """Every error metric of one source over one horizon (records 1..h.steps), summarised over trajectories.
-
-    Args:
-        motion, truth: the source's and the truth's states and energies, (N, T[, n]).
-        energy_error: (N, T) ``relative_energy_error`` of the source.
-        power_scale: (N, T - 2) the truth's exchange power, the power residual's normaliser.
-        learned_drift: (N, T) the relative change of the model's own H along its rollout, if it has one.
-        h: the horizon; joints: coordinate names; dt: record interval (s).
-    """
-    s = h.steps
+def horizon_metrics(split: SplitMotion, name: str, h: Horizon) -> dict[str, Any]:
+    """Every error metric of one source of a split over one horizon (records 1..h.steps), summarised
+    over trajectories."""
+    s, motion, truth = h.steps, split.sources[name], split.truth
     out: dict[str, Any] = {}
-    for name, pred, true in (("q", motion.q, truth.q), ("p", motion.p, truth.p)):
+    for part, pred, true in (("q", motion.q, truth.q), ("p", motion.p, truth.p)):
         errs = per_trajectory_errors(pred[:, 1 : s + 1], true[:, 1 : s + 1])
         for stat in ("rmse", "mae"):
-            out[f"{name}_{stat}"] = summarize(errs[stat])
-            out[f"{name}_{stat}_joints"] = {j: summarize(errs[f"{stat}_joints"][:, k]) for k, j in enumerate(joints)}
-    out["energy_error"] = summarize(energy_error[:, s])
-    power = power_summary(motion, power_scale, s, dt)
+            out[f"{part}_{stat}"] = summarize(errs[stat])
+            out[f"{part}_{stat}_joints"] = {j: summarize(errs[f"{stat}_joints"][:, k])
+                                            for k, j in enumerate(split.joints)}
+    out["energy_error"] = summarize(split.energy_error[name][:, s])
+    power = power_summary(motion, split.power_scale, s, split.dt)
     if power is not None:
         out["power_residual"] = power
-    if learned_drift is not None:
-        out["learned_energy_drift"] = summarize(learned_drift[:, s])
+    drift = split.drift(name)
+    if drift is not None:
+        out["learned_energy_drift"] = summarize(drift[:, s])
     return out
 
 
@@ -240,6 +235,23 @@ class SplitMotion:
     sources: dict[str, Motion]  # the learners, then the floors
     floors: tuple[str, ...]  # which of the sources are MuJoCo floors
     energy: dict[str, np.ndarray]  # own H along each learner's rollout, where it has one
+    joints: tuple[str, ...]  # the coordinates' names
+    dt: float  # record interval (s)
+
+    @functools.cached_property
+    def power_scale(self) -> np.ndarray:
+        """(N, T - 2) the truth's exchange power, the power residual's normaliser."""
+        return exchange_power(self.truth.kinetic, self.truth.potential, self.dt)
+
+    @functools.cached_property
+    def energy_error(self) -> dict[str, np.ndarray]:
+        """(N, T) each source's ``relative_energy_error`` against the truth."""
+        return {name: relative_energy_error(m.total, self.truth.total) for name, m in self.sources.items()}
+
+    def drift(self, name: str) -> np.ndarray | None:
+        """(N, T) the relative change of a learner's own H along its rollout, if it has one."""
+        own = self.energy.get(name)
+        return None if own is None else relative_energy_error(own, np.broadcast_to(own[:, :1], own.shape))
 
     @classmethod
     def of(cls, folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> SplitMotion:
@@ -251,7 +263,8 @@ class SplitMotion:
         sources |= {name: motion(q, p, ctrl) for name, (q, p) in rolled.floors.items()}
         return cls(inputs=inp, truth=motion(a[qk][:, window], a[pk][:, window], ctrl), sources=sources,
                    floors=tuple(rolled.floors),
-                   energy={n: pr.energy for n, pr in rolled.predictions.items() if pr.energy is not None})
+                   energy={n: pr.energy for n, pr in rolled.predictions.items() if pr.energy is not None},
+                   joints=folder.coordinates.joints, dt=folder.dt)
 
 
 def _figure_data(record: Mapping, motion: SplitMotion, growth: Mapping, energy_quantiles: Mapping,
@@ -292,7 +305,6 @@ def evaluate_split(folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> Spli
     T = a["q"].shape[1]
     window = slice(0, steps + 1)
     recorded = a["energy_kinetic"][:, window] + a["energy_potential"][:, window]
-    power_scale = exchange_power(truth.kinetic, truth.potential, dt)
 
     record: dict[str, Any] = {
         "trajectories": len(indices), "indices": indices.tolist(),
@@ -303,15 +315,11 @@ def evaluate_split(folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> Spli
         "energy_mapping_mismatch": float(np.max(relative_energy_error(truth.total, recorded))),
         "truth": {"horizons": {}}, "models": {}, "floors": {},
     }
-    energy_err = {name: relative_energy_error(m.total, truth.total) for name, m in motion.sources.items()}
     for h in horizons:
-        power = power_summary(truth, power_scale, h.steps, dt)
+        power = power_summary(truth, motion.power_scale, h.steps, dt)
         record["truth"]["horizons"][h.label] = {} if power is None else {"power_residual": power}
-    for name, m in motion.sources.items():
-        own = motion.energy.get(name)
-        drift = None if own is None else relative_energy_error(own, np.broadcast_to(own[:, :1], own.shape))
-        entry = {"horizons": {h.label: horizon_metrics(m, truth, energy_err[name], power_scale, h, joints, dt,
-                                                       drift) for h in horizons}}
+    for name in motion.sources:
+        entry = {"horizons": {h.label: horizon_metrics(motion, name, h) for h in horizons}}
         (record["floors"] if name in motion.floors else record["models"])[name] = entry
     for name, errors in _one_step_errors(folder, a).items():
         record["models"][name]["one_step"] = errors
@@ -319,7 +327,7 @@ def evaluate_split(folder: RunsFolder, inp: SplitInputs, rolled: Rolled) -> Spli
     grid = _growth_indices(steps)
     growth = {name: {"q": quantile(prefix_rmse(m.q, truth.q), 0.5, axis=0),
                      "p": quantile(prefix_rmse(m.p, truth.p), 0.5, axis=0)} for name, m in motion.sources.items()}
-    energy_quantiles = {name: quantile(e, [0.25, 0.5, 0.75], axis=0) for name, e in energy_err.items()}
+    energy_quantiles = {name: quantile(e, [0.25, 0.5, 0.75], axis=0) for name, e in motion.energy_error.items()}
     record["growth"] = {"seconds": (grid * dt).tolist(),
                         "q_rmse": {k: v["q"][grid - 1].tolist() for k, v in growth.items()},
                         "p_rmse": {k: v["p"][grid - 1].tolist() for k, v in growth.items()}}
