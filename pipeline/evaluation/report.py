@@ -295,7 +295,8 @@ def _short_range(spread: Spread, scale: float | None) -> str:
     def f(x: float | None) -> str:
         if x is None or scale in (None, 0):
             return "∞" if x is None else "n/a"
-        return f"{x / scale:.2g}"
+        ratio = x / scale
+        return f"{ratio:,.0f}" if abs(ratio) >= 100 else f"{ratio:.2g}"  # 770, not 7.7e+02
 
     return f"{f(spread.median)} [{f(spread.min)}, {f(spread.max)}]"
 

@@ -107,9 +107,14 @@ def test_the_headline_is_each_learners_ratio_to_the_best_plain_one_and_hnns_ener
     row = next(line for line in text.splitlines() if line.startswith("| **joint** |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == f"{nn['median']:.3g} (nn)"  # node is not benchmarked here: nn is the best plain
-    assert cells[2] == f"1 [{nn['min'] / nn['median']:.2g}, {nn['max'] / nn['median']:.2g}]"
-    assert cells[3] == f"{hnn['median'] / nn['median']:.2g} [{hnn['min'] / nn['median']:.2g}, " \
-                       f"{hnn['max'] / nn['median']:.2g}]"
+
+    def spread(cell: str) -> list[float]:  # "median [min, max]", shown to 2 significant digits
+        return [float(x.replace(",", "")) for x in cell.replace("[", " ").replace("]", " ").split()]
+
+    for cell, learner in ((cells[2], nn), (cells[3], hnn)):
+        shown = spread(cell.replace(", ", " "))
+        exact = [learner[k] / nn["median"] for k in ("median", "min", "max")]
+        assert shown == pytest.approx(exact, rel=0.05)  # 2 significant digits round by at most 5 %
     assert "conservative system" not in text  # not judged on energy
     judged = dataclasses.replace(record, protocol=dataclasses.replace(record.protocol, judged_on=("hnn_energy",)))
     energy = benchmark_headline([judged])
