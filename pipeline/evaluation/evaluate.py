@@ -453,7 +453,7 @@ def _identified(folder: RunsFolder) -> dict[str, Any]:
 
 
 def _dataset_record(folder: RunsFolder) -> dict[str, Any]:
-    ds, provenance = folder.ds, folder.provenance()["dataset"]
+    ds, provenance = folder.ds, folder.trained_on  # the same file: its sha256 was checked on opening
     return {"path": str(ds.path), "sha256": provenance["sha256"], "model_name": provenance["model_name"],
             "coordinates": list(folder.coordinates.keys()), "dt": ds.dt, "record_every": int(ds.attrs["record_every"]),
             "integrator": ds.attrs["integrator"], "joints": list(folder.coordinates.joints),

@@ -168,6 +168,7 @@ class RunsFolder:
     Attributes:
         path, runs: the folder and its runs (ordered by learner kind as registered).
         ds: the dataset every run was trained on (found, unchanged since, every value finite).
+        trained_on: its provenance as the runs recorded it (path, sha256, model, coordinates, ...).
         coordinates: the coordinate system the runs learned in.
         mechanics: MuJoCo's mechanics of the dataset's model in those coordinates.
         learners: {run name: the loaded learner, checked against the dataset's dimensions}.
@@ -181,7 +182,8 @@ class RunsFolder:
     def __init__(self, path: Path, *, models: Sequence[str] | None = None, device: str = "cpu"):
         self.path = Path(path)
         self.runs = discover_runs(self.path, models)
-        data_path, self._trained_on = common_dataset(self.runs, self.path)
+        data_path, self.trained_on = common_dataset(self.runs, self.path)
+        self._start: tuple[tuple, dict[str, np.ndarray]] | None = None  # the last _initial read
         self.ds = Dataset(data_path)
         self.coordinates: Coordinates = coordinates(self.ds, self.runs[0].coordinate_system)
         mj = from_xml(self.ds.model_xml)
@@ -248,11 +250,15 @@ class RunsFolder:
         """The selected trajectories' first records and their ``steps + 1`` controls (the last one is
         held after the last record: MuJoCo's rollout takes it, a learner's does not), the splits
         concatenated."""
+        key = (tuple((split, tuple(int(i) for i in idx)) for split, idx in selection.items()), steps)
+        if self._start is not None and self._start[0] == key:  # the floors start where the learners did
+            return self._start[1]
         keys = [*self.state_keys(), "q", "qdot"]
         parts = [(self.ds.read(split, [*keys, "ctrl"], trajectories=np.asarray(idx), samples=slice(0, steps + 1)))
                  for split, idx in selection.items()]
         out = {k: np.concatenate([a[k][:, 0] for a in parts]) for k in keys}
         out["ctrl"] = np.concatenate([a["ctrl"] for a in parts])
+        self._start = (key, out)
         return out
 
     @staticmethod
@@ -329,5 +335,5 @@ class RunsFolder:
         runs = {run.name: {"kind": run.kind, "checkpoint": str(run.path / CHECKPOINT),
                            "checkpoint_sha256": sha256(run.path / CHECKPOINT), "train_config": run.train_config}
                 for run in self.runs}
-        return {"dataset": {**self._trained_on, "resolved_path": str(self.ds.path),
+        return {"dataset": {**self.trained_on, "resolved_path": str(self.ds.path),
                             "coordinate_system": self.coordinates.to_dict()}, "runs": runs}
