@@ -25,7 +25,14 @@ from pipeline.evaluation.results import (
     Summary,
     Target,
 )
-from pipeline.evaluation.targets import BENCHMARK_REFERENCES, PAPER_HORIZON_S, REFERENCE_HORIZON_S, best_model
+from pipeline.evaluation.targets import (
+    NN_NODE,
+    PAPER_HORIZON_S,
+    REFERENCE_HORIZON_S,
+    best_model,
+    best_reference,
+    plain_learners,
+)
 
 RESULTS_JSON = "results.json"
 RESULTS_MD = "results.md"
@@ -255,30 +262,35 @@ def _ratio(value: float | None, best: float | None) -> float | None:
     return None if value is None or not best else value / best
 
 
-def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_HORIZON_S:g}s",
-                      references: tuple[str, ...] = ("nn", "node")) -> str:
-    """The README's headline block for one dataset's benchmark: every learner's median q RMSE at
-    ``horizon`` over its seeds (with their range), and its ratio to the best of ``references``."""
+def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_HORIZON_S:g}s") -> str:
+    """The benchmark's block for one dataset: every learner's median q RMSE at ``horizon`` over its
+    seeds (with their range), and its ratio to the best plain learner's (accel included) and to the
+    best of nn and node."""
     proto, models = results.protocol, results.models
     lines = [f"**{results.dataset}** (benchmark: {proto.seeds} seeds per learner, setting chosen on val among "
              f"{len(proto.lr_factors)} learning rates and the multi-step loss; at most "
              f"{proto.epochs * proto.steps_per_epoch} steps, plateau stopping)", ""]
-    head = ["learner", "setting", "steps", "train s"]
+    head = ["learner", "setting", "steps", "stopped", "train s"]
+    plain = plain_learners(results)
+    best: dict[str, tuple[str | None, float | None]] = {}
+    old: dict[str, float | None] = {}
     for split in results.splits:
-        head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best of {', '.join(references)}"]
+        best[split] = best_reference(results, split, horizon, plain)
+        old[split] = best_reference(results, split, horizon, NN_NODE)[1]
+        head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best plain ({best[split][0]})",
+                 f"{split} x best of {', '.join(NN_NODE)}"]
     # Free responses of a conservative system are judged on energy after their whole length.
     longest = results.horizons[-1]
     head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    best: dict[str, float | None] = {}
-    for split in results.splits:
-        values = [models[r].q_rmse[split][horizon].median for r in references if r in models]
-        best[split] = min(values, key=lambda v: np.inf if v is None else v) if values else None
     for name, m in models.items():
-        cells = [name, m.setting, f"{int(np.median(m.steps))}", f"{np.median(m.seconds):.0f}"]
+        plateaus = sum(s.startswith("plateau") for s in m.stopped)  # "completed": the step cap
+        cells = [name, m.setting, f"{int(np.median(m.steps))}", f"plateau {plateaus}/{len(m.stopped)}",
+                 f"{np.median(m.seconds):.0f}"]
         for split in results.splits:
             spread = m.q_rmse[split][horizon]
-            cells += [_range(spread), _g(_ratio(spread.median, best[split]))]
+            cells += [_range(spread), _g(_ratio(spread.median, best[split][1])),
+                      _g(_ratio(spread.median, old[split]))]
         drift = (m.learned_energy_drift or {}).get("test", {}).get(longest)
         cells += [_range(m.energy_error["test"][longest]), _range(drift) if drift else "-"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -314,15 +326,12 @@ def benchmark_headline(results: Sequence[BenchmarkResults], *, split: str = "tes
     lines: list[str] = []
     if accuracy:
         learners = list(dict.fromkeys(k for r in accuracy for k in r.models))
-        refs = ", ".join(BENCHMARK_REFERENCES)
-        lines += [f"| system | best of {refs}: {split} {horizon} q RMSE (rad) | "
+        lines += [f"| system | best plain learner: {split} {horizon} q RMSE (rad) | "
                   + " | ".join(f"{k} / best plain" for k in learners) + " |",
                   "|---|---|" + "---|" * len(learners)]
         for r in accuracy:
-            medians = {k: r.models[k].q_rmse[split][horizon].median for k in BENCHMARK_REFERENCES if k in r.models}
-            finite = {k: v for k, v in medians.items() if v is not None}
-            best = min(finite, key=finite.get) if finite else None
-            scale = finite.get(best)
+            best, scale = best_reference(r, split, horizon, plain_learners(r))
+            best = best if scale is not None else None
             cells = [f"**{r.dataset}**", f"{_g(scale)} ({best})" if best else "n/a"]
             cells += [_short_range(r.models[k].q_rmse[split][horizon], scale) if k in r.models else "-"
                       for k in learners]
@@ -354,15 +363,18 @@ def benchmark_targets_summary(results: Sequence[BenchmarkResults]) -> str:
     names) as README lines."""
     from pipeline.evaluation.targets import benchmark_targets
 
-    lines = ["Targets (median over seeds; ratios against the best of nn and node at 5 s):", ""]
+    lines = ["Targets (median over seeds; ratios at 5 s against the best plain learner, accel included, and in "
+             "brackets against the best of nn and node):", ""]
     for t in benchmark_targets(results):
         d = t.details
         where = ", ".join(str(x) for x in (d.get("dataset"), t.split) if x)
         if t.status == "NOT EVALUATED":
             lines.append(f"- {t.name} ({where}): NOT EVALUATED ({t.reason})")
         elif t.measure == "ratio":
+            old = (f" [{d['model']} / {d['nn_node_model']} = {_g(d['ratio_vs_nn_node'])}]"
+                   if d.get("nn_node_model") else "")
             lines.append(f"- {t.name} ({where}): **{t.status}**, {d['model']} / {d['reference_model']} = "
-                         f"{_g(t.value)} (target <= {t.threshold:g})")
+                         f"{_g(t.value)}{old} (target <= {t.threshold:g})")
         else:
             lines.append(f"- {t.name} ({where}): **{t.status}**, {t.measure} {_g(t.value)} "
                          f"(target <= {t.threshold:g})")

@@ -18,8 +18,9 @@ An evaluation (``targets``):
 A benchmark (``benchmark_targets``): every learner tuned on val, medians over seeds, on the target
 sets its protocol names (``Protocol.judged_on``, ``BENCHMARK_TARGET_SETS``):
 
-- ``vs_plain``: structured, phnn and physical against the best of ``BENCHMARK_REFERENCES`` at
-  ``REFERENCE_HORIZON_S`` (``BENCHMARK_RATIO_TARGETS``);
+- ``vs_plain``: structured, phnn and physical against the best plain learner benchmarked
+  (``plain_learners``: nn, node and accel) at ``REFERENCE_HORIZON_S`` (``BENCHMARK_RATIO_TARGETS``);
+  the ratio to the best of ``NN_NODE`` alone is recorded beside it;
 - ``identified``: the physical learner's largest error (%) of a separately identifiable parameter,
   at most ``IDENTIFIED_TARGET_PCT``;
 - ``hnn_energy``: hnn's relative energy error after the whole trajectory, at most
@@ -139,13 +140,15 @@ def targets(results: EvaluationResults) -> list[Target]:
 # ----------------------------------------------------------------------------- the benchmark's targets
 
 # (name, learner, split, threshold) of the vs_plain set: the learner's median over seeds of its
-# median q RMSE at REFERENCE_HORIZON_S over the best of BENCHMARK_REFERENCES'.
+# median q RMSE at REFERENCE_HORIZON_S over the best plain learner's (plain_learners).
 BENCHMARK_RATIO_TARGETS = (
     ("structured_vs_plain", "structured", "test", 1.0), ("structured_vs_plain", "structured", "test_ood", 0.5),
     ("phnn_vs_plain", "phnn", "test", 2.0),
     ("physical_vs_plain", "physical", "test", 0.2), ("physical_vs_plain", "physical", "test_ood", 0.2),
 )
-BENCHMARK_REFERENCES = ("nn", "node")
+# The first-order plain networks: a second reference beside the best plain learner, which may be accel
+# (second order, q' exact, q'' an MLP: still no energy and no structure).
+NN_NODE = ("nn", "node")
 IDENTIFIED_TARGET_PCT = 5.0  # the physical learner's separately identifiable parameters
 BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after the whole trajectory
 HNN_ENERGY_RATIO = 0.01  # hnn's energy error at least 100x below the best plain learner's
@@ -157,6 +160,22 @@ def _inf(value: float | None) -> float:
     return math.inf if value is None else value
 
 
+def plain_learners(rec: BenchmarkResults) -> tuple[str, ...]:
+    """The benchmarked learners of the plain family (as their records say, never by name)."""
+    return tuple(k for k, m in rec.models.items() if m.family == "plain")
+
+
+def best_reference(rec: BenchmarkResults, split: str, label: str,
+                   names: Sequence[str]) -> tuple[str | None, float | None]:
+    """(learner, median over seeds of its q RMSE at ``label``) of the best among ``names`` on ``split``;
+    (None, None) where none of them was benchmarked, a value of None where all diverged."""
+    medians = {k: rec.models[k].q_rmse[split][label].median for k in names if k in rec.models}
+    if not medians:
+        return None, None
+    best = min(medians, key=lambda k: _inf(medians[k]))
+    return best, medians[best]
+
+
 def _vs_plain(rec: BenchmarkResults) -> list[Target]:
     label = horizon_label(REFERENCE_HORIZON_S)
     out = []
@@ -166,11 +185,13 @@ def _vs_plain(rec: BenchmarkResults) -> list[Target]:
         if kind not in rec.models:
             out.append(Target(**base, reason=_NOT_BENCHMARKED, details=details))
             continue
-        refs = {r: rec.models[r].q_rmse[split][label].median for r in BENCHMARK_REFERENCES if r in rec.models}
         value = rec.models[kind].q_rmse[split][label].median
-        best = min(refs, key=lambda r: _inf(refs[r])) if refs else None
-        ratio = None if best is None or value is None else value / _inf(refs[best])
-        details.update(q_rmse=value, reference_model=best, reference_q_rmse=refs.get(best))
+        best, reference = best_reference(rec, split, label, plain_learners(rec))
+        old_best, old_reference = best_reference(rec, split, label, NN_NODE)
+        ratio = None if best is None or value is None else value / _inf(reference)
+        old_ratio = None if old_best is None or value is None else value / _inf(old_reference)
+        details.update(q_rmse=value, reference_model=best, reference_q_rmse=reference,
+                       nn_node_model=old_best, nn_node_q_rmse=old_reference, ratio_vs_nn_node=old_ratio)
         out.append(Target(**base, value=ratio, details=details))
     return out
 

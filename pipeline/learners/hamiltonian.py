@@ -17,7 +17,7 @@ from torch import nn
 from pipeline.learners.base import Learner
 from pipeline.learners.checks import check_coordinates, check_state
 from pipeline.learners.config import LearnerConfig
-from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
+from pipeline.learners.mlp import Heads, mlp, mlp_forward, mlp_vjp
 
 Energy = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -46,8 +46,30 @@ def energy_gradient(energy: Energy, q: torch.Tensor, p: torch.Tensor) -> tuple[t
 
 
 def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
-    """(..., a, b) @ (..., b) -> (..., a)."""
-    return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
+    """(..., a, b) @ (..., b) -> (..., a), as a product and a sum: a batch of small matrices goes through
+    a batched matrix product several times slower, forward and back."""
+    return (matrix * vector.unsqueeze(-2)).sum(-1)
+
+
+def constant_input(config: LearnerConfig) -> nn.Parameter:
+    """A trainable constant G (n, m) in scaled units, from a random (seeded) start, as for a linear layer:
+    zero would make the loss's gradient the same for every entry's sign and hides whether u is wired at all."""
+    return nn.Parameter(torch.randn(config.n, config.m) / config.m**0.5)
+
+
+def dissipation(r: torch.Tensor, n: int, eps: float) -> torch.Tensor:
+    """D = R R^T + eps I (..., n, n) from R's entries (..., n * n): positive semidefinite by construction."""
+    r = r.unflatten(-1, (n, n))
+    d = r @ r.transpose(-1, -2)
+    if eps > 0:
+        d = d + eps * torch.eye(n, dtype=d.dtype, device=d.device)
+    return d
+
+
+# Xavier gain of D's factor R: a small start (D ~ 1e-2) is a model that starts nearly conservative,
+# rather than with random damping rates several times 1 / t_scale, which makes the untrained field
+# stiff at the record interval (and implicit midpoint's fixed point diverge).
+DISSIPATION_GAIN = 0.1
 
 
 class InputMatrix(nn.Module):
@@ -61,9 +83,7 @@ class InputMatrix(nn.Module):
         super().__init__()
         self.n, self.m = config.n, config.m
         if config.constant_g:
-            # A random (seeded) start, as for a linear layer: zero would make the loss's gradient
-            # the same for every entry's sign and hides whether u is wired at all.
-            self.constant = nn.Parameter(torch.randn(config.n, config.m) / config.m**0.5)
+            self.constant = constant_input(config)
             self.net = None
         else:
             self.constant = None
@@ -73,27 +93,6 @@ class InputMatrix(nn.Module):
         if self.net is None:
             return self.constant.expand(*q_scaled.shape[:-1], self.n, self.m)
         return self.net(q_scaled).unflatten(-1, (self.n, self.m))
-
-
-class DissipationNet(nn.Module):
-    """D in scaled units, (..., n, n) = R(q) R(q)^T + eps I with R an MLP: PSD by construction.
-
-    R's output layer starts small (gain 0.1, so D ~ 1e-2): a model that starts nearly
-    conservative, rather than with random damping rates several times 1 / t_scale, which makes the
-    untrained field stiff at the record interval (and implicit midpoint's fixed point diverge).
-    """
-
-    def __init__(self, config: LearnerConfig) -> None:
-        super().__init__()
-        self.n, self.eps = config.n, config.d_eps
-        self.net = mlp(config.n, config.n * config.n, config.hidden, config.activation, out_gain=0.1)
-
-    def forward(self, q_scaled: torch.Tensor) -> torch.Tensor:
-        r = self.net(q_scaled).unflatten(-1, (self.n, self.n))
-        d = r @ r.transpose(-1, -2)
-        if self.eps > 0:
-            d = d + self.eps * torch.eye(self.n, dtype=d.dtype, device=d.device)
-        return d
 
 
 class QuadraticForm(nn.Module):
@@ -113,9 +112,29 @@ class QuadraticForm(nn.Module):
         return 0.5 * (z * sz).sum(-1), sz
 
 
+def energy_gain(config: LearnerConfig) -> float:
+    """Xavier gain of a learned energy's output layer: a small residual beside the quadratic form with
+    ``quadratic_init``."""
+    return 0.1 if config.quadratic_init else 1.0
+
+
 def energy_mlp(n_in: int, config: LearnerConfig) -> nn.Sequential:
-    """A learned energy's MLP: a small residual beside the quadratic form with ``quadratic_init``."""
-    return mlp(n_in, 1, config.hidden, config.activation, out_gain=0.1 if config.quadratic_init else 1.0)
+    """A learned energy's MLP (``energy_gain``)."""
+    return mlp(n_in, 1, config.hidden, config.activation, out_gain=energy_gain(config))
+
+
+def q_heads(config: LearnerConfig, first: dict[str, tuple[int, float]], *, potential: bool,
+            spread: dict[str, torch.Tensor] | None = None) -> Heads:
+    """The q-dependent terms of a port-Hamiltonian model as heads of one trunk: ``first``, then V(q)
+    (if ``potential``), R of D = R R^T, and G(q) unless G is a constant (``Heads`` for ``spread``)."""
+    n, m = config.n, config.m
+    heads = dict(first)
+    if potential:
+        heads["potential"] = (1, energy_gain(config))
+    heads["dissipation"] = (n * n, DISSIPATION_GAIN)
+    if not config.constant_g:
+        heads["input"] = (n * m, 1.0)
+    return Heads(n, config.hidden, config.activation, heads, spread)
 
 
 def mlp_energy(net: nn.Sequential, quadratic: QuadraticForm | None,
@@ -134,7 +153,7 @@ class HamiltonianLearner(Learner):
     """Shared machinery: q' = dH/dp, p' = -dH/dq - D(q) dH/dp + G(q) u, all in physical units.
 
     Subclasses define ``_energy`` and optionally ``_damping`` and ``_input`` (``None``: absent), and
-    may write out ``_energy_gradient`` (by default autograd of ``_energy``).
+    may write out ``_energy_gradient`` (by default autograd of ``_energy``) or the whole field.
     """
 
     has_hamiltonian: ClassVar[bool] = True
@@ -259,18 +278,100 @@ class HNN(HamiltonianLearner):
 
 
 class PHNN(HNN):
-    """``phnn``: the HNN's free-form H plus learned dissipation D(q) = R R^T and input matrix G(q)."""
+    """``phnn``: the HNN's free-form H plus learned dissipation D(q) = R R^T and input matrix G(q).
+
+    With a separable H = T(p) + V(q), V(q), R(q) and G(q) are heads of one trunk of q (``q_heads``)
+    and T(p) an MLP of p; otherwise H(q, p) is one MLP and R(q), G(q) are the trunk's heads.
+    """
 
     kind: ClassVar[str] = "phnn"
     uses_control: ClassVar[bool] = True
 
     def __init__(self, config: LearnerConfig) -> None:
-        super().__init__(config)
-        self.dissipation_net = DissipationNet(config)
-        self.input_net = InputMatrix(config)
+        HamiltonianLearner.__init__(self, config)
+        n = config.n
+        if config.separable:  # H = T(p) + V(q): V is a head of the q trunk
+            self.kinetic_net = energy_mlp(n, config)
+            quadratics = (QuadraticForm(n), QuadraticForm(n)) if config.quadratic_init else (None, None)
+            self.kinetic_quadratic, self.potential_quadratic = quadratics
+        else:
+            self.energy_net = energy_mlp(2 * n, config)
+            self.energy_quadratic = QuadraticForm(2 * n) if config.quadratic_init else None
+        self.q_net = q_heads(config, {}, potential=config.separable)
+        self.input_constant = constant_input(config) if config.constant_g else None
+
+    def _scaled_energy(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.normalised_inputs(torch.cat([q, p], dim=-1))
+        if not self.config.separable:
+            return mlp_energy(self.energy_net, self.energy_quadratic, z)
+        return self._separable_energy(z, *self.q_net(z[..., : self.n], ("potential",)))
+
+    def _separable_energy(self, z: torch.Tensor, heads: dict[str, torch.Tensor],
+                          tape: list) -> tuple[torch.Tensor, torch.Tensor]:
+        """h(z) = T(z_p) + V(z_q) and its gradient in z, V from the trunk's heads already evaluated."""
+        t_value, t_grad = mlp_energy(self.kinetic_net, self.kinetic_quadratic, z[..., self.n :])
+        v = heads["potential"]
+        v_value, v_grad = v.squeeze(-1), self.q_net.vjp(tape, {"potential": torch.ones_like(v)})
+        if self.potential_quadratic is not None:
+            quad_value, quad_grad = self.potential_quadratic.value_and_gradient(z[..., : self.n])
+            v_value, v_grad = v_value + quad_value, v_grad + quad_grad
+        return t_value + v_value, torch.cat([v_grad, t_grad], dim=-1)
+
+    def _gradient_and_heads(self, q: torch.Tensor,
+                            p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """(dH/dq, dH/dp) in physical units and the q trunk's heads, from one evaluation of the trunk."""
+        z = self.normalised_inputs(torch.cat([q, p], dim=-1))
+        heads, tape = self.q_net(z[..., : self.n])  # the same as scaled_q(q): q_offset, q_scale
+        if self.config.separable:
+            grad = self._separable_energy(z, heads, tape)[1]
+        else:
+            grad = mlp_energy(self.energy_net, self.energy_quadratic, z)[1]
+        grad = self.energy_scale() * grad / self.state_scale()
+        return grad[..., : self.n], grad[..., self.n :], heads
+
+    def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return port_field(self, x, u)
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
-        return self._physical_damping(self.dissipation_net(self.scaled_q(q)))
+        return port_damping(self, self.q_net(self.scaled_q(q), ("dissipation",))[0])
 
     def _input(self, q: torch.Tensor) -> torch.Tensor:
-        return self._physical_input(self.input_net(self.scaled_q(q)))
+        heads = {} if self.input_constant is not None else self.q_net(self.scaled_q(q), ("input",))[0]
+        return port_input(self, heads, self.input_constant, q.shape[:-1])
+
+
+def port_field(model: PHNN | HamiltonianLearner, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """q' = dH/dp, p' = -dH/dq - D(q) q' + G(q) u of a model whose q-dependent terms are heads of one
+    trunk (``model._gradient_and_heads``, ``model.input_constant``), without forming D or G as matrices:
+    D q' = S (R (R^T (S q')) + d_eps S q') with S = diag(sqrt(p_scale / q_scale)) (``_physical_damping``)."""
+    n, m = model.n, model.m
+    dh_dq, qdot, heads = model._gradient_and_heads(x[..., :n], x[..., n:])
+    derived = model._derived()
+    if "sqrt_damping_scale" not in derived:
+        derived["sqrt_damping_scale"] = torch.sqrt(model.p_scale / model.q_scale)
+    s = derived["sqrt_damping_scale"]
+    r = heads["dissipation"].unflatten(-1, (n, n))
+    v = s * qdot
+    damped = (r * (r * v.unsqueeze(-1)).sum(-2).unsqueeze(-2)).sum(-1)  # R (R^T v)
+    if model.config.d_eps > 0:
+        damped = damped + model.config.d_eps * v
+    u_scaled = u / model.u_scale
+    if model.input_constant is not None:
+        forced = u_scaled @ model.input_constant.transpose(-1, -2)
+    else:
+        forced = matvec(heads["input"].unflatten(-1, (n, m)), u_scaled)
+    pdot = -dh_dq - s * damped + (model.p_scale / model.t_scale) * forced
+    return torch.cat([qdot, pdot], dim=-1)
+
+
+def port_damping(model: HamiltonianLearner, heads: dict[str, torch.Tensor]) -> torch.Tensor:
+    """D(q) (physical units) from the ``dissipation`` head of ``q_heads``."""
+    return model._physical_damping(dissipation(heads["dissipation"], model.n, model.config.d_eps))
+
+
+def port_input(model: HamiltonianLearner, heads: dict[str, torch.Tensor], constant: torch.Tensor | None,
+               lead: torch.Size) -> torch.Tensor:
+    """G(q) (physical units), (*lead, n, m): the ``input`` head of ``q_heads``, or the constant G."""
+    if constant is not None:
+        return model._physical_input(constant.expand(*lead, model.n, model.m))
+    return model._physical_input(heads["input"].unflatten(-1, (model.n, model.m)))

@@ -4,10 +4,24 @@ from __future__ import annotations
 
 import math
 
+from typing import Any
+
 import torch
 from torch import nn
+from torch.nn import functional
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "gelu": nn.GELU}
+
+
+def _linear(w_in: int, w_out: int, gain: float) -> nn.Linear:
+    linear = nn.Linear(w_in, w_out)
+    nn.init.xavier_uniform_(linear.weight, gain=gain)
+    nn.init.zeros_(linear.bias)
+    return linear
+
+
+def _hidden_gain(activation: str) -> float:
+    return nn.init.calculate_gain("tanh") if activation == "tanh" else 1.0
 
 
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation: str, *, out_gain: float = 1.0) -> nn.Sequential:
@@ -25,16 +39,22 @@ def mlp(n_in: int, n_out: int, hidden: tuple[int, ...], activation: str, *, out_
         out_gain: Xavier gain of the output layer; below 1 starts the output near its bias (zero).
     """
     widths = (n_in, *hidden, n_out)
-    gain = nn.init.calculate_gain("tanh") if activation == "tanh" else 1.0
+    gain = _hidden_gain(activation)
     layers: list[nn.Module] = []
     for index, (w_in, w_out) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
-        linear = nn.Linear(w_in, w_out)
         last = index == len(widths) - 2
-        nn.init.xavier_uniform_(linear.weight, gain=out_gain if last else gain)
-        nn.init.zeros_(linear.bias)
-        layers.append(linear)
+        layers.append(_linear(w_in, w_out, out_gain if last else gain))
         if not last:
             layers.append(_ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+def trunk(n_in: int, hidden: tuple[int, ...], activation: str) -> nn.Sequential:
+    """``mlp``'s hidden layers alone, each followed by its activation: the shared body of ``Heads``."""
+    widths = (n_in, *hidden)
+    layers: list[nn.Module] = []
+    for w_in, w_out in zip(widths[:-1], widths[1:], strict=True):
+        layers += [_linear(w_in, w_out, _hidden_gain(activation)), _ACTIVATIONS[activation]()]
     return nn.Sequential(*layers)
 
 
@@ -83,5 +103,58 @@ def mlp_vjp(net: nn.Sequential, tape: Tape, cotangent: torch.Tensor) -> torch.Te
             g = g @ layer.weight
         else:
             _, x, y = activations.pop()
-            g = g * _slope(layer, x, y)
+            # tanh's in one kernel, g (1 - y^2), which autograd differentiates again as it does tanh's own
+            g = torch.ops.aten.tanh_backward(g, y) if isinstance(layer, nn.Tanh) else g * _slope(layer, x, y)
     return g
+
+
+class Heads(nn.Module):
+    """Several outputs of one input as linear heads on one ``trunk``: ``mlp``s that share their hidden layers.
+
+    The q-dependent terms of a port-Hamiltonian model (Minv(q), V(q), D(q), G(q)) are heads of one
+    trunk rather than an MLP each: each term gets the hidden features of one plain network (the same
+    capacity as ``nn``'s), a field evaluation runs the hidden layers once, and the energy's gradient goes
+    back through them once for all the energy heads together (``vjp``).
+
+    A head may be spread onto a wider output by a constant 0/1 matrix (``spread``): a lower triangle's
+    entries onto a square matrix, say, so that the batch never goes through an index operation (the
+    spread acts on the head's weights, once per evaluation).
+
+    Args:
+        n_in: input width.
+        hidden: the trunk's hidden widths (empty: the heads are affine maps of the input).
+        activation: a name in ``config.ACTIVATION_NAMES``.
+        heads: {name: (width, Xavier gain)} of each head, in the order their weights are drawn.
+        spread: {name: (wide, width) matrix} for the heads whose outputs are spread.
+    """
+
+    def __init__(self, n_in: int, hidden: tuple[int, ...], activation: str,
+                 heads: dict[str, tuple[int, float]], spread: dict[str, torch.Tensor] | None = None) -> None:
+        super().__init__()
+        self.trunk = trunk(n_in, hidden, activation)
+        width = hidden[-1] if hidden else n_in
+        self.heads = nn.ModuleDict({name: _linear(width, w, gain) for name, (w, gain) in heads.items()})
+        self.spread_names = tuple(spread or ())
+        for name, matrix in (spread or {}).items():
+            self.register_buffer(f"spread_{name}", matrix.to(torch.get_default_dtype()), persistent=False)
+
+    def _weights(self, name: str) -> tuple[torch.Tensor, torch.Tensor]:
+        head = self.heads[name]
+        if name not in self.spread_names:
+            return head.weight, head.bias
+        spread = getattr(self, f"spread_{name}")
+        return spread @ head.weight, spread @ head.bias
+
+    def forward(self, z: torch.Tensor, names: tuple[str, ...] | None = None) -> tuple[dict[str, torch.Tensor], Any]:
+        """The heads' outputs at z (..., n_in) ({name: (..., width)}; ``names`` only, if given) and the
+        tape ``vjp`` needs."""
+        h, tape = mlp_forward(self.trunk, z)
+        weights = {name: self._weights(name) for name in self.heads if names is None or name in names}
+        out = {name: functional.linear(h, w, b) for name, (w, b) in weights.items()}
+        return out, (tape, weights)
+
+    def vjp(self, tape: Any, cotangents: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The sum over heads of cotangent^T d head / d z, (..., n_in), in one pass through the trunk."""
+        trunk_tape, weights = tape
+        g = sum(c @ weights[name][0] for name, c in cotangents.items())
+        return mlp_vjp(self.trunk, trunk_tape, g)

@@ -11,15 +11,15 @@ from torch.nn import functional
 from pipeline.learners.checks import check_coordinates
 from pipeline.learners.config import LearnerConfig
 from pipeline.learners.hamiltonian import (
-    DissipationNet,
     HamiltonianLearner,
-    InputMatrix,
     QuadraticForm,
-    energy_mlp,
+    constant_input,
     matvec,
-    mlp_energy,
+    port_damping,
+    port_field,
+    port_input,
+    q_heads,
 )
-from pipeline.learners.mlp import mlp, mlp_forward, mlp_vjp
 
 _SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I
 
@@ -28,9 +28,9 @@ class Structured(HamiltonianLearner):
     """``structured``: mechanical structure H = 1/2 p^T Minv(q) p + V(q), dissipation D, input G.
 
     Minv(q) = energy_scale * P (L L^T + minv_eps I) P with P = diag(1 / p_scale) and L(q)
-    lower-triangular from an MLP with a softplus (positive) diagonal, so Minv is positive definite
-    by construction; V(q) an MLP; D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. The
-    physically parametrised variant is its own kind, ``physical``.
+    lower-triangular with a softplus (positive) diagonal, so Minv is positive definite by
+    construction; V(q); D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. L, V, R and G are heads of
+    one trunk of q (``q_heads``). The physically parametrised variant is its own kind, ``physical``.
     """
 
     kind: ClassVar[str] = "structured"
@@ -43,27 +43,38 @@ class Structured(HamiltonianLearner):
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
         n = config.n
-        self.input_net = InputMatrix(config)
-        # Small output layer: L starts near the identity (see _cholesky_factor), so Minv starts
+        # A small gain on L's head: L starts near the identity (see _factor_from_raw), so Minv starts
         # isotropic in scaled units instead of with random eigenvalues up to ~n that make it stiff.
-        self.mass_net = mlp(n, n * (n + 1) // 2, config.hidden, config.activation, out_gain=0.1)
-        self.potential_net = energy_mlp(n, config)
-        self.potential_quadratic = QuadraticForm(n) if config.quadratic_init else None
-        self.dissipation_net = DissipationNet(config)
+        # L's head has the lower triangle's n (n + 1) / 2 entries, spread onto the n x n matrix.
         rows, cols = torch.tril_indices(n, n)
-        self.register_buffer("tril_rows", rows, persistent=False)
-        self.register_buffer("tril_cols", cols, persistent=False)
+        spread = torch.zeros(n * n, len(rows))
+        spread[rows * n + cols, torch.arange(len(rows))] = 1.0
+        self.q_net = q_heads(config, {"mass": (len(rows), 0.1)}, potential=True, spread={"mass": spread})
+        self.potential_quadratic = QuadraticForm(n) if config.quadratic_init else None
+        self.input_constant = constant_input(config) if config.constant_g else None
+        self.register_buffer("identity", torch.eye(n), persistent=False)
 
     def _cholesky_factor(self, q: torch.Tensor) -> torch.Tensor:
         """L(q), (..., n, n), lower-triangular with positive diagonal (scaled units)."""
-        return self._factor_from_raw(self.mass_net(self.scaled_q(q)))
+        return self._factor_from_raw(self.q_net(self.scaled_q(q), ("mass",))[0]["mass"])
 
     def _factor_from_raw(self, raw: torch.Tensor) -> torch.Tensor:
-        diagonal = self.tril_rows == self.tril_cols
-        values = torch.where(diagonal, functional.softplus(raw + _SOFTPLUS_INVERSE_OF_ONE), raw)
-        factor = raw.new_zeros(*raw.shape[:-1], self.n, self.n)
-        factor[..., self.tril_rows, self.tril_cols] = values
-        return factor
+        """L from the mass head's (..., n * n) output: zero above the diagonal (the spread), softplus on it."""
+        return self._factor_and_diagonal(raw.unflatten(-1, (self.n, self.n)))[0]
+
+    def _factor_and_diagonal(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(L, the raw diagonal shifted) from the (..., n, n) raw entries: the softplus acts on the n diagonal
+        entries alone, which are put back by adding the change on the diagonal (no n x n select)."""
+        shifted = raw.diagonal(dim1=-2, dim2=-1) + _SOFTPLUS_INVERSE_OF_ONE
+        change = functional.softplus(shifted) - raw.diagonal(dim1=-2, dim2=-1)
+        return raw + self.identity * change.unsqueeze(-1), shifted
+
+    def _potential(self, z: torch.Tensor, heads: dict[str, torch.Tensor]) -> torch.Tensor:
+        """V / energy_scale (...,) from the trunk's ``potential`` head (and the quadratic form) at z."""
+        value = heads["potential"].squeeze(-1)
+        if self.potential_quadratic is not None:
+            value = value + self.potential_quadratic.value_and_gradient(z)[0]
+        return value
 
     def inverse_mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
         """Minv(q) (1 / (kg m^2)), (..., n, n), positive definite.
@@ -79,36 +90,47 @@ class Structured(HamiltonianLearner):
         return self.energy_scale() * inner * (inv_p.unsqueeze(-1) * inv_p)
 
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        z = self.scaled_q(q)
+        heads, _ = self.q_net(z, ("mass", "potential"))
         p_scaled = p / self.p_scale  # no offset: kinetic energy must vanish at p = 0
-        lt_p = matvec(self._cholesky_factor(q).transpose(-1, -2), p_scaled)
+        lt_p = matvec(self._factor_from_raw(heads["mass"]).transpose(-1, -2), p_scaled)
         kinetic = 0.5 * ((lt_p**2).sum(-1) + self.config.minv_eps * (p_scaled**2).sum(-1))
-        potential, _ = mlp_energy(self.potential_net, self.potential_quadratic, self.scaled_q(q))
-        return self.energy_scale() * (kinetic + potential)
+        return self.energy_scale() * (kinetic + self._potential(z, heads))
 
-    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """dH/dq and dH/dp of ``_energy`` written out (the port-Hamiltonian test checks it against autograd).
+    def _gradient_and_heads(self, q: torch.Tensor,
+                            p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """dH/dq and dH/dp of ``_energy`` written out (the port-Hamiltonian test checks it against autograd),
+        and the q trunk's heads, from one evaluation of the trunk.
 
         With s = p / p_scale, w = L^T s and z = (q - q_offset) / q_scale: H = E (|w|^2 / 2 + eps |s|^2 / 2
-        + V(z)), so dH/dp = E (L w + eps s) / p_scale and dH/dL_ij = E s_i w_j on the lower triangle,
-        carried back through the softplus diagonal and the mass network, plus E dV/dz, over q_scale.
+        + V(z)), so dH/dp = E (L w + eps s) / p_scale and dH/dL_ij = E s_i w_j, carried back through the
+        softplus diagonal and L's head (whose spread drops the entries above the diagonal), plus
+        E dV/dz, over q_scale.
         """
         z = self.scaled_q(q)
         s = p / self.p_scale
-        raw, mass_tape = mlp_forward(self.mass_net, z)
-        factor = self._factor_from_raw(raw)
-        w = matvec(factor.transpose(-1, -2), s)
+        heads, tape = self.q_net(z)
+        factor, shifted = self._factor_and_diagonal(heads["mass"].unflatten(-1, (self.n, self.n)))
+        w = (factor * s.unsqueeze(-1)).sum(-2)  # L^T s
         energy = self.energy_scale()
         dh_dp = energy * (matvec(factor, w) + self.config.minv_eps * s) / self.p_scale
-        shifted = raw + _SOFTPLUS_INVERSE_OF_ONE
-        slope = torch.where(shifted > 20, torch.ones_like(raw), torch.sigmoid(shifted))  # softplus', as torch's
-        diagonal = self.tril_rows == self.tril_cols
-        d_raw = s[..., self.tril_rows] * w[..., self.tril_cols] * torch.where(diagonal, slope, torch.ones_like(raw))
-        _, d_potential = mlp_energy(self.potential_net, self.potential_quadratic, z)
-        d_z = mlp_vjp(self.mass_net, mass_tape, d_raw) + d_potential
-        return energy * d_z / self.q_scale, dh_dp
+        slope = torch.where(shifted > 20, torch.ones_like(shifted), torch.sigmoid(shifted))  # softplus', as torch's
+        # s_i w_j, its diagonal times softplus' (added as the change, as in _factor_and_diagonal)
+        d_raw = s.unsqueeze(-1) * w.unsqueeze(-2) + self.identity * (s * w * (slope - 1)).unsqueeze(-1)
+        d_z = self.q_net.vjp(tape, {"mass": d_raw.flatten(-2), "potential": torch.ones_like(heads["potential"])})
+        if self.potential_quadratic is not None:
+            d_z = d_z + self.potential_quadratic.value_and_gradient(z)[1]
+        return energy * d_z / self.q_scale, dh_dp, heads
+
+    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._gradient_and_heads(q, p)[:2]
+
+    def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return port_field(self, x, u)
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
-        return self._physical_damping(self.dissipation_net(self.scaled_q(q)))
+        return port_damping(self, self.q_net(self.scaled_q(q), ("dissipation",))[0])
 
     def _input(self, q: torch.Tensor) -> torch.Tensor:
-        return self._physical_input(self.input_net(self.scaled_q(q)))
+        heads = {} if self.input_constant is not None else self.q_net(self.scaled_q(q), ("input",))[0]
+        return port_input(self, heads, self.input_constant, q.shape[:-1])

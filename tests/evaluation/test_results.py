@@ -170,7 +170,7 @@ def test_a_diverged_seed_is_null_in_the_benchmark_not_an_error(evaluated, tmp_pa
     assert json.loads((tmp_path / RESULTS_JSON).read_text())["models"]["nn"]["q_rmse"]["test"]["5s"]["max"] is None
     assert results.load(tmp_path / RESULTS_JSON) == record
     row = next(line for line in benchmark_summary(record).splitlines() if line.startswith("| nn |"))
-    assert row.split(" | ")[4:6] == [f"∞ [{finite:.3g}, ∞]", "∞"]  # the test split's median, range, ratio
+    assert row.split(" | ")[5:8] == [f"∞ [{finite:.3g}, ∞]", "∞", "∞"]  # the test split's median, range, ratios
 
 
 def test_files_of_schema_1_load_as_they_were_written_and_judged():

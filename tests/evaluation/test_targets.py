@@ -172,21 +172,27 @@ def _bench(dataset: str, models: dict, horizons=("5s",), judged_on: tuple[str, .
                             models={k: entry(*v) for k, v in models.items()}, seed_results=())
 
 
-FINGER = {"nn": (0.02,), "node": (0.01,), "accel": (0.001,), "structured": (0.009, 0.006), "phnn": (0.03,),
-          "physical": (0.001,)}
+FINGER = {"nn": (0.02,), "node": (0.01,), "accel": (0.005, 0.02), "structured": (0.004, 0.006, None, "hamiltonian"),
+          "phnn": (0.03, None, None, "hamiltonian"), "physical": (0.0009, None, None, "physical")}
 
 
-def test_benchmark_targets_judge_the_median_over_seeds_against_the_best_of_nn_and_node():
+def test_benchmark_targets_judge_the_median_over_seeds_against_the_best_plain_learner_accel_included():
     finger = _bench("finger", FINGER, judged_on=("vs_plain", "identified"))
     physical = dataclasses.replace(finger.models["physical"], identified_worst_pct=_spread(1.0))
     finger = dataclasses.replace(finger, models={**finger.models, "physical": physical})
     got = {(t.name, t.split): t for t in benchmark_targets([finger])}
     s = got[("structured_vs_plain", "test")]
-    assert s.status == "MET" and s.value == pytest.approx(0.9) and s.details["reference_model"] == "node"  # not accel
+    assert s.status == "MET" and s.value == pytest.approx(0.8) and s.details["reference_model"] == "accel"
+    # the ratio to the best of nn and node alone is kept beside it
+    assert s.details["nn_node_model"] == "node" and s.details["ratio_vs_nn_node"] == pytest.approx(0.4)
     assert s.details["dataset"] == "finger"
-    assert got[("structured_vs_plain", "test_ood")].status == "MISSED"  # 0.6 > 0.5
-    assert got[("phnn_vs_plain", "test")].status == "MISSED"  # 3x > 2x
-    assert got[("physical_vs_plain", "test")].status == "MET"
+    ood = got[("structured_vs_plain", "test_ood")]
+    assert ood.status == "MISSED" and ood.details["reference_model"] == "node"  # 0.6 > 0.5; accel is worse there
+    assert got[("phnn_vs_plain", "test")].status == "MISSED"  # 6x > 2x
+    assert got[("physical_vs_plain", "test")].status == "MET"  # 0.18
+    # A better accel is a stricter reference: 0.004 / 0.003 > 1, though 0.4x the best of nn and node.
+    strict = _bench("finger", {**FINGER, "accel": (0.003, 0.02)}, judged_on=("vs_plain",))
+    assert benchmark_targets([strict])[0].status == "MISSED" and benchmark_targets([strict])[0].value > 1
     assert got[("physical_identified", "train")].status == "MET"
     no_phnn = _bench("finger", {k: v for k, v in FINGER.items() if k != "phnn"}, judged_on=("vs_plain",))
     assert [t.reason for t in benchmark_targets([no_phnn]) if t.name == "phnn_vs_plain"] == ["not benchmarked"]
