@@ -17,7 +17,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from pipeline.codepaths import pin
+
 __version__ = "0.1.0"
+
+pin()  # before torch's first matrix product: the same bits on any x86 CPU with AVX2 (pipeline.codepaths)
 
 _API = {
     "Model": "pipeline.sim.models", "ModelError": "pipeline.sim.models", "load": "pipeline.sim.models",

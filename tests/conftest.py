@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
+import pipeline  # noqa: F401  (pins the CPU code paths, pipeline.codepaths, before torch first computes)
+
 ROOT = Path(__file__).resolve().parent.parent
 MODEL_FILES = sorted((ROOT / "models").glob("*.xml"))
 

@@ -13,6 +13,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "pipeline"
 # The stages, bottom to top (a folder each), and inside each its modules bottom to top. A module may
 # import from earlier stages, and from earlier modules of its own stage, never from a later one.
 STAGES = [
+    ("codepaths", [{"codepaths"}]),  # the CPU code paths, pinned when the package is imported
     ("files", [{"files"}]),  # atomic writes: every stage's files
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
     ("sim", [{"models"}, {"constraints"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},

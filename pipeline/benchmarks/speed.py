@@ -60,11 +60,21 @@ def data_throughput(model: Model, cfg: plan.DataConfig, *, repeats: int = 2) -> 
     return Throughput(model.name, steps, threads, min(bare), min(full))
 
 
-def training_step_ratios(n: int, m: int, *, batch: int = 512, repeats: int = 20) -> dict[str, float]:
-    """Seconds per optimiser step of each learner's one-sample objective, over nn's, on one batch.
+def load() -> str:
+    """The machine's load as every figure of ``make bench`` states it: a ratio measured on shared cores is
+    not a measurement."""
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} cores"
 
-    The same random batch and hidden sizes for all kinds, each on its own objective
-    (``Learner.objective``), as in ``pipeline.training.train``.
+
+def training_step_seconds(n: int, m: int, *, kinds: tuple[str, ...] | None = None, batch: int = 512,
+                          windows: int = 128, records: int = 8, repeats: int = 10) -> dict[str, dict[str, float]]:
+    """Seconds per optimiser step of each learner, {kind: {"one_sample": s, "multi_step": s}}, one thread.
+
+    ``one_sample``: the kind's own one-sample objective (``Learner.objective``) on one batch of
+    ``batch``; ``multi_step``: the multi-step loss over ``records`` records of ``windows`` windows, as
+    ``pipeline.training.train`` adds it (nn steps its learned map, the others integrate their field).
+    The same random data and hidden sizes for all kinds; the best of 3 rounds of ``repeats`` steps.
     """
     import torch
 
@@ -72,29 +82,68 @@ def training_step_ratios(n: int, m: int, *, batch: int = 512, repeats: int = 20)
 
     torch.manual_seed(0)
     x, u, target = torch.randn(batch, 2 * n), torch.randn(batch, m), torch.randn(batch, 2 * n)
-    seconds = {}
-    for kind in learners.LEARNERS:
+    xs, us = 0.1 * torch.randn(windows, records + 1, 2 * n), torch.randn(windows, records, m)
+    out: dict[str, dict[str, float]] = {}
+    for kind in kinds or tuple(learners.LEARNERS):
         model = learners.build(kind, learners.LearnerConfig(n=n, m=m))
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
 
-        def step(model: learners.Learner = model, opt: torch.optim.Optimizer = opt) -> None:
+        def one_sample(model: learners.Learner = model) -> torch.Tensor:
             if model.objective == "next_state":
-                loss = learners.next_state_loss(model, x, u, target, 0.01)
-            else:
-                loss = learners.derivative_loss(model, x, u, target)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+                return learners.next_state_loss(model, x, u, target, 0.01)
+            return learners.derivative_loss(model, x, u, target)
 
-        step()  # warm up
-        best = float("inf")
-        for _ in range(3):
-            t0 = time.perf_counter()
-            for _ in range(repeats):
-                step()
-            best = min(best, (time.perf_counter() - t0) / repeats)
-        seconds[kind] = best
-    return {kind: s / seconds["nn"] for kind, s in seconds.items()}
+        def multi_step(model: learners.Learner = model) -> torch.Tensor:
+            return learners.rollout_loss(model, xs, us, 0.01)
+
+        out[kind] = {}
+        for name, loss_fn in (("one_sample", one_sample), ("multi_step", multi_step)):
+            def step(loss_fn=loss_fn, opt: torch.optim.Optimizer = opt) -> None:
+                loss = loss_fn()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+
+            step()  # warm up
+            best = float("inf")
+            for _ in range(3):
+                t0 = time.perf_counter()
+                for _ in range(repeats):
+                    step()
+                best = min(best, (time.perf_counter() - t0) / repeats)
+            out[kind][name] = best
+    return out
+
+
+def training_step_ratios(n: int, m: int, **kwargs) -> dict[str, dict[str, float]]:
+    """``training_step_seconds`` over nn's, objective by objective."""
+    seconds = training_step_seconds(n, m, **kwargs)
+    return {kind: {k: v / seconds["nn"][k] for k, v in s.items()} for kind, s in seconds.items()}
+
+
+def code_path_cost(n: int, m: int, kinds: tuple[str, ...] = ("nn", "structured")) -> dict[str, dict[str, float]]:
+    """Step time under the pinned code paths (``pipeline.codepaths``) over each library's own choice for this
+    CPU, per kind and objective: each side in a fresh process, since the paths are fixed at torch's first use."""
+    import json
+    import subprocess
+    import sys
+
+    from pipeline.codepaths import CODE_PATHS
+
+    script = ("import json, sys, torch; torch.set_num_threads(1); import pipeline; "
+              "from pipeline.benchmarks.speed import training_step_seconds; "
+              f"print(json.dumps(training_step_seconds({n}, {m}, kinds={tuple(kinds)!r})))")
+    free = {k: v for k, v in os.environ.items() if k not in CODE_PATHS}
+    # Each library's own choice, stated explicitly (pipeline would pin an unset one): MKL's by CPU, and
+    # ATen's as torch picks it for this CPU in a process that has not imported pipeline.
+    own_aten = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+                              env=free, check=True, capture_output=True, text=True).stdout.strip().lower()
+    runs = {}
+    for side, env in (("pinned", {**free, **CODE_PATHS}),
+                      ("own", {**free, "MKL_CBWR": "AUTO", "ATEN_CPU_CAPABILITY": own_aten})):
+        done = subprocess.run([sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True)
+        runs[side] = json.loads(done.stdout.strip().splitlines()[-1])
+    return {k: {o: runs["pinned"][k][o] / runs["own"][k][o] for o in runs["own"][k]} for k in kinds}
 
 
 def rollout_throughput_ratios(model: Model, *, trajectories: int = 64, records: int = 200,

@@ -78,16 +78,24 @@ def _bench(args: argparse.Namespace) -> int:
         model = load(spec)
         n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
         cfg = plan.DataConfig(trajectories=n, threads=args.threads)
-        print(bench.data_throughput(model, cfg).line(), flush=True)
+        print(bench.data_throughput(model, cfg).line() + f" | {bench.load()}", flush=True)
     for spec in args.model or model_names():
         model = load(spec)
         n = len(constraints.reduction(model.mj).independent)
         steps = bench.training_step_ratios(n, model.mj.nu)
-        print(f"training step {model.name:>7} (n={n}, m={model.mj.nu}, batch 512), time / nn's: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()), flush=True)
+        for objective, what in (("one_sample", "one-sample objective, batch 512"),
+                                ("multi_step", "multi-step loss, 128 windows of 8 records")):
+            print(f"training step {model.name:>7} (n={n}, m={model.mj.nu}, {what}), time / nn's: "
+                  + ", ".join(f"{k} {v[objective]:.2f}" for k, v in steps.items()) + f" | {bench.load()}", flush=True)
         rollouts = bench.rollout_throughput_ratios(model)
         print(f"learned rollout {model.name:>5} (64 trajectories, 2 s), throughput / mujoco.rollout's: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in rollouts.items()), flush=True)
+              + ", ".join(f"{k} {v:.2f}" for k, v in rollouts.items()) + f" | {bench.load()}", flush=True)
+    hand = load("hand")
+    n = len(constraints.reduction(hand.mj).independent)
+    cost = bench.code_path_cost(n, hand.mj.nu)
+    print("pinned code paths (pipeline.codepaths) on the hand, step time / each library's own choice: "
+          + ", ".join(f"{k} {v['one_sample']:.2f} (one-sample), {v['multi_step']:.2f} (multi-step)"
+                      for k, v in cost.items()) + f" | {bench.load()}", flush=True)
     return 0
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from pipeline import learners
+from pipeline.codepaths import code_paths
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
@@ -497,7 +498,7 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
         state.finished = True
         save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
     run = {"train_config": cfg.to_dict(), "learner_config": lcfg.to_dict(), "start": start.to_dict(),
-           "dataset": data.provenance,
+           "dataset": data.provenance, "code_paths": code_paths(), "torch": torch.__version__,
            "history": state.history, "best": state.best, "stopped": stopped, "seconds": time.perf_counter() - t_start,
            "final": state.history[-1] if state.history else None}
     if state.model.family == "physical" and (out_dir / CHECKPOINT).exists():
