@@ -25,7 +25,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark clean
+.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark sweep clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -173,10 +173,13 @@ BENCHMARK_CONSERVATIVE := --learners nn,node,accel,hnn --set hnn:integrator=midp
 BENCHMARK_DATASETS := $(DATASETS) data/mass_spring_conservative.h5
 BENCHMARK_BACKEND := --backend $(BACKEND)$(if $(RAY_ADDRESS), --address $(RAY_ADDRESS))
 # --judged-on: the target sets (pipeline/evaluation/targets.py) each group's datasets are judged on,
-# recorded in their results.json, from which pipeline results reads them back.
+# recorded in their results.json, from which pipeline results reads them back (make sweep shares them).
+JUDGED_ON_hand := vs_plain,identified
+JUDGED_ON_finger := vs_plain
 benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
-	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --judged-on vs_plain,identified $(BENCHMARK_BACKEND)
-	$(PY) -m pipeline benchmark --out benchmark --data data/finger.h5 --judged-on vs_plain $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/hand.h5 --judged-on $(JUDGED_ON_hand) $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline benchmark --out benchmark --data data/finger.h5 --judged-on $(JUDGED_ON_finger) \
+	    $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline benchmark --out benchmark --data data/joint.h5 $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline benchmark --out benchmark --data data/joint_conservative.h5 \
 	    --data data/finger_conservative.h5 $(BENCHMARK_CONSERVATIVE) --judged-on hnn_energy $(BENCHMARK_BACKEND)
@@ -187,6 +190,21 @@ benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STA
 	for d in $(BENCHMARK_DATASETS:data/%.h5=%); do cp benchmark/$$d/results.json docs/benchmark/$$d.json; done
 	$(PY) -m pipeline results --readme docs/benchmark.md docs/benchmark/*.json
 	$(PY) -m pipeline results --headline --readme README.md docs/benchmark/*.json
+
+# How much data structure saves (pipeline/benchmarks/sweep.py): the benchmark's protocol on the finger and
+# the hand at 1/16, 1/4 and all of their training trajectories, with the same val, test and test_ood.
+# The whole split is make benchmark's own folder (benchmark/<dataset>/, judged on the same sets), so what
+# make benchmark trained is not trained again; an interrupted sweep resumes.
+SWEEP_DATASETS := hand finger
+sweep: $(SWEEP_DATASETS:%=data/%.h5) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
+	$(PY) -m pipeline sweep --out benchmark/sweep --full benchmark --data data/hand.h5 --judged-on $(JUDGED_ON_hand) \
+	    $(BENCHMARK_BACKEND)
+	$(PY) -m pipeline sweep --out benchmark/sweep --full benchmark --data data/finger.h5 \
+	    --judged-on $(JUDGED_ON_finger) $(BENCHMARK_BACKEND)
+	mkdir -p docs/sweep
+	for d in $(SWEEP_DATASETS); do cp benchmark/sweep/$$d/results.json docs/sweep/$$d.json; \
+	    cp benchmark/sweep/$$d/sweep.png docs/sweep/$$d.png; done
+	$(PY) -m pipeline sweep --readme README.md --records docs/sweep/*.json
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -7,13 +7,23 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.cli.common import BENCHMARK_BLOCK, HEADLINE_BLOCK, MODELS_BLOCK, RESULTS_BLOCK, SCALING_BLOCK, Block
+from pipeline.cli.common import (
+    BENCHMARK_BLOCK,
+    HEADLINE_BLOCK,
+    MODELS_BLOCK,
+    RESULTS_BLOCK,
+    SCALING_BLOCK,
+    SWEEP_BLOCK,
+    Block,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK)}
+BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK, SWEEP_BLOCK)}
 # The benchmark's records the docs quote (make benchmark copies each dataset's results.json here).
 BENCHMARK_RECORDS = sorted((ROOT / "docs" / "benchmark").glob("*.json"))
+# The sweep's (make sweep copies each dataset's results.json and sweep.png here).
+SWEEP_RECORDS = sorted((ROOT / "docs" / "sweep").glob("*.json"))
 
 
 def _block(path: Path, block: Block) -> str:
@@ -54,3 +64,13 @@ def test_the_benchmark_blocks_are_generated_from_the_records_in_docs():
     assert _block(ROOT / "docs" / "benchmark.md", BENCHMARK_BLOCK) == full, "stale: rerun the results step of " \
                                                                                "make benchmark"
     assert _block(ROOT / "README.md", HEADLINE_BLOCK) == report.benchmark_headline(loaded), "stale headline"
+
+
+def test_the_sweep_block_is_generated_from_the_records_in_docs():
+    from pipeline.benchmarks.sweep import load_record, sweep_block
+
+    assert SWEEP_RECORDS, "docs/sweep/ holds no sweep records"
+    block = sweep_block([load_record(p) for p in SWEEP_RECORDS])
+    assert _block(ROOT / "README.md", SWEEP_BLOCK) == block, "stale: rerun the README step of make sweep"
+    for record in SWEEP_RECORDS:
+        assert record.with_suffix(".png").is_file(), f"{record.name} has no figure beside it"

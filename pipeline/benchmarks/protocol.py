@@ -78,11 +78,16 @@ class Protocol:
     # What the dataset is judged on is recorded here, never read from its name.
     judged_on: tuple[str, ...] = option((), help="the target sets the datasets are judged on, comma-separated, "
                                                  f"among {', '.join(BENCHMARK_TARGET_SETS)} (default: none)")
+    # A data-efficiency sweep's size (pipeline.benchmarks.sweep); val, test and test_ood stay whole.
+    train_trajectories: int = option(0, help="every run trains on the first this many trajectories of the train "
+                                             "split (0: all)")
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in learners.LEARNERS]
         if unknown or not self.learners:
             raise ValueError(f"unknown learners {unknown}: expected some of {tuple(learners.LEARNERS)}")
+        if self.train_trajectories < 0:
+            raise ValueError(f"train_trajectories must be >= 0, got {self.train_trajectories}")
         for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -156,6 +161,8 @@ def _config(kind: str, protocol: Protocol, *, lr_factor: float, rollout: int, se
                steps_per_epoch=protocol.steps_per_epoch, stop="plateau", patience=protocol.patience)
     if rollout:
         cfg.update(rollout_steps=rollout, rollout_start=min(2, rollout))
+    if protocol.train_trajectories:
+        cfg.update(train_trajectories=protocol.train_trajectories)
     cfg.update(dict(dict(protocol.overrides).get(kind, ())))
     return cfg
 

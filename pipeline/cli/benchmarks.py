@@ -9,7 +9,16 @@ import json
 from pathlib import Path
 
 from pipeline.benchmarks.protocol import Protocol
-from pipeline.cli.common import SCALING_BLOCK, UsageError, add_backend, add_fields, floats, given, ray_config
+from pipeline.cli.common import (
+    SCALING_BLOCK,
+    SWEEP_BLOCK,
+    UsageError,
+    add_backend,
+    add_fields,
+    floats,
+    given,
+    ray_config,
+)
 from pipeline.sim.models import load, model_names
 
 
@@ -29,23 +38,33 @@ def _overrides(items: list[str]) -> tuple[tuple[str, tuple[tuple[str, object], .
     return tuple((k, tuple(v.items())) for k, v in out.items())
 
 
-def _benchmark(args: argparse.Namespace) -> int:
-    from pipeline.benchmarks import protocol as benchmark
-
+def _protocol(args: argparse.Namespace) -> Protocol:
     fields = given(args, Protocol)
     if args.max_trajectories:
         fields["evaluate_kwargs"] = (("max_trajectories", args.max_trajectories),)
     if args.set:
         fields["overrides"] = _overrides(args.set)
-    protocol = Protocol(**fields)
-    ray_cfg = ray_config(args)
-    with contextlib.ExitStack() as stack:
-        kwargs = {}
-        if ray_cfg is not None:
-            from pipeline.benchmarks import distributed
+    return Protocol(**fields)
 
-            stack.enter_context(distributed.connect(ray_cfg))  # one Ray session for every dataset's runs
-            kwargs["mapper"] = distributed.ray_map(ray_cfg)
+
+@contextlib.contextmanager
+def _mapper(args: argparse.Namespace):
+    """The keyword arguments that run a benchmark's batches on Ray (one session for every dataset), or none."""
+    ray_cfg = ray_config(args)
+    if ray_cfg is None:
+        yield {}
+        return
+    from pipeline.benchmarks import distributed
+
+    with distributed.connect(ray_cfg):
+        yield {"mapper": distributed.ray_map(ray_cfg)}
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import protocol as benchmark
+
+    protocol = _protocol(args)
+    with _mapper(args) as kwargs:
         for data in args.data:
             out = args.out / data.stem
             results = benchmark.run_dataset(data, out, protocol, progress=lambda text: print(text, flush=True),
@@ -54,14 +73,69 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_benchmark(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("benchmark", help="every learner tuned on val, trained from several seeds, evaluated")
-    p.add_argument("--data", required=True, type=Path, action="append", help="a dataset (repeat for several)")
-    p.add_argument("--out", required=True, type=Path, help="folder for <dataset>/ (search, seed<k>, results.json)")
+def _add_protocol(p: argparse.ArgumentParser) -> None:
     add_fields(p, Protocol, group="protocol (the same for every learner; recorded in results.json)")
     p.add_argument("--max-trajectories", type=int, help="evaluate at most this many trajectories per split")
     p.add_argument("--set", action="append", help="LEARNER:FIELD=VALUE, e.g. hnn:integrator=midpoint")
     add_backend(p, "a pool of processes on this machine")
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import sweep
+
+    if args.records:
+        if args.data:
+            raise UsageError("--records rewrites the README's block from finished sweeps: give no --data with it")
+        SWEEP_BLOCK.emit(sweep.sweep_block([sweep.load_record(p) for p in args.records]), args.readme)
+        return 0
+    if not args.data:
+        raise UsageError("give --data (a sweep to run) or --records (finished sweeps to summarise)")
+    protocol = _protocol(args)
+    if protocol.train_trajectories:
+        raise UsageError("the sweep sets --train-trajectories itself, at each of --fractions")
+    with _mapper(args) as kwargs:
+        for data in args.data:
+            out = args.out / data.stem
+            record = sweep.run_sweep(data, out, args.full / data.stem, protocol, args.fractions,
+                                     progress=lambda text: print(text, flush=True), **kwargs)
+            print(f"wrote {out / 'results.json'} and {out / 'sweep.png'} ({record['seconds']:.0f} s)", flush=True)
+            print(sweep.summary_line(record), flush=True)
+    return 0
+
+
+def _fractions(text: str) -> tuple[float, ...]:
+    """Comma-separated fractions, each a number or a ratio (1/16)."""
+    from fractions import Fraction
+
+    try:
+        return tuple(float(Fraction(x.strip())) for x in text.split(",") if x.strip())
+    except (ValueError, ZeroDivisionError):
+        raise argparse.ArgumentTypeError(f"expected comma-separated fractions such as 1/16,1/4,1, got {text!r}") from None
+
+
+def add_sweep(sub: argparse._SubParsersAction) -> None:
+    from pipeline.benchmarks.sweep import FRACTIONS
+
+    p = sub.add_parser("sweep", help="the benchmark at several training-set sizes: how much data structure saves")
+    p.add_argument("--data", type=Path, action="append", help="a dataset (repeat for several)")
+    p.add_argument("--out", type=Path, default=Path("benchmark/sweep"), help="folder for <dataset>/ (one folder per "
+                                                                             "size, results.json, sweep.png)")
+    p.add_argument("--full", type=Path, default=Path("benchmark"), help="the benchmark's folder: its <dataset>/ is "
+                                                                        "the sweep's whole-split size")
+    p.add_argument("--fractions", type=_fractions, default=FRACTIONS, help="of the train split's trajectories, "
+                                                                       "comma-separated (default 1/16, 1/4, 1)")
+    p.add_argument("--records", type=Path, nargs="+", help="finished sweeps' results.json: rewrite the block of "
+                                                           "--readme from them instead of running")
+    p.add_argument("--readme", type=Path, help="with --records: the file whose sweep block is rewritten")
+    _add_protocol(p)
+    p.set_defaults(run=_sweep)
+
+
+def add_benchmark(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("benchmark", help="every learner tuned on val, trained from several seeds, evaluated")
+    p.add_argument("--data", required=True, type=Path, action="append", help="a dataset (repeat for several)")
+    p.add_argument("--out", required=True, type=Path, help="folder for <dataset>/ (search, seed<k>, results.json)")
+    _add_protocol(p)
     p.set_defaults(run=_benchmark)
 
 

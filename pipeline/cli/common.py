@@ -192,3 +192,4 @@ RESULTS_BLOCK = Block("results", "python -m pipeline results --readme FILE RUNS.
 BENCHMARK_BLOCK = Block("benchmark", "python -m pipeline results --readme FILE BENCHMARK...")
 HEADLINE_BLOCK = Block("headline", "python -m pipeline results --headline --readme FILE BENCHMARK...")
 SCALING_BLOCK = Block("scaling", "python -m pipeline scaling --readme FILE")
+SWEEP_BLOCK = Block("sweep", "python -m pipeline sweep --readme FILE --records SWEEP...")

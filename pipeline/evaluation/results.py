@@ -337,6 +337,7 @@ class BenchmarkProtocol(Record):
     overrides: Mapping[str, Mapping[str, Any]]
     workers: int
     judged_on: tuple[str, ...]  # the target sets (``targets.BENCHMARK_TARGET_SETS``) this dataset is judged on
+    train_trajectories: int | None = absent()  # of the train split (0: all); absent from older records
 
 
 @dataclasses.dataclass(frozen=True)

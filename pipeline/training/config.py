@@ -92,6 +92,9 @@ class TrainConfig:
     tensorboard: bool = option(False, help="also write the training curves as TensorBoard events into the "
                                            "run's tensorboard/ folder")
     paper_table: bool = option(False, help="train on the dataset's (750, 4) paper table instead of the train split")
+    # The plan draws each trajectory's excitation at random, so the first k are a random subset, and the
+    # subsets of a data-efficiency sweep are nested.
+    train_trajectories: int = option(0, help="train on the first this many trajectories of the train split (0: all)")
     seed: int = option(0, help="of the weights and the minibatches")
     device: str = option("cpu", help="cpu, cuda, cuda:1, ...")
     dtype: str = option("float32", help="of the weights and the data", choices=tuple(DTYPES))
@@ -140,6 +143,9 @@ class TrainConfig:
             raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
         if self.preset is not None and self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}: expected one of {sorted(PRESETS)}")
+        if self.train_trajectories < 0 or (self.train_trajectories and self.paper_table):
+            raise ValueError(f"train_trajectories must be >= 0 and apply to the train split, not the paper table, got "
+                             f"{self.train_trajectories}")
         for name in ("epochs", "batch_size", "rollout_batch", "rollout_every", "val_trajectories", "patience",
                      "val_every", "threads", "rollout_grow_every"):
             if getattr(self, name) < 1:

@@ -144,7 +144,12 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
                          f"trajectories instead")
     coords = coordinates(ds, cfg.coordinates)
     keys = coordinate_keys(ds, cfg.coordinates, state)
-    train = paper_split(ds, dtype, device) if cfg.paper_table else load_split(ds, "train", keys, dtype, device)
+    if cfg.train_trajectories > ds.trajectories("train"):
+        raise ValueError(f"train_trajectories {cfg.train_trajectories}: {data_path} has {ds.trajectories('train')} "
+                         f"training trajectories")
+    subset = slice(0, cfg.train_trajectories) if cfg.train_trajectories else None
+    train = (paper_split(ds, dtype, device) if cfg.paper_table
+             else load_split(ds, "train", keys, dtype, device, trajectories=subset))
     val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
     if cfg.rollout_steps >= train.x.shape[1]:
         raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "

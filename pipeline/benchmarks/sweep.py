@@ -1,0 +1,220 @@
+"""How much data does structure save? The benchmark's protocol at several training-set sizes (``make sweep``).
+
+For each dataset, the train split is cut to its first ``fraction`` of trajectories (the plan draws
+each trajectory's excitation at random, so these are random, nested subsets) while val, test and
+test_ood stay whole; at each size every learner gets the benchmark's own search, seeds and budget
+(``protocol.run_dataset``). The whole split's size is the benchmark itself: its folder
+(``benchmark/<dataset>/``) is shared, so a finished ``make benchmark`` is not trained again.
+
+``<out>/<dataset>/results.json`` holds, per learner and size, the spread over seeds of each seed's
+median 5 s q RMSE on test and test_ood, with the targets judged at each size; ``sweep.png`` beside it
+draws them against the number of training trajectories.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from pipeline.benchmarks.protocol import Mapper, Protocol, _map, run_dataset
+from pipeline.data.dataset import Dataset
+from pipeline.evaluation.metrics import horizon_label
+from pipeline.evaluation.results import Spread, Target
+from pipeline.evaluation.targets import REFERENCE_HORIZON_S, best_reference, plain_learners
+from pipeline.files import atomic_path, atomic_write_text
+
+FRACTIONS = (1 / 16, 1 / 4, 1.0)
+SWEEP_SCHEMA = 1
+SPLITS = ("test", "test_ood")
+NEURAL_STRUCTURED = ("hnn", "phnn", "structured")  # learned energies, handed no physical parameters
+# (name, learners, fractions it applies at (None: every size), threshold) on test: the best of the
+# learners' median over the best plain learner's.
+SWEEP_TARGETS = (("neural_structured_at_1/16", NEURAL_STRUCTURED, (1 / 16,), 0.5),
+                 ("physical_at_every_size", ("physical",), None, 0.2))
+# Which datasets each target judges, by what their sweep records: the finger's neural target, both
+# systems' physical one.
+SWEEP_TARGETS_ON = {"neural_structured_at_1/16": ("finger",), "physical_at_every_size": ("finger", "hand")}
+
+
+def sizes(total: int, fractions: Sequence[float]) -> list[int]:
+    """Training trajectories per fraction of ``total``: at least 1 each, distinct, ascending."""
+    if total < 1 or not fractions or min(fractions) <= 0 or max(fractions) > 1:
+        raise ValueError(f"expected fractions in (0, 1] of at least 1 trajectory, got {fractions} of {total}")
+    return sorted({max(1, round(total * f)) for f in fractions})
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSize:
+    trajectories: int
+    fraction: float
+    results: str  # the benchmark's results.json at this size
+
+
+def run_sweep(data: Path, out: Path, full: Path, protocol: Protocol, fractions: Sequence[float] = FRACTIONS, *,
+              progress: Callable[[str], None] | None = None, mapper: Mapper = _map) -> dict[str, Any]:
+    """The sweep on one dataset: the protocol at each size, then ``out/results.json`` and ``out/sweep.png``.
+
+    Args:
+        data: the dataset.
+        out: this dataset's sweep folder (a size of k trajectories is trained in ``out/<k>traj/``).
+        full: the folder of the benchmark on the whole train split (the largest size).
+        protocol: the benchmark's protocol; its ``train_trajectories`` is set per size.
+    """
+    t0 = time.perf_counter()
+    total = Dataset(data).trajectories("train")
+    done = []
+    for k in sizes(total, fractions):
+        folder = full if k == total else out / f"{k}traj"
+        sized = dataclasses.replace(protocol, train_trajectories=0 if k == total else k)
+        (progress or (lambda _: None))(f"{data}: {k} of {total} training trajectories")
+        run_dataset(data, folder, sized, progress=progress, mapper=mapper)
+        done.append(SweepSize(k, k / total, str(folder / "results.json")))
+    record = aggregate(Path(data).stem, total, protocol, done, time.perf_counter() - t0)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "results.json", json.dumps(record, indent=1))
+    figure(record, out / "sweep.png")
+    return record
+
+
+def _spread_dict(spread: Spread) -> dict[str, Any]:
+    return dataclasses.asdict(spread)
+
+
+def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[SweepSize], seconds: float) -> dict:
+    """The sweep's record: per learner and size, the spreads over seeds at the reference horizon."""
+    from pipeline.evaluation.results import load
+
+    label = horizon_label(REFERENCE_HORIZON_S)
+    benchmarks = [load(Path(s.results)) for s in done]
+    models: dict[str, Any] = {}
+    for rec in benchmarks:
+        for kind, m in rec.models.items():
+            entry = models.setdefault(kind, {"family": m.family, "q_rmse": {s: [] for s in SPLITS}})
+            for split in SPLITS:
+                entry["q_rmse"][split].append(_spread_dict(m.q_rmse[split][label]))
+    best = {split: [dict(zip(("model", "q_rmse"), best_reference(r, split, label, plain_learners(r)), strict=True))
+                    for r in benchmarks] for split in SPLITS}
+    record = {"schema_version": SWEEP_SCHEMA, "dataset": dataset, "horizon": label,
+              "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "seconds": seconds,
+              "protocol": protocol.to_dict(), "train_trajectories_total": total,
+              "sizes": [dataclasses.asdict(s) for s in done], "best_plain": best, "models": models}
+    record["targets"] = [t.to_dict() for t in sweep_targets(record)]
+    return json.loads(json.dumps(record))  # as the file holds it: lists, not tuples
+
+
+def _median(record: Mapping[str, Any], kind: str, split: str, index: int) -> float | None:
+    return record["models"][kind]["q_rmse"][split][index]["median"]
+
+
+def sweep_targets(record: Mapping[str, Any]) -> list[Target]:
+    """The sweep's targets on test (``SWEEP_TARGETS``) that apply to this dataset (``SWEEP_TARGETS_ON``)."""
+    out = []
+    fractions = [s["fraction"] for s in record["sizes"]]
+    for name, kinds, at, threshold in SWEEP_TARGETS:
+        if record["dataset"] not in SWEEP_TARGETS_ON[name]:
+            continue
+        present = [k for k in kinds if k in record["models"]]
+        for index, fraction in enumerate(fractions):
+            if at is not None and not any(math.isclose(fraction, f, rel_tol=0.2) for f in at):
+                continue
+            k = record["sizes"][index]["trajectories"]
+            reference = record["best_plain"]["test"][index]
+            details = {"dataset": record["dataset"], "trajectories": k, "reference_model": reference["model"],
+                       "reference_q_rmse": reference["q_rmse"]}
+            if not present or reference["model"] is None:
+                out.append(Target(name, "test", threshold, "ratio", reason="not benchmarked", details=details))
+                continue
+            values = {kind: _median(record, kind, "test", index) for kind in present}
+            model = min(values, key=lambda kind: math.inf if values[kind] is None else values[kind])
+            ref = math.inf if reference["q_rmse"] is None else reference["q_rmse"]
+            ratio = None if values[model] is None else values[model] / ref
+            out.append(Target(name, "test", threshold, "ratio", value=ratio,
+                              details={**details, "model": model, "q_rmse": values[model]}))
+    return out
+
+
+def wins(record: Mapping[str, Any], split: str = "test") -> dict[str, list[tuple[int, float]]]:
+    """{learner not of the plain family: [(trajectories, ratio to the best plain median)] where it beats it}."""
+    out: dict[str, list[tuple[int, float]]] = {}
+    for kind, m in record["models"].items():
+        if m["family"] == "plain":
+            continue
+        out[kind] = []
+        for index, size in enumerate(record["sizes"]):
+            value, ref = _median(record, kind, split, index), record["best_plain"][split][index]["q_rmse"]
+            if value is not None and (ref is None or value < ref):
+                out[kind].append((size["trajectories"], 0.0 if ref is None else value / ref))
+    return out
+
+
+def summary_line(record: Mapping[str, Any]) -> str:
+    """One line per dataset for the README: at which sizes each structured model beats the best plain one."""
+    total = record["train_trajectories_total"]
+    ks = ", ".join(str(s["trajectories"]) for s in record["sizes"])
+    parts = []
+    for kind, won in wins(record).items():
+        if won:
+            parts.append(f"{kind} at " + ", ".join(f"{k} ({r:.2g}x)" for k, r in won))
+        else:
+            parts.append(f"{kind} at none")
+    return (f"- **{record['dataset']}** ({ks} of {total} training trajectories; test {record['horizon']} q RMSE, "
+            f"median over seeds, over the best plain learner's at the same size): " + "; ".join(parts) + ".")
+
+
+def figure(record: Mapping[str, Any], path: Path) -> None:
+    """5 s q RMSE against training trajectories per learner (median over seeds, the seeds' range as a band),
+    test and test_ood side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ks = [s["trajectories"] for s in record["sizes"]]
+    fig, axes = plt.subplots(1, len(SPLITS), figsize=(10, 4), sharey=True, constrained_layout=True)
+    for ax, split in zip(axes, SPLITS, strict=True):
+        for kind, m in record["models"].items():
+            spreads = m["q_rmse"][split]
+            med = [math.nan if s["median"] is None else s["median"] for s in spreads]
+            lo = [math.nan if s["min"] is None else s["min"] for s in spreads]
+            hi = [math.nan if s["max"] is None else s["max"] for s in spreads]
+            style = "--" if m["family"] == "plain" else "-"
+            (line,) = ax.plot(ks, med, style, marker="o", label=kind)
+            ax.fill_between(ks, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set(xscale="log", yscale="log", xlabel="training trajectories", title=f"{record['dataset']}: {split}")
+        ax.set_xticks(ks, [str(k) for k in ks])
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel(f"{record['horizon']} q RMSE (rad), median over seeds")
+    axes[-1].legend(fontsize=8, loc="best")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def load_record(path: Path) -> dict[str, Any]:
+    """A sweep's results.json, refused in one line if it is not one."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a readable sweep record ({err})") from err
+    if not isinstance(record, dict) or record.get("schema_version") != SWEEP_SCHEMA or "sizes" not in record:
+        raise ValueError(f"{path}: not a sweep record (schema_version {SWEEP_SCHEMA} with sizes)")
+    return record
+
+
+def sweep_block(records: Sequence[Mapping[str, Any]]) -> str:
+    """The README's lines: each dataset's wins, then every target's verdict."""
+    lines = [summary_line(r) for r in records]
+    for r in records:
+        for t in sweep_targets(r):
+            d = t.details
+            what = (f"{d['model']} / {d['reference_model']} = {t.value:.3g}" if t.value is not None
+                    else t.reason or "diverged")
+            lines.append(f"- {t.name} ({r['dataset']}, {d['trajectories']} trajectories): **{t.status}**, {what} "
+                         f"(target <= {t.threshold:g})")
+    return "\n".join(lines) + "\n"
