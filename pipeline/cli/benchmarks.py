@@ -110,7 +110,8 @@ def _fractions(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(Fraction(x.strip())) for x in text.split(",") if x.strip())
     except (ValueError, ZeroDivisionError):
-        raise argparse.ArgumentTypeError(f"expected comma-separated fractions such as 1/16,1/4,1, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected comma-separated fractions such as 1/16,1/4,1, "
+                                         f"got {text!r}") from None
 
 
 def add_sweep(sub: argparse._SubParsersAction) -> None:
