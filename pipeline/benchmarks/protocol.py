@@ -151,6 +151,19 @@ def _map(fn: Callable, items: Sequence, workers: int) -> list:
     return out
 
 
+def _longest_first(mapper: Mapper, fn: Callable, items: Sequence, workers: int,
+                   expected: Sequence[float]) -> list:
+    """``mapper(fn, items, workers)`` with the items started longest first (by ``expected`` seconds), so that
+    the pool does not end a batch with one long run on one core and the others idle; results in the
+    items' order."""
+    order = sorted(range(len(items)), key=lambda i: -expected[i])  # stable: ties keep their order
+    done = mapper(fn, [items[i] for i in order], workers)
+    out: list = [None] * len(items)
+    for i, result in zip(order, done, strict=True):
+        out[i] = result
+    return out
+
+
 def _setting_name(lr_factor: float, rollout: int) -> str:
     return f"lr{lr_factor:.3g}x_roll{rollout}"
 
@@ -179,7 +192,8 @@ def _finite(value: float | None) -> float | None:
 
 def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str], *,
            mapper: Mapper = _map) -> dict[str, dict[str, Any]]:
-    """The search for each learner: {kind: {"chosen": setting, "candidates": {setting: val RMSE}}}."""
+    """The search for each learner: {kind: {"chosen": setting, "candidates": {setting: val RMSE},
+    "seconds": {setting: training seconds}}}."""
     def job(kind: str, lr_factor: float, rollout: int) -> Job:
         cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=0, epochs=protocol.search_epochs)
         return Job(data, root / "search" / kind / _setting_name(lr_factor, rollout), cfg)
@@ -191,13 +205,16 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str], *,
                for k in kinds}
     rollout_kinds = [k for k in kinds if protocol.rollout_steps and learners.LEARNERS[k].has_vector_field]
     second = [job(k, best_lr[k], protocol.rollout_steps) for k in rollout_kinds]
+    # A kind's multi-step run costs in proportion to its one-sample runs: the slowest start first.
+    expected = [max(records[(k, _setting_name(f, 0))]["seconds"] for f in protocol.lr_factors) for k in rollout_kinds]
     records.update(zip([(j.config["kind"], j.out.name) for j in second],
-                       mapper(_train_job, second, protocol.pool_size), strict=True))
+                       _longest_first(mapper, _train_job, second, protocol.pool_size, expected), strict=True))
     out = {}
     for kind in kinds:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind}
         out[kind] = {"chosen": min(candidates, key=candidates.get),
-                     "candidates": {name: _finite(v) for name, v in candidates.items()}}
+                     "candidates": {name: _finite(v) for name, v in candidates.items()},
+                     "seconds": {name: r["seconds"] for (k, name), r in records.items() if k == kind}}
     return out
 
 
@@ -207,15 +224,17 @@ def _parse_setting(name: str) -> tuple[float, int]:
 
 
 def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str, str], *,
-                mapper: Mapper = _map) -> dict[str, list[dict]]:
-    """Every learner at its chosen setting from each seed into ``root/seed<k>/<kind>``."""
+                mapper: Mapper = _map, expected: Mapping[str, float] | None = None) -> dict[str, list[dict]]:
+    """Every learner at its chosen setting from each seed into ``root/seed<k>/<kind>``, the kinds with the
+    most ``expected`` seconds (their search run's, say) started first."""
     jobs = []
     for kind, setting in chosen.items():
         lr_factor, rollout = _parse_setting(setting)
         for seed in range(protocol.seeds):
             cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=seed, epochs=protocol.epochs)
             jobs.append(Job(data, root / f"seed{seed}" / kind, cfg))
-    records = mapper(_train_job, jobs, protocol.pool_size)
+    cost = [(expected or {}).get(j.config["kind"], 0.0) for j in jobs]
+    records = _longest_first(mapper, _train_job, jobs, protocol.pool_size, cost)
     out: dict[str, list[dict]] = {kind: [] for kind in chosen}
     for j, r in zip(jobs, records, strict=True):
         out[j.config["kind"]].append(r)
@@ -300,7 +319,8 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *,
     say(f"{data}: search for {', '.join(kinds)}")
     searched = search(data, out, protocol, kinds, mapper=mapper)
     say(f"{data}: {protocol.seeds} seeds at " + ", ".join(f"{k} {s['chosen']}" for k, s in searched.items()))
-    seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper)
+    seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper,
+                        expected={k: s["seconds"][s["chosen"]] for k, s in searched.items()})
     folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
                for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")

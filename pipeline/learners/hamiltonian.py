@@ -340,7 +340,7 @@ class PHNN(HNN):
         return port_input(self, heads, self.input_constant, q.shape[:-1])
 
 
-def port_field(model: PHNN | HamiltonianLearner, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+def port_field(model: HamiltonianLearner, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """q' = dH/dp, p' = -dH/dq - D(q) q' + G(q) u of a model whose q-dependent terms are heads of one
     trunk (``model._gradient_and_heads``, ``model.input_constant``), without forming D or G as matrices:
     D q' = S (R (R^T (S q')) + d_eps S q') with S = diag(sqrt(p_scale / q_scale)) (``_physical_damping``)."""
