@@ -123,18 +123,20 @@ def energy_mlp(n_in: int, config: LearnerConfig) -> nn.Sequential:
     return mlp(n_in, 1, config.hidden, config.activation, out_gain=energy_gain(config))
 
 
-def q_heads(config: LearnerConfig, first: dict[str, tuple[int, float]], *, potential: bool,
-            spread: dict[str, torch.Tensor] | None = None) -> Heads:
-    """The q-dependent terms of a port-Hamiltonian model as heads of one trunk: ``first``, then V(q)
-    (if ``potential``), R of D = R R^T, and G(q) unless G is a constant (``Heads`` for ``spread``)."""
-    n, m = config.n, config.m
-    heads = dict(first)
-    if potential:
-        heads["potential"] = (1, energy_gain(config))
-    heads["dissipation"] = (n * n, DISSIPATION_GAIN)
+def energy_heads(config: LearnerConfig, first: dict[str, tuple[int, float]],
+                 spread: dict[str, torch.Tensor] | None = None) -> Heads:
+    """The q-dependent terms of a learned energy (``first``, then V(q)) as heads of one trunk of q."""
+    return Heads(config.n, config.hidden, config.activation, {**first, "potential": (1, energy_gain(config))},
+                 spread)
+
+
+def port_heads(config: LearnerConfig) -> Heads:
+    """The ports of a port-Hamiltonian model, R(q) of D = R R^T and G(q) (unless G is a constant), as heads
+    of one trunk of q: a trunk of their own, so that the energy's features are not the ports'."""
+    heads = {"dissipation": (config.n * config.n, DISSIPATION_GAIN)}
     if not config.constant_g:
-        heads["input"] = (n * m, 1.0)
-    return Heads(n, config.hidden, config.activation, heads, spread)
+        heads["input"] = (config.n * config.m, 1.0)
+    return Heads(config.n, config.hidden, config.activation, heads)
 
 
 def mlp_energy(net: nn.Sequential, quadratic: QuadraticForm | None,
@@ -280,8 +282,8 @@ class HNN(HamiltonianLearner):
 class PHNN(HNN):
     """``phnn``: the HNN's free-form H plus learned dissipation D(q) = R R^T and input matrix G(q).
 
-    With a separable H = T(p) + V(q), V(q), R(q) and G(q) are heads of one trunk of q (``q_heads``)
-    and T(p) an MLP of p; otherwise H(q, p) is one MLP and R(q), G(q) are the trunk's heads.
+    With a separable H = T(p) + V(q), T(p) and V(q) are MLPs of p and q; otherwise H(q, p) is one
+    MLP. R(q) and G(q) are heads of one trunk of q (``port_heads``).
     """
 
     kind: ClassVar[str] = "phnn"
@@ -290,28 +292,29 @@ class PHNN(HNN):
     def __init__(self, config: LearnerConfig) -> None:
         HamiltonianLearner.__init__(self, config)
         n = config.n
-        if config.separable:  # H = T(p) + V(q): V is a head of the q trunk
+        if config.separable:  # H = T(p) + V(q)
             self.kinetic_net = energy_mlp(n, config)
+            self.potential_net = energy_heads(config, {})
             quadratics = (QuadraticForm(n), QuadraticForm(n)) if config.quadratic_init else (None, None)
             self.kinetic_quadratic, self.potential_quadratic = quadratics
         else:
             self.energy_net = energy_mlp(2 * n, config)
             self.energy_quadratic = QuadraticForm(2 * n) if config.quadratic_init else None
-        self.q_net = q_heads(config, {}, potential=config.separable)
+        self.port_net = port_heads(config)
         self.input_constant = constant_input(config) if config.constant_g else None
 
     def _scaled_energy(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.normalised_inputs(torch.cat([q, p], dim=-1))
         if not self.config.separable:
             return mlp_energy(self.energy_net, self.energy_quadratic, z)
-        return self._separable_energy(z, *self.q_net(z[..., : self.n], ("potential",)))
+        return self._separable_energy(z, *self.potential_net(z[..., : self.n]))
 
     def _separable_energy(self, z: torch.Tensor, heads: dict[str, torch.Tensor],
                           tape: list) -> tuple[torch.Tensor, torch.Tensor]:
         """h(z) = T(z_p) + V(z_q) and its gradient in z, V from the trunk's heads already evaluated."""
         t_value, t_grad = mlp_energy(self.kinetic_net, self.kinetic_quadratic, z[..., self.n :])
         v = heads["potential"]
-        v_value, v_grad = v.squeeze(-1), self.q_net.vjp(tape, {"potential": torch.ones_like(v)})
+        v_value, v_grad = v.squeeze(-1), self.potential_net.vjp(tape, {"potential": torch.ones_like(v)})
         if self.potential_quadratic is not None:
             quad_value, quad_grad = self.potential_quadratic.value_and_gradient(z[..., : self.n])
             v_value, v_grad = v_value + quad_value, v_grad + quad_grad
@@ -319,30 +322,30 @@ class PHNN(HNN):
 
     def _gradient_and_heads(self, q: torch.Tensor,
                             p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
-        """(dH/dq, dH/dp) in physical units and the q trunk's heads, from one evaluation of the trunk."""
+        """(dH/dq, dH/dp) in physical units and the ports' heads."""
         z = self.normalised_inputs(torch.cat([q, p], dim=-1))
-        heads, tape = self.q_net(z[..., : self.n])  # the same as scaled_q(q): q_offset, q_scale
+        z_q = z[..., : self.n]  # the same as scaled_q(q): q_offset, q_scale
         if self.config.separable:
-            grad = self._separable_energy(z, heads, tape)[1]
+            grad = self._separable_energy(z, *self.potential_net(z_q))[1]
         else:
             grad = mlp_energy(self.energy_net, self.energy_quadratic, z)[1]
         grad = self.energy_scale() * grad / self.state_scale()
-        return grad[..., : self.n], grad[..., self.n :], heads
+        return grad[..., : self.n], grad[..., self.n :], self.port_net(z_q)[0]
 
     def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return port_field(self, x, u)
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
-        return port_damping(self, self.q_net(self.scaled_q(q), ("dissipation",))[0])
+        return port_damping(self, self.port_net(self.scaled_q(q), ("dissipation",))[0])
 
     def _input(self, q: torch.Tensor) -> torch.Tensor:
-        heads = {} if self.input_constant is not None else self.q_net(self.scaled_q(q), ("input",))[0]
+        heads = {} if self.input_constant is not None else self.port_net(self.scaled_q(q), ("input",))[0]
         return port_input(self, heads, self.input_constant, q.shape[:-1])
 
 
 def port_field(model: HamiltonianLearner, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """q' = dH/dp, p' = -dH/dq - D(q) q' + G(q) u of a model whose q-dependent terms are heads of one
-    trunk (``model._gradient_and_heads``, ``model.input_constant``), without forming D or G as matrices:
+    """q' = dH/dp, p' = -dH/dq - D(q) q' + G(q) u of a model whose ports are heads of one trunk
+    (``port_heads``; ``model._gradient_and_heads``, ``model.input_constant``), without forming D or G:
     D q' = S (R (R^T (S q')) + d_eps S q') with S = diag(sqrt(p_scale / q_scale)) (``_physical_damping``)."""
     n, m = model.n, model.m
     dh_dq, qdot, heads = model._gradient_and_heads(x[..., :n], x[..., n:])
@@ -365,13 +368,13 @@ def port_field(model: HamiltonianLearner, x: torch.Tensor, u: torch.Tensor) -> t
 
 
 def port_damping(model: HamiltonianLearner, heads: dict[str, torch.Tensor]) -> torch.Tensor:
-    """D(q) (physical units) from the ``dissipation`` head of ``q_heads``."""
+    """D(q) (physical units) from the ``dissipation`` head of ``port_heads``."""
     return model._physical_damping(dissipation(heads["dissipation"], model.n, model.config.d_eps))
 
 
 def port_input(model: HamiltonianLearner, heads: dict[str, torch.Tensor], constant: torch.Tensor | None,
                lead: torch.Size) -> torch.Tensor:
-    """G(q) (physical units), (*lead, n, m): the ``input`` head of ``q_heads``, or the constant G."""
+    """G(q) (physical units), (*lead, n, m): the ``input`` head of ``port_heads``, or the constant G."""
     if constant is not None:
         return model._physical_input(constant.expand(*lead, model.n, model.m))
     return model._physical_input(heads["input"].unflatten(-1, (model.n, model.m)))

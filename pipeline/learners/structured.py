@@ -14,11 +14,12 @@ from pipeline.learners.hamiltonian import (
     HamiltonianLearner,
     QuadraticForm,
     constant_input,
+    energy_heads,
     matvec,
     port_damping,
     port_field,
+    port_heads,
     port_input,
-    q_heads,
 )
 
 _SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I
@@ -29,8 +30,9 @@ class Structured(HamiltonianLearner):
 
     Minv(q) = energy_scale * P (L L^T + minv_eps I) P with P = diag(1 / p_scale) and L(q)
     lower-triangular with a softplus (positive) diagonal, so Minv is positive definite by
-    construction; V(q); D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. L, V, R and G are heads of
-    one trunk of q (``q_heads``). The physically parametrised variant is its own kind, ``physical``.
+    construction; V(q); D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. L and V are heads of one
+    trunk of q (``energy_heads``), R and G of another (``port_heads``). The physically parametrised
+    variant is its own kind, ``physical``.
     """
 
     kind: ClassVar[str] = "structured"
@@ -49,14 +51,15 @@ class Structured(HamiltonianLearner):
         rows, cols = torch.tril_indices(n, n)
         spread = torch.zeros(n * n, len(rows))
         spread[rows * n + cols, torch.arange(len(rows))] = 1.0
-        self.q_net = q_heads(config, {"mass": (len(rows), 0.1)}, potential=True, spread={"mass": spread})
+        self.energy_net = energy_heads(config, {"mass": (len(rows), 0.1)}, spread={"mass": spread})
+        self.port_net = port_heads(config)
         self.potential_quadratic = QuadraticForm(n) if config.quadratic_init else None
         self.input_constant = constant_input(config) if config.constant_g else None
         self.register_buffer("identity", torch.eye(n), persistent=False)
 
     def _cholesky_factor(self, q: torch.Tensor) -> torch.Tensor:
         """L(q), (..., n, n), lower-triangular with positive diagonal (scaled units)."""
-        return self._factor_from_raw(self.q_net(self.scaled_q(q), ("mass",))[0]["mass"])
+        return self._factor_from_raw(self.energy_net(self.scaled_q(q), ("mass",))[0]["mass"])
 
     def _factor_from_raw(self, raw: torch.Tensor) -> torch.Tensor:
         """L from the mass head's (..., n * n) output: zero above the diagonal (the spread), softplus on it."""
@@ -91,7 +94,7 @@ class Structured(HamiltonianLearner):
 
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         z = self.scaled_q(q)
-        heads, _ = self.q_net(z, ("mass", "potential"))
+        heads, _ = self.energy_net(z)
         p_scaled = p / self.p_scale  # no offset: kinetic energy must vanish at p = 0
         lt_p = matvec(self._factor_from_raw(heads["mass"]).transpose(-1, -2), p_scaled)
         kinetic = 0.5 * ((lt_p**2).sum(-1) + self.config.minv_eps * (p_scaled**2).sum(-1))
@@ -109,7 +112,7 @@ class Structured(HamiltonianLearner):
         """
         z = self.scaled_q(q)
         s = p / self.p_scale
-        heads, tape = self.q_net(z)
+        heads, tape = self.energy_net(z)
         factor, shifted = self._factor_and_diagonal(heads["mass"].unflatten(-1, (self.n, self.n)))
         w = (factor * s.unsqueeze(-1)).sum(-2)  # L^T s
         energy = self.energy_scale()
@@ -117,10 +120,11 @@ class Structured(HamiltonianLearner):
         slope = torch.where(shifted > 20, torch.ones_like(shifted), torch.sigmoid(shifted))  # softplus', as torch's
         # s_i w_j, its diagonal times softplus' (added as the change, as in _factor_and_diagonal)
         d_raw = s.unsqueeze(-1) * w.unsqueeze(-2) + self.identity * (s * w * (slope - 1)).unsqueeze(-1)
-        d_z = self.q_net.vjp(tape, {"mass": d_raw.flatten(-2), "potential": torch.ones_like(heads["potential"])})
+        d_z = self.energy_net.vjp(tape, {"mass": d_raw.flatten(-2),
+                                         "potential": torch.ones_like(heads["potential"])})
         if self.potential_quadratic is not None:
             d_z = d_z + self.potential_quadratic.value_and_gradient(z)[1]
-        return energy * d_z / self.q_scale, dh_dp, heads
+        return energy * d_z / self.q_scale, dh_dp, self.port_net(z)[0]
 
     def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self._gradient_and_heads(q, p)[:2]
@@ -129,8 +133,8 @@ class Structured(HamiltonianLearner):
         return port_field(self, x, u)
 
     def _damping(self, q: torch.Tensor) -> torch.Tensor:
-        return port_damping(self, self.q_net(self.scaled_q(q), ("dissipation",))[0])
+        return port_damping(self, self.port_net(self.scaled_q(q), ("dissipation",))[0])
 
     def _input(self, q: torch.Tensor) -> torch.Tensor:
-        heads = {} if self.input_constant is not None else self.q_net(self.scaled_q(q), ("input",))[0]
+        heads = {} if self.input_constant is not None else self.port_net(self.scaled_q(q), ("input",))[0]
         return port_input(self, heads, self.input_constant, q.shape[:-1])

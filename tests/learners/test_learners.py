@@ -465,7 +465,7 @@ def test_state_losses_are_normalised_and_train(name):
     untrained = {n for n, p in model.named_parameters() if p.grad is None or not bool(p.grad.abs().max() > 0)}
     # An energy's additive constant does not enter the dynamics, so only that bias gets no gradient.
     assert untrained <= {"energy_net.4.bias", "potential_net.4.bias", "kinetic_net.4.bias",
-                         "q_net.heads.potential.bias"}
+                         "potential_net.heads.potential.bias", "energy_net.heads.potential.bias"}
 
 
 def test_nn_trains_on_next_states():
