@@ -110,10 +110,11 @@ def mlp_vjp(net: nn.Sequential, tape: Tape, cotangent: torch.Tensor) -> torch.Te
 class Heads(nn.Module):
     """Several outputs of one input as linear heads on one ``trunk``: ``mlp``s that share their hidden layers.
 
-    The q-dependent terms of a port-Hamiltonian model (Minv(q), V(q), D(q), G(q)) are heads of one
-    trunk rather than an MLP each: each term gets the hidden features of one plain network (the same
-    capacity as ``nn``'s), a field evaluation runs the hidden layers once, and the energy's gradient goes
-    back through them once for all the energy heads together (``vjp``).
+    The q-dependent terms of a port-Hamiltonian model are heads of trunks rather than an MLP each
+    (``hamiltonian.energy_heads``: Minv(q)'s factor and V(q); ``hamiltonian.port_heads``: D's factor and
+    G(q)): each term gets the hidden features of one plain network, a field evaluation runs each trunk's
+    hidden layers once, and the energy's gradient goes back through its trunk once for all the energy
+    heads together (``vjp``).
 
     A head may be spread onto a wider output by a constant 0/1 matrix (``spread``): a lower triangle's
     entries onto a square matrix, say, so that the batch never goes through an index operation (the
