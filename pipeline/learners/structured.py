@@ -100,10 +100,9 @@ class Structured(HamiltonianLearner):
         kinetic = 0.5 * ((lt_p**2).sum(-1) + self.config.minv_eps * (p_scaled**2).sum(-1))
         return self.energy_scale() * (kinetic + self._potential(z, heads))
 
-    def _gradient_and_heads(self, q: torch.Tensor,
-                            p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """dH/dq and dH/dp of ``_energy`` written out (the port-Hamiltonian test checks it against autograd),
-        and the q trunk's heads, from one evaluation of the trunk.
+        from one evaluation of the energy's trunk.
 
         With s = p / p_scale, w = L^T s and z = (q - q_offset) / q_scale: H = E (|w|^2 / 2 + eps |s|^2 / 2
         + V(z)), so dH/dp = E (L w + eps s) / p_scale and dH/dL_ij = E s_i w_j, carried back through the
@@ -124,10 +123,12 @@ class Structured(HamiltonianLearner):
                                          "potential": torch.ones_like(heads["potential"])})
         if self.potential_quadratic is not None:
             d_z = d_z + self.potential_quadratic.value_and_gradient(z)[1]
-        return energy * d_z / self.q_scale, dh_dp, self.port_net(z)[0]
+        return energy * d_z / self.q_scale, dh_dp
 
-    def _energy_gradient(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._gradient_and_heads(q, p)[:2]
+    def _gradient_and_heads(self, q: torch.Tensor,
+                            p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """(dH/dq, dH/dp) and the ports' heads (``port_field``)."""
+        return *self._energy_gradient(q, p), self.port_net(self.scaled_q(q))[0]
 
     def _field(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return port_field(self, x, u)
