@@ -174,6 +174,7 @@ def figure(record: Mapping[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     ks = [s["trajectories"] for s in record["sizes"]]
     fig, axes = plt.subplots(1, len(SPLITS), figsize=(10, 4), sharey=True, constrained_layout=True)
@@ -188,6 +189,7 @@ def figure(record: Mapping[str, Any], path: Path) -> None:
             ax.fill_between(ks, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set(xscale="log", yscale="log", xlabel="training trajectories", title=f"{record['dataset']}: {split}")
         ax.set_xticks(ks, [str(k) for k in ks])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # the sizes alone, not 4x10^0
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel(f"{record['horizon']} q RMSE (rad), median over seeds")
     axes[-1].legend(fontsize=8, loc="best")
