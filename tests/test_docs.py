@@ -65,3 +65,12 @@ def test_the_benchmark_blocks_are_generated_from_the_records_in_docs():
                                                                                "make benchmark"
     assert _block(ROOT / "README.md", HEADLINE_BLOCK) == report.benchmark_headline(loaded), "stale headline"
 
+
+def test_the_sweep_block_is_generated_from_the_records_in_docs():
+    from pipeline.benchmarks.sweep import load_record, sweep_block
+
+    assert SWEEP_RECORDS, "docs/sweep/ holds no sweep records"
+    block = sweep_block([load_record(p) for p in SWEEP_RECORDS])
+    assert _block(ROOT / "README.md", SWEEP_BLOCK) == block, "stale: rerun the README step of make sweep"
+    for record in SWEEP_RECORDS:
+        assert record.with_suffix(".png").is_file(), f"{record.name} has no figure beside it"

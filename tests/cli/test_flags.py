@@ -43,7 +43,8 @@ PHYSICAL = {
     "min_improvement": 0.05, "val_horizon_s": 0.2, "val_trajectories": 2, "val_every": 2, "tensorboard": True,
     "paper_table": True, "seed": 3, "device": "cpu", "dtype": "float64", "threads": 2, "divergence_factor": 100000.0,
 }
-HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": False, "val_trajectories": 2}
+HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": False, "val_trajectories": 2,
+       "train_trajectories": 5}
 
 
 def test_every_train_flag_reaches_run_json(joint_h5, tmp_path):
@@ -112,11 +113,11 @@ def test_every_benchmark_flag_reaches_the_protocol():
                                       "--seeds", "2", "--lr-factors", "0.5,2", "--rollout-steps", "4",
                                       "--search-epochs", "3", "--epochs", "5", "--steps-per-epoch", "7",
                                       "--patience", "2", "--horizons", "1,2", "--workers", "1",
-                                      "--judged-on", "vs_plain,identified"])
+                                      "--judged-on", "vs_plain,identified", "--train-trajectories", "3"])
     protocol = Protocol(**given(args, Protocol))
     assert protocol == Protocol(learners=("nn", "hnn"), seeds=2, lr_factors=(0.5, 2.0), rollout_steps=4,
                                 search_epochs=3, epochs=5, steps_per_epoch=7, patience=2, horizons_s=(1.0, 2.0),
-                                workers=1, judged_on=("vs_plain", "identified"))
+                                workers=1, judged_on=("vs_plain", "identified"), train_trajectories=3)
     assert set(given(args, Protocol)) == _cli_fields(Protocol)
 
 
