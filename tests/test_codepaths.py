@@ -15,9 +15,9 @@ from pipeline.codepaths import CODE_PATHS, code_paths, pin
 from pipeline.training.checkpoint import CHECKPOINT
 
 
-def _has_avx512() -> bool:
+def _has(flag: str) -> bool:
     try:
-        return "avx512f" in Path("/proc/cpuinfo").read_text()
+        return f" {flag}" in Path("/proc/cpuinfo").read_text()
     except OSError:
         return False
 
@@ -43,7 +43,8 @@ def test_pin_keeps_a_value_already_set():
     pin(environ)
     assert environ == {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2"}
     assert code_paths(environ) == environ
-    assert torch.backends.cpu.get_cpu_capability() == "AVX2"  # this test process too: conftest imports pipeline
+    if _has("avx2"):  # this test process too: conftest imports pipeline
+        assert torch.backends.cpu.get_cpu_capability() == "AVX2"
 
 
 def test_the_same_run_under_an_avx2_cpus_dispatch_gives_the_same_bits(joint_h5, fast, tmp_path):
@@ -55,7 +56,7 @@ def test_the_same_run_under_an_avx2_cpus_dispatch_gives_the_same_bits(joint_h5, 
     assert '"MKL_CBWR": "AVX2"' in record and '"ATEN_CPU_CAPABILITY": "avx2"' in record
 
 
-@pytest.mark.skipif(not _has_avx512(), reason="needs an AVX-512 CPU: the unpinned dispatch is AVX2 on others")
+@pytest.mark.skipif(not _has("avx512f"), reason="needs an AVX-512 CPU: the unpinned dispatch is AVX2 on others")
 def test_without_the_pin_the_dispatch_changes_the_run(joint_h5, fast, tmp_path):
     # The control: with MKL left to choose by CPU, the same two dispatches train different bits.
     free = {"MKL_CBWR": "AUTO", "ATEN_CPU_CAPABILITY": "avx512"}
