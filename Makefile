@@ -198,9 +198,10 @@ benchmark: $(BENCHMARK_DATASETS) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STA
 SWEEP_DATASETS := hand finger
 sweep: $(SWEEP_DATASETS:%=data/%.h5) | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
 	$(PY) -m pipeline sweep --out benchmark/sweep --full benchmark --data data/hand.h5 --judged-on $(JUDGED_ON_hand) \
-	    $(BENCHMARK_BACKEND)
+	    --sweep-targets physical_at_every_size $(BENCHMARK_BACKEND)
 	$(PY) -m pipeline sweep --out benchmark/sweep --full benchmark --data data/finger.h5 \
-	    --judged-on $(JUDGED_ON_finger) $(BENCHMARK_BACKEND)
+	    --judged-on $(JUDGED_ON_finger) --sweep-targets neural_structured_at_1/16,physical_at_every_size \
+	    $(BENCHMARK_BACKEND)
 	mkdir -p docs/sweep
 	for d in $(SWEEP_DATASETS); do cp benchmark/sweep/$$d/results.json docs/sweep/$$d.json; \
 	    cp benchmark/sweep/$$d/sweep.png docs/sweep/$$d.png; done

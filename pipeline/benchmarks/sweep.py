@@ -37,9 +37,7 @@ NEURAL_STRUCTURED = ("hnn", "phnn", "structured")  # learned energies, handed no
 # learners' median over the best plain learner's.
 SWEEP_TARGETS = (("neural_structured_at_1/16", NEURAL_STRUCTURED, (1 / 16,), 0.5),
                  ("physical_at_every_size", ("physical",), None, 0.2))
-# Which datasets each target judges, by what their sweep records: the finger's neural target, both
-# systems' physical one.
-SWEEP_TARGETS_ON = {"neural_structured_at_1/16": ("finger",), "physical_at_every_size": ("finger", "hand")}
+SWEEP_TARGET_NAMES = tuple(name for name, *_ in SWEEP_TARGETS)
 
 
 def sizes(total: int, fractions: Sequence[float]) -> list[int]:
@@ -57,7 +55,8 @@ class SweepSize:
 
 
 def run_sweep(data: Path, out: Path, full: Path, protocol: Protocol, fractions: Sequence[float] = FRACTIONS, *,
-              progress: Callable[[str], None] | None = None, mapper: Mapper = _map) -> dict[str, Any]:
+              judged_on: Sequence[str] = (), progress: Callable[[str], None] | None = None,
+              mapper: Mapper = _map) -> dict[str, Any]:
     """The sweep on one dataset: the protocol at each size, then ``out/results.json`` and ``out/sweep.png``.
 
     Args:
@@ -65,7 +64,11 @@ def run_sweep(data: Path, out: Path, full: Path, protocol: Protocol, fractions: 
         out: this dataset's sweep folder (a size of k trajectories is trained in ``out/<k>traj/``).
         full: the folder of the benchmark on the whole train split (the largest size).
         protocol: the benchmark's protocol; its ``train_trajectories`` is set per size.
+        judged_on: the sweep targets (``SWEEP_TARGET_NAMES``) this dataset is judged on, recorded.
     """
+    unknown = [t for t in judged_on if t not in SWEEP_TARGET_NAMES]
+    if unknown:
+        raise ValueError(f"unknown sweep target(s) {unknown}: expected some of {list(SWEEP_TARGET_NAMES)}")
     t0 = time.perf_counter()
     total = Dataset(data).trajectories("train")
     done = []
@@ -75,7 +78,7 @@ def run_sweep(data: Path, out: Path, full: Path, protocol: Protocol, fractions: 
         (progress or (lambda _: None))(f"{data}: {k} of {total} training trajectories")
         run_dataset(data, folder, sized, progress=progress, mapper=mapper)
         done.append(SweepSize(k, k / total, str(folder / "results.json")))
-    record = aggregate(Path(data).stem, total, protocol, done, time.perf_counter() - t0)
+    record = aggregate(Path(data).stem, total, protocol, done, time.perf_counter() - t0, tuple(judged_on))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.json", json.dumps(record, indent=1))
     figure(record, out / "sweep.png")
@@ -86,7 +89,8 @@ def _spread_dict(spread: Spread) -> dict[str, Any]:
     return dataclasses.asdict(spread)
 
 
-def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[SweepSize], seconds: float) -> dict:
+def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[SweepSize], seconds: float,
+              judged_on: tuple[str, ...] = ()) -> dict:
     """The sweep's record: per learner and size, the spreads over seeds at the reference horizon."""
     from pipeline.evaluation.results import load
 
@@ -102,7 +106,7 @@ def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[Sweep
                     for r in benchmarks] for split in SPLITS}
     record = {"schema_version": SWEEP_SCHEMA, "dataset": dataset, "horizon": label,
               "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "seconds": seconds,
-              "protocol": protocol.to_dict(), "train_trajectories_total": total,
+              "protocol": protocol.to_dict(), "judged_on": list(judged_on), "train_trajectories_total": total,
               "sizes": [dataclasses.asdict(s) for s in done], "best_plain": best, "models": models}
     record["targets"] = [t.to_dict() for t in sweep_targets(record)]
     return json.loads(json.dumps(record))  # as the file holds it: lists, not tuples
@@ -113,11 +117,12 @@ def _median(record: Mapping[str, Any], kind: str, split: str, index: int) -> flo
 
 
 def sweep_targets(record: Mapping[str, Any]) -> list[Target]:
-    """The sweep's targets on test (``SWEEP_TARGETS``) that apply to this dataset (``SWEEP_TARGETS_ON``)."""
+    """The sweep's targets on test (``SWEEP_TARGETS``) that the record says it is judged on (never read from
+    the dataset's name)."""
     out = []
     fractions = [s["fraction"] for s in record["sizes"]]
     for name, kinds, at, threshold in SWEEP_TARGETS:
-        if record["dataset"] not in SWEEP_TARGETS_ON[name]:
+        if name not in record.get("judged_on", ()):
             continue
         present = [k for k in kinds if k in record["models"]]
         for index, fraction in enumerate(fractions):

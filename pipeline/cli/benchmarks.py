@@ -97,7 +97,8 @@ def _sweep(args: argparse.Namespace) -> int:
         for data in args.data:
             out = args.out / data.stem
             record = sweep.run_sweep(data, out, args.full / data.stem, protocol, args.fractions,
-                                     progress=lambda text: print(text, flush=True), **kwargs)
+                                     judged_on=args.sweep_targets, progress=lambda text: print(text, flush=True),
+                                     **kwargs)
             print(f"wrote {out / 'results.json'} and {out / 'sweep.png'} ({record['seconds']:.0f} s)", flush=True)
             print(sweep.summary_line(record), flush=True)
     return 0
@@ -115,7 +116,7 @@ def _fractions(text: str) -> tuple[float, ...]:
 
 
 def add_sweep(sub: argparse._SubParsersAction) -> None:
-    from pipeline.benchmarks.sweep import FRACTIONS
+    from pipeline.benchmarks.sweep import FRACTIONS, SWEEP_TARGET_NAMES
 
     p = sub.add_parser("sweep", help="the benchmark at several training-set sizes: how much data structure saves")
     p.add_argument("--data", type=Path, action="append", help="a dataset (repeat for several)")
@@ -125,6 +126,9 @@ def add_sweep(sub: argparse._SubParsersAction) -> None:
                                                                         "the sweep's whole-split size")
     p.add_argument("--fractions", type=_fractions, default=FRACTIONS, help="of the train split's trajectories, "
                                                                        "comma-separated (default 1/16, 1/4, 1)")
+    p.add_argument("--sweep-targets", type=lambda t: tuple(x for x in t.split(",") if x), default=(),
+                   help="the sweep targets this dataset is judged on, recorded, comma-separated, among "
+                        + ", ".join(SWEEP_TARGET_NAMES) + " (default: none)")
     p.add_argument("--records", type=Path, nargs="+", help="finished sweeps' results.json: rewrite the block of "
                                                            "--readme from them instead of running")
     p.add_argument("--readme", type=Path, help="with --records: the file whose sweep block is rewritten")

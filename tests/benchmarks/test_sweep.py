@@ -60,7 +60,9 @@ def test_each_size_is_the_benchmark_on_the_first_trajectories_and_the_whole_spli
     assert small_scales != whole["learner_config"]["scales"]["q_scale"]
     assert json.loads((out / RESULTS_JSON).read_text()) == record
     assert (out / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert record["targets"] == []  # the joint is judged on nothing in the sweep
+    assert record["targets"] == [] and record["judged_on"] == []  # judged on nothing unless told
+    with pytest.raises(ValueError, match="unknown sweep target"):
+        run_sweep(joint_h5, out, full, Protocol(**TINY), (1 / 4, 1.0), judged_on=("joint",))
 
 
 def test_a_finished_sweep_is_not_trained_again(swept, joint_h5):
@@ -75,6 +77,7 @@ def _as_finger(record: dict, medians: dict[str, list[float]], best: list[float])
     """A copy of ``record`` named finger with the given test medians per learner and best plain medians."""
     out = copy.deepcopy(record)
     out["dataset"] = "finger"
+    out["judged_on"] = ["neural_structured_at_1/16", "physical_at_every_size"]
     out["models"] = {k: {"family": "plain" if k in ("nn", "accel") else "physical" if k == "physical"
                          else "hamiltonian",
                          "q_rmse": {s: [{"median": v, "min": v, "max": v} for v in vs] for s in ("test", "test_ood")}}
@@ -102,8 +105,10 @@ def test_the_targets_and_the_readme_line(swept):
     worse = _as_finger(swept[2], {"nn": [0.1] * 3, "hnn": [0.5] * 3}, best=[0.1] * 3)
     assert "hnn at none" in summary_line(worse)
     assert sweep_targets(worse)[0].status == "MISSED" and sweep_targets(worse)[0].value == pytest.approx(5.0)
-    hand = dict(record, dataset="hand")  # the neural target is the finger's; the physical one both systems'
+    # judged on what the record says, never on its name
+    hand = dict(record, dataset="hand", judged_on=["physical_at_every_size"])
     assert {t.name for t in sweep_targets(hand)} == {"physical_at_every_size"}
+    assert sweep_targets(dict(record, judged_on=[])) == []
     assert "**MET**, phnn / accel = 0.4 (target <= 0.5)" in sweep_block([record])
 
 
