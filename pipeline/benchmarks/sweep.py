@@ -25,7 +25,8 @@ from typing import Any
 from pipeline.benchmarks.protocol import Mapper, Protocol, _map, run_dataset
 from pipeline.data.dataset import Dataset
 from pipeline.evaluation.metrics import horizon_label
-from pipeline.evaluation.results import Spread, Target
+from pipeline.evaluation.report import RESULTS_JSON
+from pipeline.evaluation.results import Target
 from pipeline.evaluation.targets import REFERENCE_HORIZON_S, best_reference, plain_learners
 from pipeline.files import atomic_path, atomic_write_text
 
@@ -77,16 +78,12 @@ def run_sweep(data: Path, out: Path, full: Path, protocol: Protocol, fractions: 
         sized = dataclasses.replace(protocol, train_trajectories=0 if k == total else k)
         (progress or (lambda _: None))(f"{data}: {k} of {total} training trajectories")
         run_dataset(data, folder, sized, progress=progress, mapper=mapper)
-        done.append(SweepSize(k, k / total, str(folder / "results.json")))
+        done.append(SweepSize(k, k / total, str(folder / RESULTS_JSON)))
     record = aggregate(Path(data).stem, total, protocol, done, time.perf_counter() - t0, tuple(judged_on))
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "results.json", json.dumps(record, indent=1))
+    atomic_write_text(out / RESULTS_JSON, json.dumps(record, indent=1))
     figure(record, out / "sweep.png")
     return record
-
-
-def _spread_dict(spread: Spread) -> dict[str, Any]:
-    return dataclasses.asdict(spread)
 
 
 def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[SweepSize], seconds: float,
@@ -101,7 +98,7 @@ def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[Sweep
         for kind, m in rec.models.items():
             entry = models.setdefault(kind, {"family": m.family, "q_rmse": {s: [] for s in SPLITS}})
             for split in SPLITS:
-                entry["q_rmse"][split].append(_spread_dict(m.q_rmse[split][label]))
+                entry["q_rmse"][split].append(m.q_rmse[split][label].to_dict())
     best = {split: [dict(zip(("model", "q_rmse"), best_reference(r, split, label, plain_learners(r)), strict=True))
                     for r in benchmarks] for split in SPLITS}
     record = {"schema_version": SWEEP_SCHEMA, "dataset": dataset, "horizon": label,
