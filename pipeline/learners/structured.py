@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 import torch
-from torch.nn import functional
 
 from pipeline.learners.checks import check_coordinates
 from pipeline.learners.config import LearnerConfig
@@ -22,14 +20,27 @@ from pipeline.learners.hamiltonian import (
     port_input,
 )
 
-_SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I
+
+def positive(x: torch.Tensor) -> torch.Tensor:
+    """(x + sqrt(x^2 + 4)) / 2: positive, 1 at 0 (L(q) starts near I), ~x for large x and ~1/|x| far below 0.
+
+    Not a softplus: its slope decays like 1/x^2 below zero, not like e^x, so a diagonal entry pushed
+    far down early in training keeps a gradient that brings it back. A softplus's entry at -13 has a
+    slope of 2e-6, and M^-1(q) stays near singular in that direction (docs/learners.md).
+    """
+    return 0.5 * (x + torch.sqrt(x * x + 4.0))
+
+
+def positive_slope(x: torch.Tensor) -> torch.Tensor:
+    """d positive / dx = (1 + x / sqrt(x^2 + 4)) / 2."""
+    return 0.5 * (1.0 + x / torch.sqrt(x * x + 4.0))
 
 
 class Structured(HamiltonianLearner):
     """``structured``: mechanical structure H = 1/2 p^T Minv(q) p + V(q), dissipation D, input G.
 
     Minv(q) = energy_scale * P (L L^T + minv_eps I) P with P = diag(1 / p_scale) and L(q)
-    lower-triangular with a softplus (positive) diagonal, so Minv is positive definite by
+    lower-triangular with a positive diagonal (``positive``), so Minv is positive definite by
     construction; V(q); D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. L and V are heads of one
     trunk of q (``energy_heads``), R and G of another (``port_heads``). The physically parametrised
     variant is its own kind, ``physical``.
@@ -62,15 +73,15 @@ class Structured(HamiltonianLearner):
         return self._factor_from_raw(self.energy_net(self.scaled_q(q), ("mass",))[0]["mass"])
 
     def _factor_from_raw(self, raw: torch.Tensor) -> torch.Tensor:
-        """L from the mass head's (..., n * n) output: zero above the diagonal (the spread), softplus on it."""
+        """L from the mass head's (..., n * n) output: zero above the diagonal (the spread), ``positive`` on it."""
         return self._factor_and_diagonal(raw.unflatten(-1, (self.n, self.n)))[0]
 
     def _factor_and_diagonal(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(L, the raw diagonal shifted) from the (..., n, n) raw entries: the softplus acts on the n diagonal
+        """(L, the raw diagonal) from the (..., n, n) raw entries: ``positive`` acts on the n diagonal
         entries alone, which are put back by adding the change on the diagonal (no n x n select)."""
-        shifted = raw.diagonal(dim1=-2, dim2=-1) + _SOFTPLUS_INVERSE_OF_ONE
-        change = functional.softplus(shifted) - raw.diagonal(dim1=-2, dim2=-1)
-        return raw + self.identity * change.unsqueeze(-1), shifted
+        diagonal = raw.diagonal(dim1=-2, dim2=-1)
+        change = positive(diagonal) - diagonal
+        return raw + self.identity * change.unsqueeze(-1), diagonal
 
     def _potential(self, z: torch.Tensor, heads: dict[str, torch.Tensor]) -> torch.Tensor:
         """V / energy_scale (...,) from the trunk's ``potential`` head (and the quadratic form) at z."""
@@ -106,18 +117,18 @@ class Structured(HamiltonianLearner):
 
         With s = p / p_scale, w = L^T s and z = (q - q_offset) / q_scale: H = E (|w|^2 / 2 + eps |s|^2 / 2
         + V(z)), so dH/dp = E (L w + eps s) / p_scale and dH/dL_ij = E s_i w_j, carried back through the
-        softplus diagonal and L's head (whose spread drops the entries above the diagonal), plus
+        positive diagonal and L's head (whose spread drops the entries above the diagonal), plus
         E dV/dz, over q_scale.
         """
         z = self.scaled_q(q)
         s = p / self.p_scale
         heads, tape = self.energy_net(z)
-        factor, shifted = self._factor_and_diagonal(heads["mass"].unflatten(-1, (self.n, self.n)))
+        factor, diagonal = self._factor_and_diagonal(heads["mass"].unflatten(-1, (self.n, self.n)))
         w = (factor * s.unsqueeze(-1)).sum(-2)  # L^T s
         energy = self.energy_scale()
         dh_dp = energy * (matvec(factor, w) + self.config.minv_eps * s) / self.p_scale
-        slope = torch.where(shifted > 20, torch.ones_like(shifted), torch.sigmoid(shifted))  # softplus', as torch's
-        # s_i w_j, its diagonal times softplus' (added as the change, as in _factor_and_diagonal)
+        slope = positive_slope(diagonal)
+        # s_i w_j, its diagonal times positive' (added as the change, as in _factor_and_diagonal)
         d_raw = s.unsqueeze(-1) * w.unsqueeze(-2) + self.identity * (s * w * (slope - 1)).unsqueeze(-1)
         d_z = self.energy_net.vjp(tape, {"mass": d_raw.flatten(-2),
                                          "potential": torch.ones_like(heads["potential"])})

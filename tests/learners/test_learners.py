@@ -149,6 +149,21 @@ def test_learned_dissipation_is_psd_and_inverse_mass_pd(name):
         assert torch.linalg.eigvalsh(minv).min() > 0
 
 
+def test_structured_cholesky_diagonal_keeps_its_gradient_far_below_zero():
+    from pipeline.learners.structured import positive, positive_slope
+
+    x = torch.linspace(-50, 50, 1001, dtype=F64).requires_grad_()
+    value = positive(x)
+    assert float(positive(torch.zeros((), dtype=F64))) == 1.0  # L(q) starts at I
+    assert torch.all(value > 0)
+    torch.testing.assert_close(value * positive(-x), torch.ones_like(x), rtol=1e-12, atol=0)  # closed form
+    (slope,) = torch.autograd.grad(value.sum(), x)
+    torch.testing.assert_close(positive_slope(x.detach()), slope, rtol=1e-12, atol=0)
+    torch.testing.assert_close(slope, value / torch.sqrt(x * x + 4), rtol=1e-12, atol=0)
+    # Where a softplus's slope is e^-13 ~ 2e-6, this one's is ~1 / x^2: a gradient to come back with.
+    assert float(positive_slope(torch.tensor(-13.0, dtype=F64))) > 5e-3
+
+
 def test_physical_matrices_are_positive_definite():
     model = make("physical")
     for matrix in model.reduced_matrices().values():
