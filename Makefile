@@ -11,8 +11,11 @@ MODELS := joint finger hand
 # Conservative variants (no damping, equalities or limits) for the energy-conservation check.
 CONSERVATIVE := joint finger
 DATASETS := $(CONSERVATIVE:%=data/%_conservative.h5) $(MODELS:%=data/%.h5)
+# The finger as it "really" is (models/finger_plant.xml: not its nominal model, models/finger.xml), for
+# learning from what a real finger gives; make data writes it beside the default datasets.
+PLANTS := finger_plant
 DATA_CODE := $(addprefix pipeline/sim/,models.py constraints.py mechanics.py excitation.py plan.py simulate.py) \
-             $(addprefix pipeline/data/,schema.py dataset.py generate.py)
+             $(addprefix pipeline/data/,schema.py dataset.py generate.py sensors.py)
 
 # What each runs folder trains: every learner on every default dataset, the paper's protocol
 # (section IV-A) on the joint, and the conservative comparison on the conservative variants.
@@ -64,10 +67,15 @@ models: setup
 # Sizes, stated per file: the hand costs ~10x the finger per step; the joint's conservative
 # trajectories are 400 s (100 of its 4 s periods), so it takes half the conservative default of 40.
 DATA_FLAGS_hand := --trajectories 60
+# What a real finger's encoders give, stored beside the exact arrays (pipeline/data/sensors.py): 1 mrad of
+# noise on every joint angle, about a 12-bit encoder's; the exact arrays are the same with or without it.
+SENSORS := --noise q=0.001
+DATA_FLAGS_finger := $(SENSORS)
+DATA_FLAGS_finger_plant := $(SENSORS)
 DATA_FLAGS_joint_conservative := --trajectories 20
 DATA_FLAGS_mass_spring_conservative := --trajectories 20
 
-data: $(DATASETS)
+data: $(DATASETS) $(PLANTS:%=data/%.h5)
 
 # make data BACKEND=ray [RAY_ADDRESS=HOST:PORT]: the same files, bit for bit, from Ray tasks.
 DATA_BACKEND := $(if $(filter ray,$(BACKEND)),--backend ray$(if $(RAY_ADDRESS), --address $(RAY_ADDRESS)))

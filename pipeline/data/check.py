@@ -21,7 +21,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from pipeline.data import schema
+from pipeline.data import schema, sensors
 from pipeline.data.dataset import SPLIT_ARRAYS, Dataset, DatasetError
 from pipeline.sim import constraints
 from pipeline.sim.mechanics import Mechanics
@@ -92,6 +92,8 @@ def _check_split(ds: Dataset, mj: mujoco.MjModel, red: constraints.Reduction, sp
     if steps < 1 or not np.allclose(np.diff(time), ds.dt, rtol=1e-9, atol=0):
         raise _fail(ds, f"{split}/time is not spaced by record_dt {ds.dt}")
     expected = list(SPLIT_ARRAYS) + ([] if red.is_trivial else list(REDUCED_ARRAYS))
+    if sensors.observed(ds.config):
+        expected += [k for k in sensors.OBSERVATIONS if k != "q_obs_ind" or not red.is_trivial]
     missing = [k for k in expected if k not in ds.arrays_in[split]]
     if missing:
         raise _fail(ds, f"split {split!r} lacks the arrays {missing}")

@@ -10,6 +10,8 @@ Layout (schema version 2, documented in docs/data.md):
                                 ``units`` and ``names`` (along the last axis), from ``pipeline.data.schema``
     /<split>/initial_state      (trajectory, nstate) ``mj_getState`` at each start; ``state_spec``
     /<split>/excitation         (trajectory,) JSON strings: kind and drawn parameters
+    /<split>/q_obs, ctrl_obs    what sensors give (``--noise``, ``--encoder-resolution``): noisy, quantised
+                                joint angles and the controls as observed (``pipeline.data.sensors``)
     root attributes             schema_version, model_name, model_sha256, mujoco_version, timestep,
                                 record_every, integrator, seed, config (JSON), joint_names,
                                 actuator_names, independent_joints, versions, created_utc
@@ -31,7 +33,7 @@ import h5py
 import mujoco
 import numpy as np
 
-from pipeline.data import schema
+from pipeline.data import schema, sensors
 from pipeline.files import atomic_path
 from pipeline.sim import constraints
 from pipeline.sim.models import Model, actuator_names, joint_names
@@ -155,12 +157,17 @@ class Writer:
         """Writes trajectories lo..hi-1 of ``split``; datasets are created on first use."""
         g = self._f[split]
         n = int(g.attrs["trajectories"])
+        if sensors.observed(self.cfg):
+            independent = None if self._red.is_trivial else self._red.independent
+            arrays = {**arrays, **sensors.observe(self.cfg, split, lo, arrays, independent)}
         for key, arr in arrays.items():
             if key not in g:
                 shape = (n, *arr.shape[1:])
                 d = g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
                                      compression="gzip", compression_opts=1, shuffle=True)
                 d.attrs.update(schema.describe(self.model.mj, key, self._red))
+                if key in sensors.OBSERVATIONS:
+                    d.attrs.update(sensors.describe(self.cfg, key))
             g[key][lo:hi] = arr
 
 

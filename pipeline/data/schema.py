@@ -27,7 +27,7 @@ _DOF_UNITS = {
     "force": ("N m", "N"),  # a generalised force; also dp/dt
 }
 _QUANTITY = {
-    "q": "position", "qdot": "velocity", "qacc": "acceleration", "p": "momentum", "pdot": "force",
+    "q": "position", "q_obs": "position", "qdot": "velocity", "qacc": "acceleration", "p": "momentum", "pdot": "force",
     "qfrc_passive": "force", "qfrc_actuator": "force", "qfrc_bias": "force", "qfrc_constraint": "force",
 }
 SCALAR_UNITS = {"energy_kinetic": "J", "energy_potential": "J", "time": "s"}
@@ -91,7 +91,7 @@ def describe(mj: mujoco.MjModel, key: str, red: constraints.Reduction | None = N
                 "layout": json.dumps(state_layout(mj, STATE_SPEC))}
     if key in SCALAR_UNITS:
         return {"units": SCALAR_UNITS[key]}
-    if key == "ctrl":
+    if key in ("ctrl", "ctrl_obs"):
         return {"units": control_units(mj), "names": actuator_names(mj)}
     base = key.removesuffix("_ind")
     if base not in _QUANTITY:

@@ -124,16 +124,19 @@ def _text_and_model(spec: mujoco.MjSpec) -> tuple[str, mujoco.MjModel]:
 def conservative(model: Model) -> Model:
     """The model with every dissipative element removed: a system whose energy is conserved.
 
-    Joint and tendon damping are zeroed, and equalities and joint limits are switched off (both are
-    soft constraints, which dissipate). Springs, inertia, gravity and actuators stay. The variant's
-    own MJCF text and hash come with it, so datasets made from it are as self-describing as any.
+    Joint and tendon damping and dry friction (``frictionloss``) are zeroed, and equalities and joint
+    limits are switched off (all three are soft constraints, which dissipate). Springs, inertia,
+    gravity and actuators stay. The variant's own MJCF text and hash come with it, so datasets made
+    from it are as self-describing as any.
     """
     spec = mujoco.MjSpec.from_string(model.xml)
     for joint in spec.joints:
         joint.damping = [0.0, 0.0, 0.0]  # polynomial coefficients
+        joint.frictionloss = 0.0
         joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
     for tendon in spec.tendons:
         tendon.damping = [0.0, 0.0, 0.0]
+        tendon.frictionloss = 0.0
     for equality in spec.equalities:
         equality.active = False
     xml, mj = _text_and_model(spec)

@@ -52,6 +52,12 @@ class DataConfig:
     ood_amplitude: tuple[float, float] = option((0.6, 0.9), help="test_ood initial amplitude lo,hi")
     ood_band_hz: tuple[float, float] = option((2.0, 4.0), help="test_ood control band lo,hi (Hz)")
     threads: int = option(0, help="rollout threads (0: all cores)")
+    # What a real finger's sensors give, stored beside the exact arrays (pipeline.data.sensors).
+    noise: tuple[tuple[str, float], ...] = option(
+        (), help="sensor noise, the standard deviation of each observed quantity: q=SIGMA (the joints' units) and "
+                 "ctrl=SIGMA (the controls'); stores q_obs and ctrl_obs in every split (default: none)")
+    encoder_resolution: float = option(0.0, help="the encoders' step: q_obs is rounded to its multiples (rad or m; "
+                                                 "0: not quantised)")
     # Recorded so that the evaluation reads the protocol from the dataset rather than from a name;
     # set by ``pipeline data --conservative`` (``plan.conservative_config``).
     conservative: bool = option(False, help="the conservative protocol: the model's conservative variant "
@@ -82,6 +88,13 @@ class DataConfig:
         if self.conservative and forced:
             raise ValueError(f"the conservative protocol takes free responses only ({', '.join(FREE_KINDS)}), "
                              f"got {forced} in the mix")
+        noise_keys = [k for k, _ in self.noise]
+        if sorted(set(noise_keys) - {"q", "ctrl"}) or len(set(noise_keys)) != len(noise_keys):
+            raise ValueError(f"noise takes q=SIGMA and ctrl=SIGMA, each at most once, got {dict(self.noise)}")
+        if any(not sigma >= 0 for _, sigma in self.noise):
+            raise ValueError(f"noise standard deviations must be >= 0, got {dict(self.noise)}")
+        if not self.encoder_resolution >= 0:
+            raise ValueError(f"encoder_resolution must be >= 0 (0: not quantised), got {self.encoder_resolution}")
         for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
@@ -94,6 +107,7 @@ class DataConfig:
     def from_json(cls, text: str) -> DataConfig:
         raw = json.loads(text)
         raw["mix"] = tuple((k, w) for k, w in raw["mix"])
+        raw["noise"] = tuple((k, w) for k, w in raw.get("noise", ()))
         for key in ("split_fractions", "train_amplitude", "train_band_hz", "ood_amplitude", "ood_band_hz"):
             raw[key] = tuple(raw[key])
         return cls(**raw)

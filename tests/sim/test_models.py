@@ -13,7 +13,7 @@ from pipeline.sim.models import actuator_names, from_xml, joint_names, movable_j
 
 
 def test_the_projects_models_are_listed_defaults_first():
-    assert model_names() == ["joint", "finger", "hand", "mass_spring"]
+    assert model_names() == ["joint", "finger", "hand", "finger_plant", "mass_spring"]
 
 
 def test_model_names_lists_every_file_of_the_models_folder(tmp_path, monkeypatch):

@@ -118,10 +118,12 @@ def test_hand_whole_sum_of_eq5_holds():
 
 
 def _conservative(mj: mujoco.MjModel) -> mujoco.MjModel:
-    """No damping anywhere, no equality, no joint limits (soft constraints dissipate)."""
+    """No damping or dry friction anywhere, no equality, no joint limits (soft constraints dissipate)."""
     mj = mj.__copy__()
     mj.dof_damping[:] = 0
     mj.tendon_damping[:] = 0
+    mj.dof_frictionloss[:] = 0
+    mj.tendon_frictionloss[:] = 0
     mj.eq_active0[:] = 0
     mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
     return mj
@@ -138,16 +140,39 @@ def _free_energy(mj: mujoco.MjModel, q0: np.ndarray, v0: np.ndarray, seconds: fl
     return np.array(energy)
 
 
-def test_energy_conserved_without_damping(model_name):
-    mj = _conservative(load(model_name).mj)
+def _has_deadband(mj: mujoco.MjModel) -> bool:
+    """A tendon spring with a deadband (slack): its potential is only once differentiable at the band's ends."""
+    lo, hi = mj.tendon_lengthspring[:, 0], mj.tendon_lengthspring[:, 1]
+    return bool(np.any((lo < hi) & (mj.tendon_stiffness > 0)))
+
+
+def _drift(mj: mujoco.MjModel) -> float:
     rng = np.random.default_rng(2)
     energy = _free_energy(mj, random_qpos(mj, rng), rng.normal(0, 1, mj.nv), seconds=10.0)
-    drift = np.abs(energy - energy[0]).max() / abs(energy[0])
-    assert drift < 1e-6, f"relative energy drift {drift:.2e}"
+    return float(np.abs(energy - energy[0]).max() / abs(energy[0]))
+
+
+def test_energy_conserved_without_damping(model_name):
+    mj = _conservative(load(model_name).mj)
+    if not _has_deadband(mj):
+        assert (drift := _drift(mj)) < 1e-6, f"relative energy drift {drift:.2e}"
+        return
+    # A slack tendon's kinks cost RK4 its order where they are crossed, so the drift is the integrator's,
+    # not a leak: it must vanish as the step does, at least like the step itself.
+    drifts = []
+    for factor in (1, 2, 4):
+        fine = mj.__copy__()
+        fine.opt.timestep = mj.opt.timestep / factor
+        drifts.append(_drift(fine))
+    assert drifts[0] < 1e-4 and drifts[1] < drifts[0] / 2 and drifts[2] < drifts[1] / 2, drifts
 
 
 def test_energy_never_increases_with_damping(model_name):
-    mj = load(model_name).mj
+    # Dry friction is a soft constraint whose stored energy MuJoCo's energy leaves out (a rise of ~1e-8 J
+    # in a step): the viscous dissipation is checked without it, the friction's by test_dry_friction_dissipates.
+    mj = load(model_name).mj.__copy__()
+    mj.dof_frictionloss[:] = 0
+    mj.tendon_frictionloss[:] = 0
     rng = np.random.default_rng(3)
     q0 = satisfy_equalities(mj, random_qpos(mj, rng, fraction=0.5))
     energy = _free_energy(mj, q0, np.zeros(mj.nv), seconds=3.0)
@@ -158,6 +183,19 @@ def test_energy_never_increases_with_damping(model_name):
     steps = np.diff(energy)
     assert steps.max() <= 1e-12 * abs(energy[0]), f"energy rose by {steps.max():.2e} J in one step"
     assert energy[-1] < 0.5 * energy[0]
+
+
+def test_dry_friction_dissipates():
+    """The plant's joint friction takes energy out of a free response on top of its damping."""
+    mj = load("finger_plant").mj
+    assert np.all(mj.dof_frictionloss > 0)
+    smooth = mj.__copy__()
+    smooth.dof_frictionloss[:] = 0
+    rng = np.random.default_rng(4)
+    q0 = satisfy_equalities(mj, random_qpos(mj, rng, fraction=0.5))
+    with_friction, without = (_free_energy(m, q0, np.zeros(mj.nv), seconds=1.0) for m in (mj, smooth))
+    assert with_friction[0] == without[0]
+    assert with_friction[-1] < without[-1]
 
 
 @pytest.mark.parametrize("name", ["finger", "hand"])

@@ -1,0 +1,76 @@
+"""What a real finger's sensors give: noisy, quantised joint angles and the controls as observed.
+
+A dataset made with ``pipeline data --noise q=SIGMA[,ctrl=SIGMA] [--encoder-resolution RAD]`` stores,
+in every split and beside the exact arrays, the observations a user of a real finger has:
+
+    q_obs       (trajectory, T, nq)    every joint's encoder: q + N(0, sigma_q^2), then rounded to the
+                                       nearest multiple of the resolution (when one is given)
+    q_obs_ind   (trajectory, T, n_ind) the independent joints' columns of q_obs (models with joint
+                                       equalities only): the same readings, not a second draw
+    ctrl_obs    (trajectory, T, nu)    the controls as observed: ctrl + N(0, sigma_ctrl^2)
+
+Each carries ``units`` and ``names`` as its exact array does, and the noise model as attributes
+(``observation_of``, ``noise_sigma``, ``resolution``, ``noise_model``). The noise of trajectory i of a
+split is drawn from its own stream, seeded by (the config's seed, the split, i): a dataset is the
+same however its trajectories were chunked, in process or on Ray.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from pipeline.sim.plan import SPLITS, DataConfig
+
+# What each observation array is of, and its noise's key in --noise.
+OBSERVATIONS = {"q_obs": "q", "q_obs_ind": "q_ind", "ctrl_obs": "ctrl"}
+NOISE_KEYS = ("q", "ctrl")
+_STREAM = 0x5E5  # keeps the sensors' streams apart from any other use of the seed
+
+
+def _sigma(cfg: DataConfig, key: str) -> float:
+    return float(dict(cfg.noise).get(key, 0.0))
+
+
+def observed(cfg: DataConfig) -> bool:
+    """Whether a config stores observations: some noise, or a resolution, was asked for."""
+    return bool(cfg.noise) or cfg.encoder_resolution > 0
+
+
+def quantise(values: np.ndarray, resolution: float) -> np.ndarray:
+    """Rounds to the nearest multiple of ``resolution`` (an encoder's step); 0 leaves values as they are."""
+    return values if resolution <= 0 else resolution * np.round(values / resolution)
+
+
+def observe(cfg: DataConfig, split: str, first: int, arrays: Mapping[str, np.ndarray],
+            independent: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The observation arrays of trajectories ``first``, ``first + 1``, ... of ``split``.
+
+    Args:
+        cfg: the dataset's config (its ``noise``, ``encoder_resolution`` and ``seed``).
+        split: the split the trajectories belong to.
+        first: the index within the split of ``arrays``' first trajectory.
+        arrays: the exact arrays, at least ``q`` and ``ctrl`` (trajectory, T, dim).
+        independent: the columns of q that are the independent joints (``q_obs_ind``), or None.
+    """
+    q, ctrl = np.asarray(arrays["q"]), np.asarray(arrays["ctrl"])
+    sigma_q, sigma_u = _sigma(cfg, "q"), _sigma(cfg, "ctrl")
+    q_obs, ctrl_obs = np.empty_like(q), np.empty_like(ctrl)
+    for i in range(q.shape[0]):
+        rng = np.random.default_rng([cfg.seed, _STREAM, SPLITS.index(split), first + i])
+        q_obs[i] = quantise(q[i] + sigma_q * rng.standard_normal(q[i].shape), cfg.encoder_resolution)
+        ctrl_obs[i] = ctrl[i] + sigma_u * rng.standard_normal(ctrl[i].shape)
+    out = {"q_obs": q_obs, "ctrl_obs": ctrl_obs}
+    if independent is not None:
+        out["q_obs_ind"] = q_obs[..., np.asarray(independent)]
+    return out
+
+
+def describe(cfg: DataConfig, key: str) -> dict[str, str | float]:
+    """The noise model's attributes of an observation array."""
+    of = OBSERVATIONS[key]
+    resolution = cfg.encoder_resolution if of != "ctrl" else 0.0
+    sigma = _sigma(cfg, "ctrl" if of == "ctrl" else "q")
+    model = f"{of} + N(0, sigma^2)" + (", rounded to the nearest multiple of resolution" if resolution > 0 else "")
+    return {"observation_of": of, "noise_sigma": sigma, "resolution": resolution, "noise_model": model}
