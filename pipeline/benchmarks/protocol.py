@@ -249,9 +249,19 @@ def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> EvaluationResults:
     torch.set_num_threads(1)  # as make evaluate: the same numbers under any load
     folder, kwargs = args
     path = folder / RESULTS_JSON
-    if path.is_file():
+    if _evaluated_since_trained(folder):
         return load(path)
     return EvaluationResults.from_dict(evaluate_runs(folder, **kwargs))
+
+
+def _evaluated_since_trained(folder: Path) -> bool:
+    """Whether the folder's results.json is newer than every run in it (each run writes run.json last): a run
+    trained again since, such as one whose folder was removed to retrain it, makes the evaluation stale."""
+    path = folder / RESULTS_JSON
+    if not path.is_file():
+        return False
+    runs = [p.stat().st_mtime_ns for p in folder.glob(f"*/{RUN_JSON}")]
+    return not runs or path.stat().st_mtime_ns > max(runs)
 
 
 def _spread(values: Sequence[float | None]) -> Spread:

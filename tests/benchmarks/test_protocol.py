@@ -51,6 +51,20 @@ def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
     assert again["models"] == results["models"]
 
 
+def test_a_run_trained_again_is_evaluated_again(bench, joint_h5):
+    import shutil
+
+    out, protocol, results = bench
+    seed = out / "seed0"
+    evaluated = (seed / RESULTS_JSON).stat().st_mtime_ns
+    untouched = (out / "seed1" / RESULTS_JSON).stat().st_mtime_ns
+    shutil.rmtree(seed / "hnn")  # retrain one learner of one seed
+    again = run_dataset(joint_h5, out, protocol)
+    assert (seed / RESULTS_JSON).stat().st_mtime_ns > evaluated
+    assert (out / "seed1" / RESULTS_JSON).stat().st_mtime_ns == untouched  # nothing in it was trained again
+    assert again["models"]["hnn"]["q_rmse"] == results["models"]["hnn"]["q_rmse"]  # the same seed: the same run
+
+
 def test_bad_protocols_are_rejected():
     with pytest.raises(ValueError, match="unknown learners"):
         Protocol(learners=("lstm",))
