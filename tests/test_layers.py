@@ -18,9 +18,9 @@ STAGES = [
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
     ("sim", [{"models"}, {"constraints"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate"}, {"floors"}]),
-    ("data", [{"schema"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
+    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
-    ("training", [{"checkpoint", "curves"}, {"config", "predictions"}, {"runs", "train"}]),
+    ("training", [{"checkpoint", "curves", "sysid"}, {"config", "predictions"}, {"runs", "train"}]),
     ("evaluation", [{"metrics"}, {"results", "identification", "figures"}, {"targets"}, {"report"},
                     {"evaluate"}]),
     ("replay", [{"scene"}, {"recording"}, {"replay"}]),

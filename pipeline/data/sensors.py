@@ -74,3 +74,30 @@ def describe(cfg: DataConfig, key: str) -> dict[str, str | float]:
     sigma = _sigma(cfg, "ctrl" if of == "ctrl" else "q")
     model = f"{of} + N(0, sigma^2)" + (", rounded to the nearest multiple of resolution" if resolution > 0 else "")
     return {"observation_of": of, "noise_sigma": sigma, "resolution": resolution, "noise_model": model}
+
+
+# Records an observed state is estimated from: 80 ms at 100 Hz, shorter than the finger's fastest
+# period (~0.2 s), long enough to average 1 mrad of noise down to ~20 mrad/s in q'.
+STATE_WINDOW = 9
+
+
+def estimate_state(q: np.ndarray, dt: float, at: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q') at sample ``at`` of a window of observed angles, from a least-squares quadratic in time
+    over the whole window (a Savitzky-Golay smoothing differentiator).
+
+    Args:
+        q: (W, dim) observed angles, W >= 3 consecutive records.
+        dt: the record interval (s).
+        at: the sample to estimate at: 0 (the window's start) to W - 1 (its end, the latest record).
+
+    Raises:
+        ValueError: a window shorter than 3 records or ``at`` outside it.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or len(q) < 3:
+        raise ValueError(f"a state is estimated from at least 3 records of (records, joints), got shape {q.shape}")
+    if not 0 <= at < len(q):
+        raise ValueError(f"at must be a sample of the window (0 to {len(q) - 1}), got {at}")
+    t = dt * (np.arange(len(q)) - at)
+    c = np.polynomial.polynomial.polyfit(t, q, 2)
+    return c[0], c[1]

@@ -1,0 +1,284 @@
+"""The white-box rung: a prior MJCF's parameters fitted to observed joint angles with ``mujoco.sysid``.
+
+``fit`` starts from the prior's own values and fits, by Gauss-Newton through batched MuJoCo
+rollouts (``mujoco.sysid.optimize``), every joint's stiffness, damping, armature and dry friction,
+the coupling tendons' stiffness and damping and the actuators' gains, to the observed q of a
+dataset's trajectories under their recorded controls. Each trajectory starts from the state
+estimated from its first observed records (``sensors.estimate_state``), never from the exact one.
+The fit comes back as MJCF text, so that its rollouts are MuJoCo's own, with a 95 % interval per
+parameter and flags on those the data does not identify.
+
+Pitfalls this avoids (``../shared/FIELD-NOTES.md``): an ``MjSpec`` joint's and tendon's stiffness and
+damping are 3-vectors (the first entry is written); controls are held to the simulation step here,
+since ``mujoco.sysid`` interpolates them linearly; the angles are compared as state signals
+(``<joint>_qpos``), not as ``<jointpos>`` sensors, which come a step late.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import mujoco
+import numpy as np
+
+from pipeline.data import sensors
+from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.sim import constraints, simulate
+from pipeline.sim.models import joint_names
+
+# Flags on a fitted parameter that the data does not identify (mujoco.sysid's intervals).
+AT_BOUND, WIDE, CORRELATED = "at_bound", "wide", "correlated"
+WIDE_FRACTION = 0.5  # an interval over half the value
+CORRELATION = 0.95  # |correlation| with another parameter above this
+
+
+@dataclasses.dataclass(frozen=True)
+class SysidConfig:
+    """How the prior is fitted."""
+
+    trajectories: int = 6  # of the split, each whole: Gauss-Newton's cost is rollouts x parameters
+    split: str = "train"
+    observations: str = "q"  # q: the observed q_obs (what a real finger gives); exact: the simulated q
+    max_iters: int = 20
+    bound_factor: float = 4.0  # each positive parameter is fitted within [prior / f, prior * f]
+    gains: bool = True  # the actuators' gains too: they scale with every other parameter (see ``flags``)
+    window: int = sensors.STATE_WINDOW  # records each initial state is first estimated from (then fitted)
+    threads: int = 0  # rollout threads (0: all cores)
+
+    def __post_init__(self) -> None:
+        if self.observations not in ("q", "exact"):
+            raise ValueError(f"observations must be q or exact, got {self.observations!r}")
+        if min(self.trajectories, self.max_iters) < 1 or self.window < 3 or self.bound_factor <= 1:
+            raise ValueError("trajectories and max_iters must be >= 1, window >= 3 and bound_factor > 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class FittedParameter:
+    """One fitted value: ``element`` (joint, tendon or actuator) ``of`` ``attribute``."""
+
+    name: str
+    element: str
+    of: str
+    attribute: str
+    prior: float
+    value: float
+    interval: float  # the 95 % half-width (inf where the data says nothing)
+    flags: tuple[str, ...]
+    correlated_with: tuple[str, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class SysidFit:
+    xml: str  # the prior with the fitted values: its rollouts are MuJoCo's own
+    parameters: tuple[FittedParameter, ...]
+    trajectories: int
+    observations: str
+    max_iters: int
+    seconds: float
+    rms_residual: float  # rad: the fitted model's q against the observed q, over every fitted record
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    name: str
+    element: str
+    of: str
+    attribute: str
+    vector: bool  # a 3-vector in MjSpec (stiffness, damping) or a 6-vector (gear): the first entry is the value
+    prior: float
+    lo: float
+    hi: float
+
+
+def _read(spec: mujoco.MjSpec, p: _Spec) -> float:
+    value = getattr(getattr(spec, p.element)(p.of), p.attribute)
+    return float(value[0] if p.vector else value)
+
+
+def _write(spec: mujoco.MjSpec, p: _Spec, value: float) -> None:
+    obj = getattr(spec, p.element)(p.of)
+    if p.vector:
+        entries = list(getattr(obj, p.attribute))
+        entries[0] = float(value)
+        setattr(obj, p.attribute, entries)
+    else:
+        setattr(obj, p.attribute, float(value))
+
+
+def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> list[_Spec]:
+    """What is fitted and within which bounds, read from the prior."""
+    out = []
+    mj = spec.compile()
+    f = cfg.bound_factor
+    for j in joint_names(mj):
+        stiffness = float(spec.joint(j).stiffness[0])
+        for attribute, vector in (("stiffness", True), ("damping", True), ("armature", False)):
+            prior = _read(spec, _Spec("", "joint", j, attribute, vector, 0, 0, 0))
+            out.append(_Spec(f"{j}.{attribute}", "joint", j, attribute, vector, prior, prior / f, prior * f))
+        # Dry friction up to a tenth of the spring's torque per rad; a prior without friction starts just off
+        # zero (a start on the bound can stall Gauss-Newton's projected step).
+        prior = float(spec.joint(j).frictionloss)
+        top = max(0.1 * stiffness, 10 * prior, 1e-3)
+        out.append(_Spec(f"{j}.frictionloss", "joint", j, "frictionloss", False, prior, 0.0, top))
+    for tendon in spec.tendons:
+        if mj.tendon_stiffness[tendon.id] > 0 or mj.tendon_damping[tendon.id] > 0:
+            for attribute in ("stiffness", "damping"):
+                prior = float(getattr(tendon, attribute)[0])
+                if prior > 0:
+                    out.append(_Spec(f"{tendon.name}.{attribute}", "tendon", tendon.name, attribute, True, prior,
+                                     prior / f, prior * f))
+    if cfg.gains:
+        for actuator in spec.actuators:
+            g = float(actuator.gear[0])
+            lo, hi = sorted((g / f, g * f))
+            out.append(_Spec(f"{actuator.name}.gear", "actuator", actuator.name, "gear", True, g, lo, hi))
+    return out
+
+
+def _parameters(specs: list[_Spec], starts: np.ndarray):
+    """The model's parameters, then each trajectory's initial independent positions and velocities."""
+    from mujoco import sysid
+
+    params = sysid.ParameterDict()
+    for p in specs:
+        start = p.prior if p.prior > p.lo else p.lo + 1e-2 * (p.hi - p.lo)
+        param = sysid.Parameter(p.name, p.prior, p.lo, p.hi)
+        param.value[:] = start
+        params.add(param)
+    for i, x in enumerate(starts):
+        params.add(sysid.Parameter(f"trajectory_{i}.initial_state", x, x - 10.0, x + 10.0))
+    return params
+
+
+@dataclasses.dataclass(frozen=True)
+class _Observed:
+    q: np.ndarray  # (N, T, nq) the observed (or exact) q
+    ctrl: np.ndarray  # (N, T, nu) the recorded controls, each held to the next record
+    dt: float
+    record_every: int
+
+
+def _observed(ds: Dataset, cfg: SysidConfig, mj: mujoco.MjModel) -> _Observed:
+    key = "q_obs" if cfg.observations == "q" else "q"
+    if key not in ds.arrays_in[cfg.split]:
+        raise DatasetError(f"{ds.path} has no observed q ({key}): make it with pipeline data --noise q=SIGMA")
+    n = min(cfg.trajectories, ds.trajectories(cfg.split))
+    a = ds.read(cfg.split, [key, "ctrl"], trajectories=slice(0, n))
+    names = joint_names(mj)
+    if a[key].shape[-1] != len(names) or len(ds.attrs["actuator_names"]) != mj.nu:
+        raise ValueError(f"the prior has joints {names} and {mj.nu} actuators, the data {a[key].shape[-1]} columns "
+                         f"of q and {len(ds.attrs['actuator_names'])} controls")
+    return _Observed(a[key], a["ctrl"], ds.dt, int(ds.attrs["record_every"]))
+
+
+def _states(mj: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    qpos, qvel = constraints.project(mj, constraints.reduction(mj), qpos, qvel)
+    return simulate.initial_states(mj, np.atleast_2d(qpos), np.atleast_2d(qvel))
+
+
+def estimated_states(mj: mujoco.MjModel, obs: _Observed, window: int) -> np.ndarray:
+    """(N, nstate) initial states from each trajectory's first ``window`` observed records."""
+    estimates = [sensors.estimate_state(q[:window], obs.dt) for q in obs.q]
+    return _states(mj, np.array([e[0] for e in estimates]), np.array([e[1] for e in estimates]))
+
+
+class _OutputError:
+    """mujoco.sysid's residual ``(x, params) -> ([residual], None, None)``: the observed q of every trajectory
+    minus the model's, rolled out from its own fitted initial state (output error: the initial states are
+    parameters beside the model's, so that no derivative of the noisy q is taken)."""
+
+    def __init__(self, prior_xml: str, specs: list[_Spec], obs: _Observed, threads: int):
+        self.prior_xml, self.specs, self.obs, self.threads = prior_xml, specs, obs, threads
+        mj = mujoco.MjSpec.from_string(prior_xml).compile()
+        red = constraints.reduction(mj)
+        self.ind_q, self.ind_v = mj.jnt_qposadr[red.independent], mj.jnt_dofadr[red.independent]
+        self.qpos_at = slice(*simulate.state_layout(mj)["qpos"])
+
+    def model(self, values: np.ndarray) -> mujoco.MjModel:
+        spec = mujoco.MjSpec.from_string(self.prior_xml)
+        for p, v in zip(self.specs, values[:len(self.specs)], strict=True):
+            _write(spec, p, v)
+        return spec.compile()
+
+    def states(self, mj: mujoco.MjModel, values: np.ndarray) -> np.ndarray:
+        n, k = len(self.obs.q), len(self.ind_q)
+        x = values[len(self.specs):].reshape(n, 2 * k)
+        qpos, qvel = np.tile(mj.qpos0, (n, 1)), np.zeros((n, mj.nv))
+        qpos[:, self.ind_q], qvel[:, self.ind_v] = x[:, :k], x[:, k:]
+        return _states(mj, qpos, qvel)
+
+    def predict(self, values: np.ndarray) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
+        mj = self.model(values)
+        starts = self.states(mj, values)
+        q = simulate.rollout_records(mj, starts, self.obs.ctrl, self.obs.record_every, threads=self.threads)
+        return mj, starts, q[..., self.qpos_at]
+
+    def __call__(self, x: np.ndarray, params) -> tuple[list[np.ndarray], None, None]:
+        columns = x[:, None] if x.ndim == 1 else x
+        out = np.stack([(self.predict(c)[2] - self.obs.q).ravel() for c in columns.T], axis=1)
+        return [out[:, 0] if x.ndim == 1 else out], None, None
+
+
+def flags(values: np.ndarray, lo: np.ndarray, hi: np.ndarray, intervals: np.ndarray,
+          covariance: np.ndarray, names: list[str]) -> list[tuple[tuple[str, ...], tuple[str, ...]]]:
+    """Per parameter, (its flags, the parameters it is strongly correlated with): at a bound, an interval
+    over ``WIDE_FRACTION`` of its value, or |correlation| above ``CORRELATION`` with another."""
+    span = hi - lo
+    at_bound = (values - lo <= 1e-3 * span) | (hi - values <= 1e-3 * span)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wide = ~(intervals <= WIDE_FRACTION * np.abs(values))
+        scale = np.sqrt(np.diag(covariance))
+        corr = covariance / np.outer(scale, scale)
+    out = []
+    for k in range(len(values)):
+        partners = tuple(names[j] for j in range(len(values))
+                         if j != k and np.isfinite(corr[k, j]) and abs(corr[k, j]) > CORRELATION)
+        marks = tuple(m for m, on in ((AT_BOUND, at_bound[k]), (WIDE, wide[k]), (CORRELATED, bool(partners))) if on)
+        out.append((marks, partners))
+    return out
+
+
+def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> SysidFit:
+    """Fits the prior MJCF to a dataset's observed q (``SysidConfig``).
+
+    Raises:
+        DatasetError: a dataset without the observations asked for.
+        ValueError: a prior whose joints or actuators are not the dataset's.
+    """
+    import io
+
+    from mujoco import sysid
+
+    spec = mujoco.MjSpec.from_string(prior_xml)
+    specs = fitted(spec, cfg)
+    prior = spec.compile()
+    obs = _observed(data, cfg, prior)
+    residual = _OutputError(prior_xml, specs, obs, cfg.threads)
+    estimated = estimated_states(prior, obs, cfg.window)
+    qpos, qvel = slice(*simulate.state_layout(prior)["qpos"]), slice(*simulate.state_layout(prior)["qvel"])
+    starts = np.concatenate([estimated[:, qpos][:, residual.ind_q], estimated[:, qvel][:, residual.ind_v]], axis=1)
+    params = _parameters(specs, starts)
+    start = time.perf_counter()
+    best, result = sysid.optimize(initial_params=params, residual_fn=residual, optimizer="mujoco", verbose=False,
+                                  max_iters=cfg.max_iters, output=io.StringIO())  # the backend prints otherwise
+    seconds = time.perf_counter() - start
+    values = best.as_vector()
+    residuals, _, _ = residual(values, best)
+    covariance, intervals = sysid.calculate_intervals(residuals, result.jac)
+    m = len(specs)
+    covariance, intervals = np.asarray(covariance)[:m, :m], np.asarray(intervals)[:m]
+    marks = flags(values[:m], np.array([p.lo for p in specs]), np.array([p.hi for p in specs]), intervals,
+                  covariance, [p.name for p in specs])
+    out = mujoco.MjSpec.from_string(prior_xml)
+    for p, v in zip(specs, values[:m], strict=True):
+        _write(out, p, v)
+    return SysidFit(
+        xml=out.to_xml(),
+        parameters=tuple(FittedParameter(p.name, p.element, p.of, p.attribute, p.prior, float(v), float(ci), f, w)
+                         for p, v, ci, (f, w) in zip(specs, values[:m], intervals, marks, strict=True)),
+        trajectories=len(obs.q), observations=cfg.observations, max_iters=cfg.max_iters, seconds=seconds,
+        rms_residual=float(np.sqrt(np.mean(residuals[0] ** 2))))

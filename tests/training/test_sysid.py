@@ -1,0 +1,97 @@
+"""The white-box rung (pipeline.training.sysid): a prior MJCF fitted to noisy observed q with mujoco.sysid."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from pipeline import load
+from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.data.generate import generate_file
+from pipeline.data.sensors import estimate_state
+from pipeline.training.sysid import AT_BOUND, CORRELATED, WIDE, SysidConfig, fit, flags
+from pipeline.sim.plan import DataConfig
+
+SIGMA = 1e-3  # rad: about a 12-bit encoder
+TRUTH = {"stiffness": 1.294, "damping": 0.847, "armature": 0.523}  # models/joint.xml
+
+
+@pytest.fixture(scope="module")
+def noisy_joint(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sysid") / "joint.h5"
+    return generate_file(path, load("joint"), DataConfig(trajectories=8, seconds=3.0, seed=11, threads=1,
+                                                         noise=(("q", SIGMA),)))
+
+
+def _prior(stiffness: float, damping: float, armature: float) -> str:
+    spec = mujoco.MjSpec.from_string(load("joint").xml)
+    joint = spec.joint("hinge")
+    joint.stiffness, joint.damping, joint.armature = [stiffness, 0, 0], [damping, 0, 0], armature
+    return spec.to_xml()
+
+
+def test_a_state_estimate_is_exact_on_a_quadratic_and_refuses_short_windows():
+    dt, t = 0.01, 0.01 * np.arange(9)
+    q = np.stack([0.3 + 2.0 * t - 5.0 * t**2, -1.0 + 0.5 * t**2], axis=1)
+    for at in (0, 4, 8):
+        value, rate = estimate_state(q, dt, at)
+        np.testing.assert_allclose(value, q[at], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rate, [2.0 - 10.0 * t[at], 1.0 * t[at]], rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="at least 3 records"):
+        estimate_state(q[:2], dt)
+    with pytest.raises(ValueError, match="at must be a sample"):
+        estimate_state(q, dt, at=9)
+
+
+def test_sysid_recovers_the_joint_from_noisy_angles_and_a_prior_20_percent_off(noisy_joint):
+    prior = _prior(1.2 * TRUTH["stiffness"], 0.8 * TRUTH["damping"], 1.15 * TRUTH["armature"])
+    with Dataset(noisy_joint) as ds:
+        result = fit(prior, ds, SysidConfig(trajectories=4, gains=False, threads=2))
+    by_name = {p.name: p for p in result.parameters}
+    for attribute, truth in TRUTH.items():
+        p = by_name[f"hinge.{attribute}"]
+        assert abs(p.value / truth - 1) < 0.02, (attribute, p.value)  # within 2 %, from 15-20 % off
+        assert abs(p.value - truth) < 3 * p.interval + 1e-9 and not p.flags  # inside its interval, identified
+    friction = by_name["hinge.frictionloss"]  # the joint has none: its fit is not told apart from zero
+    assert friction.prior == 0 and WIDE in friction.flags and friction.value < friction.interval  # zero within it
+    assert SIGMA * 0.8 < result.rms_residual < SIGMA * 1.3  # what is left is the sensors' noise
+    fitted = mujoco.MjModel.from_xml_string(result.xml)  # the checkpointable fit: MJCF, MuJoCo's own rollouts
+    assert abs(fitted.jnt_stiffness[0] / TRUTH["stiffness"] - 1) < 0.02
+
+
+def test_the_gain_that_scales_every_parameter_is_flagged_as_not_identified(noisy_joint):
+    # Without gravity or link inertia, scaling J, B, K, friction and the motor's gear together leaves the
+    # motion as it is: the data fixes their ratios only.
+    with Dataset(noisy_joint) as ds:
+        result = fit(load("joint").xml, ds, SysidConfig(trajectories=3, gains=True, threads=2,
+                                                          max_iters=10))
+    by_name = {p.name: p for p in result.parameters}
+    assert set(by_name) == {"hinge.stiffness", "hinge.damping", "hinge.armature", "hinge.frictionloss", "torque.gear"}
+    gear = by_name["torque.gear"]
+    assert CORRELATED in gear.flags and "hinge.stiffness" in gear.correlated_with
+    assert CORRELATED in by_name["hinge.stiffness"].flags
+    assert result.rms_residual < SIGMA * 1.3  # the motion is fitted all the same
+
+
+def test_flags_from_intervals_and_correlations():
+    values, lo, hi = np.array([1.0, 2.0, 0.0]), np.array([0.5, 0.5, 0.0]), np.array([4.0, 8.0, 1.0])
+    intervals = np.array([0.1, 1.5, 0.01])
+    covariance = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    out = flags(values, lo, hi, intervals, covariance, ["a", "b", "c"])
+    assert out == [((), ()), ((WIDE,), ()), ((AT_BOUND, WIDE), ())]
+    covariance[0, 1] = covariance[1, 0] = 0.99
+    assert flags(values, lo, hi, intervals, covariance, ["a", "b", "c"])[0] == ((CORRELATED,), ("b",))
+    assert flags(values, lo, hi, np.array([np.inf, 0.1, 0.1]), np.eye(3), ["a", "b", "c"])[0][0] == (WIDE,)
+
+
+def test_bad_input_is_refused_in_one_line(noisy_joint, joint_h5):
+    with Dataset(joint_h5) as ds, pytest.raises(DatasetError, match="has no observed q") as err:
+        fit(load("joint").xml, ds)
+    assert "\n" not in str(err.value)
+    with Dataset(noisy_joint) as ds, pytest.raises(ValueError, match="the prior has joints"):
+        fit(load("finger").xml, ds)
+    with pytest.raises(ValueError, match="observations must be q or exact"):
+        SysidConfig(observations="qdot")
+    with pytest.raises(ValueError, match="window >= 3"):
+        SysidConfig(window=2)
