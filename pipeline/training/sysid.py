@@ -1,17 +1,19 @@
 """The white-box rung: a prior MJCF's parameters fitted to observed joint angles with ``mujoco.sysid``.
 
-``fit`` starts from the prior's own values and fits, by Gauss-Newton through batched MuJoCo
-rollouts (``mujoco.sysid.optimize``), every joint's stiffness, damping, armature and dry friction,
-the coupling tendons' stiffness and damping and the actuators' gains, to the observed q of a
-dataset's trajectories under their recorded controls. Each trajectory starts from the state
-estimated from its first observed records (``sensors.estimate_state``), never from the exact one.
-The fit comes back as MJCF text, so that its rollouts are MuJoCo's own, with a 95 % interval per
-parameter and flags on those the data does not identify.
+``fit`` starts from the prior's own values and fits every joint's stiffness, damping, armature and
+dry friction, the coupling tendons' stiffness and damping and the actuators' gains to the observed
+q of a dataset's trajectories under their recorded controls: ``mujoco.sysid``'s parameters, bounds,
+Gauss-Newton (``optimize``) and intervals (``calculate_intervals``) on an output-error residual.
+Each trajectory's initial state is a parameter beside the model's, started from an estimate from
+its first observed records (``sensors.estimate_state``): no derivative of the noisy q is trusted,
+and the exact state is never read. The fit comes back as MJCF text, so that its rollouts are
+MuJoCo's own, with a 95 % interval per parameter and flags on those the data does not identify.
 
 Pitfalls this avoids (``../shared/FIELD-NOTES.md``): an ``MjSpec`` joint's and tendon's stiffness and
-damping are 3-vectors (the first entry is written); controls are held to the simulation step here,
-since ``mujoco.sysid`` interpolates them linearly; the angles are compared as state signals
-(``<joint>_qpos``), not as ``<jointpos>`` sensors, which come a step late.
+damping are 3-vectors (the first entry is written); the residual's rollouts hold each recorded
+control to the next record (``simulate.rollout_records``, as the data was made), where
+``mujoco.sysid``'s own would interpolate them linearly; q is compared as the state itself, not as a
+``<jointpos>`` sensor, which comes a step late.
 """
 
 from __future__ import annotations
