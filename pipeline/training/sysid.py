@@ -7,7 +7,9 @@ Gauss-Newton (``optimize``) and intervals (``calculate_intervals``) on an output
 Each trajectory's initial state is a parameter beside the model's, started from an estimate from
 its first observed records (``sensors.estimate_state``): no derivative of the noisy q is trusted,
 and the exact state is never read. The fit comes back as MJCF text, so that its rollouts are
-MuJoCo's own, with a 95 % interval per parameter and flags on those the data does not identify.
+MuJoCo's own, with a 95 % interval per parameter and flags on those the data does not identify. A
+joint that follows another through an equality, and a coupling within such a pair, are held at the
+prior: they act through one combination with the leader's parameters, which absorb it.
 
 Pitfalls this avoids (``../shared/FIELD-NOTES.md``): an ``MjSpec`` joint's and tendon's stiffness and
 damping are 3-vectors (the first entry is written); the residual's rollouts hold each recorded
@@ -71,9 +73,19 @@ class FittedParameter:
 
 
 @dataclasses.dataclass(frozen=True)
+class HeldParameter:
+    """A parameter the data cannot tell apart from others, held at the prior's value, and why."""
+
+    name: str
+    value: float
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
 class SysidFit:
     xml: str  # the prior with the fitted values: its rollouts are MuJoCo's own
     parameters: tuple[FittedParameter, ...]
+    held: tuple[HeldParameter, ...]
     trajectories: int
     observations: str
     max_iters: int
@@ -111,14 +123,42 @@ def _write(spec: mujoco.MjSpec, p: _Spec, value: float) -> None:
         setattr(obj, p.attribute, float(value))
 
 
-def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> list[_Spec]:
-    """What is fitted and within which bounds, read from the prior."""
-    out = []
+def _within_equalities(mj: mujoco.MjModel) -> tuple[set[int], set[int]]:
+    """(joints that follow another through an equality, tendons whose joints all lie in one follower-leader
+    pair): under q_f = c(q_l), their parameters act on the leader's coordinate only, through one combination
+    with the leader's own (K_l + c'^2 K_f + (1 - c')^2 k_fl for the stiffness, likewise the rest)."""
+    red = constraints.reduction(mj)
+    pairs = [{follower, leader} for follower, leader, _ in red.dependent]
+    tendons = set()
+    for t in range(mj.ntendon):
+        wraps = range(int(mj.tendon_adr[t]), int(mj.tendon_adr[t] + mj.tendon_num[t]))
+        if any(int(mj.wrap_type[w]) != int(mujoco.mjtWrap.mjWRAP_JOINT) for w in wraps):
+            continue
+        joints = {int(mj.wrap_objid[w]) for w in wraps}
+        if any(joints <= pair for pair in pairs):
+            tendons.add(t)
+    return {follower for follower, _, _ in red.dependent}, tendons
+
+
+def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> tuple[list[_Spec], list[HeldParameter]]:
+    """What is fitted and within which bounds, read from the prior, and what is held at the prior.
+
+    Held: a joint that follows another through an equality, and a coupling tendon within such a pair;
+    their leader's parameters absorb the combination that the motion determines.
+    """
+    out, held = [], []
     mj = spec.compile()
+    followers, within = _within_equalities(mj)
     f = cfg.bound_factor
-    for j in joint_names(mj):
+    attributes = (("stiffness", True), ("damping", True), ("armature", False), ("frictionloss", False))
+    for jid, j in enumerate(joint_names(mj)):
+        if jid in followers:
+            held += [HeldParameter(f"{j}.{a}", _read(spec, _Spec("", "joint", j, a, v, 0, 0, 0)),
+                                   "follows another joint through an equality: its leader's value absorbs it")
+                     for a, v in attributes]
+            continue
         stiffness = float(spec.joint(j).stiffness[0])
-        for attribute, vector in (("stiffness", True), ("damping", True), ("armature", False)):
+        for attribute, vector in attributes[:3]:
             prior = _read(spec, _Spec("", "joint", j, attribute, vector, 0, 0, 0))
             out.append(_Spec(f"{j}.{attribute}", "joint", j, attribute, vector, prior, prior / f, prior * f))
         # Dry friction up to a tenth of the spring's torque per rad; a prior without friction starts just off
@@ -130,15 +170,20 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> list[_Spec]:
         if mj.tendon_stiffness[tendon.id] > 0 or mj.tendon_damping[tendon.id] > 0:
             for attribute in ("stiffness", "damping"):
                 prior = float(getattr(tendon, attribute)[0])
-                if prior > 0:
-                    out.append(_Spec(f"{tendon.name}.{attribute}", "tendon", tendon.name, attribute, True, prior,
-                                     prior / f, prior * f))
+                if prior <= 0:
+                    continue
+                if tendon.id in within:
+                    held.append(HeldParameter(f"{tendon.name}.{attribute}", prior,
+                                              "couples a joint to the one it follows: the leader's value absorbs it"))
+                    continue
+                out.append(_Spec(f"{tendon.name}.{attribute}", "tendon", tendon.name, attribute, True, prior,
+                                 prior / f, prior * f))
     if cfg.gains:
         for actuator in spec.actuators:
             g = float(actuator.gear[0])
             lo, hi = sorted((g / f, g * f))
             out.append(_Spec(f"{actuator.name}.gear", "actuator", actuator.name, "gear", True, g, lo, hi))
-    return out
+    return out, held
 
 
 def _parameters(specs: list[_Spec], starts: np.ndarray):
@@ -256,7 +301,7 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
     from mujoco import sysid
 
     spec = mujoco.MjSpec.from_string(prior_xml)
-    specs = fitted(spec, cfg)
+    specs, held = fitted(spec, cfg)
     prior = spec.compile()
     obs = _observed(data, cfg, prior)
     residual = _OutputError(prior_xml, specs, obs, cfg.threads)
@@ -282,5 +327,6 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
         xml=out.to_xml(),
         parameters=tuple(FittedParameter(p.name, p.element, p.of, p.attribute, p.prior, float(v), float(ci), f, w)
                          for p, v, ci, (f, w) in zip(specs, values[:m], intervals, marks, strict=True)),
+        held=tuple(held),
         trajectories=len(obs.q), observations=cfg.observations, max_iters=cfg.max_iters, seconds=seconds,
         rms_residual=float(np.sqrt(np.mean(residuals[0] ** 2))))

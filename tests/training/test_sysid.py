@@ -10,8 +10,8 @@ from pipeline import load
 from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.data.generate import generate_file
 from pipeline.data.sensors import estimate_state
-from pipeline.training.sysid import AT_BOUND, CORRELATED, WIDE, SysidConfig, fit, flags
 from pipeline.sim.plan import DataConfig
+from pipeline.training.sysid import AT_BOUND, CORRELATED, WIDE, SysidConfig, fit, fitted, flags
 
 SIGMA = 1e-3  # rad: about a 12-bit encoder
 TRUTH = {"stiffness": 1.294, "damping": 0.847, "armature": 0.523}  # models/joint.xml
@@ -95,3 +95,18 @@ def test_bad_input_is_refused_in_one_line(noisy_joint, joint_h5):
         SysidConfig(observations="qdot")
     with pytest.raises(ValueError, match="window >= 3"):
         SysidConfig(window=2)
+
+
+def test_parameters_behind_an_equality_are_held_at_the_prior():
+    # q_dip = 0.7 q_pip: dip's K, B, J, friction and the pip-dip coupling act on q_pip only, through one
+    # combination with pip's own (K_pip + 0.49 K_dip + 0.09 k_pd): pip's values are fitted, theirs held.
+    spec = mujoco.MjSpec.from_string(load("finger").xml)
+    fit_list, held = fitted(spec, SysidConfig())
+    names = {p.name for p in fit_list}
+    assert {h.name for h in held} == {"dip.stiffness", "dip.damping", "dip.armature", "dip.frictionloss",
+                                      "couple_pip_dip.stiffness", "couple_pip_dip.damping"}
+    assert {"pip.stiffness", "mcp.damping", "couple_mcp_pip.stiffness", "flexor.gear"} <= names
+    assert not names & {h.name for h in held}
+    assert next(h for h in held if h.name == "dip.stiffness").value == 0.7  # the prior's own value
+    assert not fitted(spec, SysidConfig(gains=False))[0][-1].name.endswith(".gear")
+    assert fitted(mujoco.MjSpec.from_string(load("joint").xml), SysidConfig())[1] == []  # no equality
