@@ -23,9 +23,8 @@ import numpy as np
 
 from pipeline.sim.plan import SPLITS, DataConfig
 
-# What each observation array is of, and its noise's key in --noise.
+# What each observation array is of.
 OBSERVATIONS = {"q_obs": "q", "q_obs_ind": "q_ind", "ctrl_obs": "ctrl"}
-NOISE_KEYS = ("q", "ctrl")
 _STREAM = 0x5E5  # keeps the sensors' streams apart from any other use of the seed
 
 
@@ -76,8 +75,8 @@ def describe(cfg: DataConfig, key: str) -> dict[str, str | float]:
     return {"observation_of": of, "noise_sigma": sigma, "resolution": resolution, "noise_model": model}
 
 
-# Records an observed state is estimated from: 80 ms at 100 Hz, shorter than the finger's fastest
-# period (~0.2 s), long enough to average 1 mrad of noise down to ~20 mrad/s in q'.
+# Records an observed state is estimated from (80 ms at 100 Hz): well inside the finger's fastest
+# period, and long enough to average the encoders' noise out of the estimated q'.
 STATE_WINDOW = 9
 
 

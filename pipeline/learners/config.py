@@ -16,6 +16,7 @@ INTEGRATORS = ("rk4", "midpoint")
 PHYSICAL_NAMES = ("J", "K", "B", "k", "b", "G", "f")
 # Keys of older checkpoints that carry no information now: ``physical`` became the kind ``physical``.
 _LEGACY_KEYS = ("physical",)
+CHOLESKY_DIAGONALS = ("positive", "softplus")  # structured's map onto L's positive diagonal
 
 
 def _int_tuple(values: Any, name: str) -> tuple[int, ...]:
@@ -99,6 +100,9 @@ class LearnerConfig:
             starts small: H starts near a quadratic rather than at a random surface.
         separable: ``hnn``, ``phnn``: H(q, p) = T(p) + V(q), two MLPs, instead of one MLP of (q, p).
         minv_eps: ``structured``: Minv = L L^T + minv_eps I in scaled units (keeps it away from singular).
+        cholesky_diagonal: ``structured``: what keeps L's diagonal positive: ``positive``, (x + sqrt(x^2 + 4)) / 2
+            of the raw entry, or ``softplus``, softplus(x + log(e - 1)), the map of a checkpoint that names
+            none (both are 1 at 0).
         d_eps: ``phnn`` and ``structured``: D = R R^T + d_eps I in scaled units (0: PSD, > 0: PD).
     """
 
@@ -120,6 +124,7 @@ class LearnerConfig:
     physical_init: tuple[tuple[str, tuple[float, ...]], ...] = ()
     minv_eps: float = 1e-3
     d_eps: float = 0.0
+    cholesky_diagonal: str = "positive"
 
     def __post_init__(self) -> None:
         # Coerce (JSON lists, dicts, numpy numbers) and validate once, here at the boundary.
@@ -157,6 +162,8 @@ class LearnerConfig:
             raise ValueError(f"expected a positive midpoint_tol or None, got {self.midpoint_tol!r}")
         if not (isinstance(self.midpoint_max_iter, int | np.integer) and self.midpoint_max_iter >= 1):
             raise ValueError(f"expected midpoint_max_iter >= 1, got {self.midpoint_max_iter!r}")
+        if self.cholesky_diagonal not in CHOLESKY_DIAGONALS:
+            raise ValueError(f"expected cholesky_diagonal among {CHOLESKY_DIAGONALS}, got {self.cholesky_diagonal!r}")
         for name in ("minv_eps", "d_eps"):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value >= 0):

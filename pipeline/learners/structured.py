@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import torch
+from torch.nn import functional
 
 from pipeline.learners.checks import check_coordinates
 from pipeline.learners.config import LearnerConfig
@@ -36,11 +38,31 @@ def positive_slope(x: torch.Tensor) -> torch.Tensor:
     return 0.5 * (1.0 + x / torch.sqrt(x * x + 4.0))
 
 
+_SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I, as with positive
+
+
+def shifted_softplus(x: torch.Tensor) -> torch.Tensor:
+    """softplus(x + log(e - 1)): 1 at 0 like ``positive``, its slope vanishing like e^x below zero; the map of
+    a structured checkpoint whose learner config names none (``checkpoint.upgrade_learner_config``)."""
+    return functional.softplus(x + _SOFTPLUS_INVERSE_OF_ONE)
+
+
+def shifted_softplus_slope(x: torch.Tensor) -> torch.Tensor:
+    """d shifted_softplus / dx, as torch's softplus computes it (linear above its threshold of 20)."""
+    shifted = x + _SOFTPLUS_INVERSE_OF_ONE
+    return torch.where(shifted > 20, torch.ones_like(shifted), torch.sigmoid(shifted))
+
+
+# LearnerConfig.cholesky_diagonal -> (the map, its slope)
+DIAGONAL_MAPS = {"positive": (positive, positive_slope), "softplus": (shifted_softplus, shifted_softplus_slope)}
+
+
 class Structured(HamiltonianLearner):
     """``structured``: mechanical structure H = 1/2 p^T Minv(q) p + V(q), dissipation D, input G.
 
     Minv(q) = energy_scale * P (L L^T + minv_eps I) P with P = diag(1 / p_scale) and L(q)
-    lower-triangular with a positive diagonal (``positive``), so Minv is positive definite by
+    lower-triangular with a positive diagonal (``positive``, or as recorded in ``cholesky_diagonal``), so
+    Minv is positive definite by
     construction; V(q); D(q) = R R^T (+ d_eps I) and G(q) as in ``phnn``. L and V are heads of one
     trunk of q (``energy_heads``), R and G of another (``port_heads``). The physically parametrised
     variant is its own kind, ``physical``.
@@ -67,6 +89,7 @@ class Structured(HamiltonianLearner):
         self.potential_quadratic = QuadraticForm(n) if config.quadratic_init else None
         self.input_constant = constant_input(config) if config.constant_g else None
         self.register_buffer("identity", torch.eye(n), persistent=False)
+        self._diagonal_map, self._diagonal_slope = DIAGONAL_MAPS[config.cholesky_diagonal]
 
     def _cholesky_factor(self, q: torch.Tensor) -> torch.Tensor:
         """L(q), (..., n, n), lower-triangular with positive diagonal (scaled units)."""
@@ -80,7 +103,7 @@ class Structured(HamiltonianLearner):
         """(L, the raw diagonal) from the (..., n, n) raw entries: ``positive`` acts on the n diagonal
         entries alone, which are put back by adding the change on the diagonal (no n x n select)."""
         diagonal = raw.diagonal(dim1=-2, dim2=-1)
-        change = positive(diagonal) - diagonal
+        change = self._diagonal_map(diagonal) - diagonal
         return raw + self.identity * change.unsqueeze(-1), diagonal
 
     def _potential(self, z: torch.Tensor, heads: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -127,7 +150,7 @@ class Structured(HamiltonianLearner):
         w = (factor * s.unsqueeze(-1)).sum(-2)  # L^T s
         energy = self.energy_scale()
         dh_dp = energy * (matvec(factor, w) + self.config.minv_eps * s) / self.p_scale
-        slope = positive_slope(diagonal)
+        slope = self._diagonal_slope(diagonal)
         # s_i w_j, its diagonal times positive' (added as the change, as in _factor_and_diagonal)
         d_raw = s.unsqueeze(-1) * w.unsqueeze(-2) + self.identity * (s * w * (slope - 1)).unsqueeze(-1)
         d_z = self.energy_net.vjp(tape, {"mass": d_raw.flatten(-2),

@@ -21,6 +21,7 @@ from pipeline.sim.mechanics import slowest_period
 from pipeline.sim.models import Model
 
 SPLITS = ("train", "val", "test", "test_ood")
+NOISE_KEYS = ("q", "ctrl")  # what --noise gives a standard deviation for (pipeline.data.sensors)
 CONSERVATIVE_PERIODS = 100  # energy conservation is judged after about this many slowest periods
 CONSERVATIVE_TRAJECTORIES = 40  # each is long (100 periods), so fewer than the forced default
 CONSERVATIVE_MIX = (("free", 0.5), ("free_velocity", 0.5))
@@ -89,7 +90,7 @@ class DataConfig:
             raise ValueError(f"the conservative protocol takes free responses only ({', '.join(FREE_KINDS)}), "
                              f"got {forced} in the mix")
         noise_keys = [k for k, _ in self.noise]
-        if sorted(set(noise_keys) - {"q", "ctrl"}) or len(set(noise_keys)) != len(noise_keys):
+        if set(noise_keys) - set(NOISE_KEYS) or len(set(noise_keys)) != len(noise_keys):
             raise ValueError(f"noise takes q=SIGMA and ctrl=SIGMA, each at most once, got {dict(self.noise)}")
         if any(not sigma >= 0 for _, sigma in self.noise):
             raise ValueError(f"noise standard deviations must be >= 0, got {dict(self.noise)}")

@@ -47,6 +47,15 @@ def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def upgrade_learner_config(raw: Mapping[str, Any], kind: str) -> dict[str, Any]:
+    """A stored ``learner_config`` in the current form: a structured checkpoint written before its Cholesky
+    diagonal's map was recorded used the softplus, and keeps it."""
+    out = dict(raw)
+    if kind == "structured":
+        out.setdefault("cholesky_diagonal", "softplus")
+    return out
+
+
 def save_checkpoint(path: Path, payload: Mapping[str, Any]) -> None:
     """Writes a checkpoint atomically (tensors and plain containers only, so it loads weights-only)."""
     with atomic_path(Path(path)) as tmp:
@@ -81,8 +90,8 @@ def load_learner(run_dir: Path, *, device: str = "cpu",
         dtype: its dtype; ``None`` keeps the one it was trained in.
     """
     payload = load_checkpoint(Path(run_dir) / CHECKPOINT)
-    lcfg = learners.LearnerConfig.from_dict(payload["learner_config"])
     tcfg = upgrade_train_config(payload["train_config"])
+    lcfg = learners.LearnerConfig.from_dict(upgrade_learner_config(payload["learner_config"], tcfg["kind"]))
     model = learners.build(tcfg["kind"], lcfg, dtype=dtype or DTYPES[tcfg["dtype"]], device=device)
     model.load_state_dict(payload["weights"])
     return model, payload

@@ -53,6 +53,7 @@ VARIANTS = {
     "hnn_quadratic": ("hnn", {**SMALL, "quadratic_init": True}),
     "phnn_separable": ("phnn", {**SMALL, "separable": True, "quadratic_init": True}),
     "structured_quadratic": ("structured", {**SMALL, "quadratic_init": True, "constant_g": True}),
+    "structured_softplus": ("structured", {**SMALL, "cholesky_diagonal": "softplus"}),
 }
 FIELD_VARIANTS = [name for name in VARIANTS if name != "nn"]
 PORT_VARIANTS = ["phnn", "structured", "physical", "physical_constant_g", "physical_force"]

@@ -168,8 +168,9 @@ def test_energy_conserved_without_damping(model_name):
 
 
 def test_energy_never_increases_with_damping(model_name):
-    # Dry friction is a soft constraint whose stored energy MuJoCo's energy leaves out (a rise of ~1e-8 J
-    # in a step): the viscous dissipation is checked without it, the friction's by test_dry_friction_dissipates.
+    # Dry friction is a soft constraint whose stored energy MuJoCo's energy leaves out (so the total can rise
+    # slightly in a step): the viscous dissipation is checked without it, the friction's by
+    # test_dry_friction_dissipates.
     mj = load(model_name).mj.__copy__()
     mj.dof_frictionloss[:] = 0
     mj.tendon_frictionloss[:] = 0

@@ -186,6 +186,18 @@ def test_an_older_checkpoint_of_the_physical_model_still_loads(joint_h5, tmp_pat
     assert torch.equal(old.step(x, torch.zeros(1, 1), 0.01), new.step(x, torch.zeros(1, 1), 0.01))
 
 
+def test_a_structured_checkpoint_that_names_no_diagonal_map_keeps_the_softplus(joint_h5, tmp_path, fast):
+    train(TrainConfig(kind="structured", **fast), joint_h5, tmp_path / "r")
+    new, payload = load_learner(tmp_path / "r")
+    assert payload["learner_config"]["cholesky_diagonal"] == "positive" == new.config.cholesky_diagonal
+    del payload["learner_config"]["cholesky_diagonal"]  # as a checkpoint that does not record it
+    torch.save(payload, tmp_path / "r" / CHECKPOINT)
+    old, _ = load_learner(tmp_path / "r")
+    assert old.config.cholesky_diagonal == "softplus"
+    q = torch.tensor([[0.3]], dtype=old.q_scale.dtype)
+    assert not torch.equal(old.inverse_mass_matrix(q), new.inverse_mass_matrix(q))  # the same weights, its own map
+
+
 def test_older_run_records_of_the_physical_model_are_read_as_its_kind():
     old = {**TrainConfig(kind="structured").to_dict(), "physical": True}
     del old["preset"]
