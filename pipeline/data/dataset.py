@@ -158,7 +158,7 @@ class Writer:
         g = self._f[split]
         n = int(g.attrs["trajectories"])
         if sensors.observed(self.cfg):
-            independent = None if self._red.is_trivial else self._red.independent
+            independent = None if self._red.is_trivial else self.model.mj.jnt_qposadr[self._red.independent]
             arrays = {**arrays, **sensors.observe(self.cfg, split, lo, arrays, independent)}
         for key, arr in arrays.items():
             if key not in g:

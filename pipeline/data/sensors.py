@@ -21,7 +21,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from pipeline.sim.plan import SPLITS, DataConfig
+from pipeline.sim.plan import NOISE_KEYS, SPLITS, DataConfig
 
 # What each observation array is of.
 OBSERVATIONS = {"q_obs": "q", "q_obs_ind": "q_ind", "ctrl_obs": "ctrl"}
@@ -29,6 +29,9 @@ _STREAM = 0x5E5  # keeps the sensors' streams apart from any other use of the se
 
 
 def _sigma(cfg: DataConfig, key: str) -> float:
+    """The standard deviation ``--noise`` gives ``key`` (one of plan.NOISE_KEYS), 0 where it gives none."""
+    if key not in NOISE_KEYS:
+        raise KeyError(f"no noise is given for {key!r}: expected one of {NOISE_KEYS}")
     return float(dict(cfg.noise).get(key, 0.0))
 
 
@@ -51,7 +54,7 @@ def observe(cfg: DataConfig, split: str, first: int, arrays: Mapping[str, np.nda
         split: the split the trajectories belong to.
         first: the index within the split of ``arrays``' first trajectory.
         arrays: the exact arrays, at least ``q`` and ``ctrl`` (trajectory, T, dim).
-        independent: the columns of q that are the independent joints (``q_obs_ind``), or None.
+        independent: the columns of q (``jnt_qposadr``) of the independent joints (``q_obs_ind``), or None.
     """
     q, ctrl = np.asarray(arrays["q"]), np.asarray(arrays["ctrl"])
     sigma_q, sigma_u = _sigma(cfg, "q"), _sigma(cfg, "ctrl")

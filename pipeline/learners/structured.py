@@ -27,15 +27,17 @@ def positive(x: torch.Tensor) -> torch.Tensor:
     """(x + sqrt(x^2 + 4)) / 2: positive, 1 at 0 (L(q) starts near I), ~x for large x and ~1/|x| far below 0.
 
     Not a softplus: its slope decays like 1/x^2 below zero, not like e^x, so a diagonal entry pushed
-    far down early in training keeps a gradient that brings it back. A softplus's entry at -13 has a
-    slope of 2e-6, and M^-1(q) stays near singular in that direction (docs/learners.md).
+    far down early in training keeps a gradient that brings it back; the shifted softplus's slope at
+    -13 is e^-12.5 (docs/learners.md). Below zero it is computed as 2 / (sqrt(x^2 + 4) - x), the same
+    value without the cancellation of x + sqrt(x^2 + 4) in float32.
     """
-    return 0.5 * (x + torch.sqrt(x * x + 4.0))
+    root = torch.sqrt(x * x + 4.0)
+    return torch.where(x < 0, 2.0 / (root - x), 0.5 * (x + root))
 
 
 def positive_slope(x: torch.Tensor) -> torch.Tensor:
-    """d positive / dx = (1 + x / sqrt(x^2 + 4)) / 2."""
-    return 0.5 * (1.0 + x / torch.sqrt(x * x + 4.0))
+    """d positive / dx = positive(x) / sqrt(x^2 + 4)."""
+    return positive(x) / torch.sqrt(x * x + 4.0)
 
 
 _SOFTPLUS_INVERSE_OF_ONE = math.log(math.e - 1.0)  # softplus(0 + this) = 1: L(q) starts near I, as with positive

@@ -92,10 +92,11 @@ class DataConfig:
         noise_keys = [k for k, _ in self.noise]
         if set(noise_keys) - set(NOISE_KEYS) or len(set(noise_keys)) != len(noise_keys):
             raise ValueError(f"noise takes q=SIGMA and ctrl=SIGMA, each at most once, got {dict(self.noise)}")
-        if any(not sigma >= 0 for _, sigma in self.noise):
-            raise ValueError(f"noise standard deviations must be >= 0, got {dict(self.noise)}")
-        if not self.encoder_resolution >= 0:
-            raise ValueError(f"encoder_resolution must be >= 0 (0: not quantised), got {self.encoder_resolution}")
+        if any(not (math.isfinite(sigma) and sigma >= 0) for _, sigma in self.noise):
+            raise ValueError(f"noise standard deviations must be finite and >= 0, got {dict(self.noise)}")
+        if not (math.isfinite(self.encoder_resolution) and self.encoder_resolution >= 0):
+            raise ValueError(f"encoder_resolution must be finite and >= 0 (0: not quantised), got "
+                             f"{self.encoder_resolution}")
         for name in ("train_amplitude", "ood_amplitude", "train_band_hz", "ood_band_hz"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:

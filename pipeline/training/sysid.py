@@ -11,7 +11,7 @@ MuJoCo's own, with a 95 % interval per parameter and flags on those the data doe
 joint that follows another through an equality, and a coupling within such a pair, are held at the
 prior: they act through one combination with the leader's parameters, which absorb it.
 
-Pitfalls this avoids (``../shared/FIELD-NOTES.md``): an ``MjSpec`` joint's and tendon's stiffness and
+Pitfalls this avoids: an ``MjSpec`` joint's and tendon's stiffness and
 damping are 3-vectors (the first entry is written); the residual's rollouts hold each recorded
 control to the next record (``simulate.rollout_records``, as the data was made), where
 ``mujoco.sysid``'s own would interpolate them linearly; q is compared as the state itself, not as a
@@ -29,7 +29,8 @@ import numpy as np
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.sim import constraints, simulate
-from pipeline.sim.models import joint_names
+from pipeline.sim.models import actuator_names, joint_names
+from pipeline.sim.plan import SPLITS
 
 # Flags on a fitted parameter that the data does not identify (mujoco.sysid's intervals).
 AT_BOUND, WIDE, CORRELATED = "at_bound", "wide", "correlated"
@@ -51,6 +52,8 @@ class SysidConfig:
     threads: int = 0  # rollout threads (0: all cores)
 
     def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.observations not in ("q", "exact"):
             raise ValueError(f"observations must be q or exact, got {self.observations!r}")
         if min(self.trajectories, self.max_iters) < 1 or self.window < 3 or self.bound_factor <= 1:
@@ -124,20 +127,21 @@ def _write(spec: mujoco.MjSpec, p: _Spec, value: float) -> None:
 
 
 def _within_equalities(mj: mujoco.MjModel) -> tuple[set[int], set[int]]:
-    """(joints that follow another through an equality, tendons whose joints all lie in one follower-leader
-    pair): under q_f = c(q_l), their parameters act on the leader's coordinate only, through one combination
-    with the leader's own (K_l + c'^2 K_f + (1 - c')^2 k_fl for the stiffness, likewise the rest)."""
+    """(joints that follow another through a linear equality q_f = c0 + c1 q_l, tendons between such a pair):
+    their parameters act on the leader's coordinate only, through one combination with the leader's own
+    (K_l + c1^2 K_f + (1 - c1)^2 k_fl for the stiffness, likewise the rest)."""
     red = constraints.reduction(mj)
-    pairs = [{follower, leader} for follower, leader, _ in red.dependent]
+    # Linear equalities only: under a nonlinear c(q_l) a follower's spring has a shape of its own in q_l.
+    linear = [(follower, leader) for follower, leader, c in red.dependent if leader >= 0 and not np.any(c[2:])]
     tendons = set()
     for t in range(mj.ntendon):
         wraps = range(int(mj.tendon_adr[t]), int(mj.tendon_adr[t] + mj.tendon_num[t]))
         if any(int(mj.wrap_type[w]) != int(mujoco.mjtWrap.mjWRAP_JOINT) for w in wraps):
             continue
         joints = {int(mj.wrap_objid[w]) for w in wraps}
-        if any(joints <= pair for pair in pairs):
+        if any(follower in joints and joints <= {follower, leader} for follower, leader in linear):
             tendons.add(t)
-    return {follower for follower, _, _ in red.dependent}, tendons
+    return {follower for follower, _ in linear}, tendons
 
 
 def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> tuple[list[_Spec], list[HeldParameter]]:
@@ -160,6 +164,9 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> tuple[list[_Spec], list[Hel
         stiffness = float(spec.joint(j).stiffness[0])
         for attribute, vector in attributes[:3]:
             prior = _read(spec, _Spec("", "joint", j, attribute, vector, 0, 0, 0))
+            if prior <= 0:  # a term the prior does not have: fitted as a scale of it, there is nothing to scale
+                held.append(HeldParameter(f"{j}.{attribute}", prior, "zero in the prior"))
+                continue
             out.append(_Spec(f"{j}.{attribute}", "joint", j, attribute, vector, prior, prior / f, prior * f))
         # Dry friction up to a tenth of the spring's torque per rad; a prior without friction starts just off
         # zero (a start on the bound can stall Gauss-Newton's projected step).
@@ -171,16 +178,21 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> tuple[list[_Spec], list[Hel
             for attribute in ("stiffness", "damping"):
                 prior = float(getattr(tendon, attribute)[0])
                 if prior <= 0:
+                    held.append(HeldParameter(f"{tendon.name}.{attribute}", prior, "zero in the prior"))
                     continue
                 if tendon.id in within:
                     held.append(HeldParameter(f"{tendon.name}.{attribute}", prior,
-                                              "couples a joint to the one it follows: the leader's value absorbs it"))
+                                              "couples a joint to the one it follows: their leader's value "
+                                              "absorbs it"))
                     continue
                 out.append(_Spec(f"{tendon.name}.{attribute}", "tendon", tendon.name, attribute, True, prior,
                                  prior / f, prior * f))
     if cfg.gains:
         for actuator in spec.actuators:
             g = float(actuator.gear[0])
+            if g == 0:
+                held.append(HeldParameter(f"{actuator.name}.gear", g, "zero in the prior"))
+                continue
             lo, hi = sorted((g / f, g * f))
             out.append(_Spec(f"{actuator.name}.gear", "actuator", actuator.name, "gear", True, g, lo, hi))
     return out, held
@@ -215,10 +227,13 @@ def _observed(ds: Dataset, cfg: SysidConfig, mj: mujoco.MjModel) -> _Observed:
         raise DatasetError(f"{ds.path} has no observed q ({key}): make it with pipeline data --noise q=SIGMA")
     n = min(cfg.trajectories, ds.trajectories(cfg.split))
     a = ds.read(cfg.split, [key, "ctrl"], trajectories=slice(0, n))
-    names = joint_names(mj)
-    if a[key].shape[-1] != len(names) or len(ds.attrs["actuator_names"]) != mj.nu:
-        raise ValueError(f"the prior has joints {names} and {mj.nu} actuators, the data {a[key].shape[-1]} columns "
-                         f"of q and {len(ds.attrs['actuator_names'])} controls")
+    if list(ds.attrs["joint_names"]) != joint_names(mj) or list(ds.attrs["actuator_names"]) != actuator_names(mj):
+        raise ValueError(f"the prior has joints {joint_names(mj)} and actuators {actuator_names(mj)}, {ds.path} "
+                         f"{list(ds.attrs['joint_names'])} and {list(ds.attrs['actuator_names'])}")
+    record_dt = mj.opt.timestep * int(ds.attrs["record_every"])
+    if not np.isclose(record_dt, ds.dt, rtol=1e-9, atol=0):
+        raise ValueError(f"the prior's timestep {mj.opt.timestep:g} s gives records every {record_dt:g} s, "
+                         f"{ds.path}'s are {ds.dt:g} s apart")
     return _Observed(a[key], a["ctrl"], ds.dt, int(ds.attrs["record_every"]))
 
 
@@ -315,6 +330,8 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
     seconds = time.perf_counter() - start
     values = best.as_vector()
     residuals, _, _ = residual(values, best)
+    if getattr(result, "jac", None) is None:  # the intervals need the Jacobian at the optimum
+        raise RuntimeError("mujoco.sysid.optimize returned no Jacobian: no intervals can be computed")
     covariance, intervals = sysid.calculate_intervals(residuals, result.jac)
     m = len(specs)
     covariance, intervals = np.asarray(covariance)[:m, :m], np.asarray(intervals)[:m]

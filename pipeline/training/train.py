@@ -40,6 +40,7 @@ from pipeline.training.checkpoint import (
     load_checkpoint,
     load_learner,
     save_checkpoint,
+    upgrade_learner_config,
     write_record,
 )
 from pipeline.training.config import (  # noqa: F401  (the training API, re-exported)
@@ -356,6 +357,11 @@ def _resume(state: TrainState, cfg: TrainConfig, data: TrainingData, out_dir: Pa
                          f"(sha256 {saved['dataset']['sha256'][:12]}), not on this dataset")
     if TrainConfig.from_dict(saved["train_config"]).to_dict() != cfg.to_dict():
         raise ValueError(f"cannot resume {out_dir}: its config differs from this run's")
+    learner = upgrade_learner_config(saved["learner_config"], cfg.kind)
+    if cfg.kind == "structured" and learner["cholesky_diagonal"] != state.model.config.cholesky_diagonal:
+        raise ValueError(f"cannot resume {out_dir}: its structured model keeps L's diagonal positive through "
+                         f"{learner['cholesky_diagonal']}, this code through "
+                         f"{state.model.config.cholesky_diagonal}: train it again")
     state.model.load_state_dict(saved["weights"])
     state.opt.load_state_dict(saved["optimizer"])
     state.sched.load_state_dict(saved["scheduler"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import h5py
+import mujoco
 import numpy as np
 import pytest
 
@@ -52,7 +53,9 @@ def test_observed_angles_are_encoder_steps_and_the_independent_columns_are_the_s
         a = ds.read("train", ["q", "q_obs", "q_obs_ind"])
     steps = a["q_obs"] / 1.5e-3
     np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(a["q_obs_ind"], a["q_obs"][..., :3])  # mcp_abd, mcp, pip; dip follows pip
+    mj = load("finger").mj
+    columns = mj.jnt_qposadr[[mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_JOINT, j) for j in ("mcp_abd", "mcp", "pip")]]
+    np.testing.assert_array_equal(a["q_obs_ind"], a["q_obs"][..., columns])  # dip follows pip: not independent
     assert 0 < np.abs(a["q_obs"] - a["q"]).mean() < 5e-3
 
 
@@ -87,8 +90,10 @@ def test_noise_is_the_same_however_the_trajectories_are_chunked_and_differs_by_s
 @pytest.mark.parametrize("fields, message", [
     (dict(noise=(("qdot", 1e-3),)), "noise takes q=SIGMA and ctrl=SIGMA"),
     (dict(noise=(("q", 1e-3), ("q", 2e-3))), "each at most once"),
-    (dict(noise=(("q", -1e-3),)), "must be >= 0"),
-    (dict(encoder_resolution=-1.0), "encoder_resolution must be >= 0"),
+    (dict(noise=(("q", -1e-3),)), "must be finite and >= 0"),
+    (dict(noise=(("q", float("inf")),)), "must be finite and >= 0"),
+    (dict(encoder_resolution=-1.0), "encoder_resolution must be finite and >= 0"),
+    (dict(encoder_resolution=float("inf")), "encoder_resolution must be finite"),
 ])
 def test_bad_sensor_options_are_refused_in_one_line(fields, message):
     with pytest.raises(ValueError, match=message) as err:

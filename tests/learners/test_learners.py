@@ -161,8 +161,11 @@ def test_structured_cholesky_diagonal_keeps_its_gradient_far_below_zero():
     (slope,) = torch.autograd.grad(value.sum(), x)
     torch.testing.assert_close(positive_slope(x.detach()), slope, rtol=1e-12, atol=0)
     torch.testing.assert_close(slope, value / torch.sqrt(x * x + 4), rtol=1e-12, atol=0)
-    # Where a softplus's slope is e^-13 ~ 2e-6, this one's is ~1 / x^2: a gradient to come back with.
+    # Where the shifted softplus's slope is e^-12.5, this one's is ~1 / x^2: a gradient to come back with.
     assert float(positive_slope(torch.tensor(-13.0, dtype=F64))) > 5e-3
+    far = torch.tensor([-1e3, -1e4], dtype=torch.float32)  # float32, the default: no cancellation
+    torch.testing.assert_close(positive(far), 1 / -far, rtol=1e-5, atol=0)
+    assert torch.all(positive_slope(far) > 0)
 
 
 def test_physical_matrices_are_positive_definite():

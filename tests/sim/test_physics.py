@@ -164,7 +164,7 @@ def test_energy_conserved_without_damping(model_name):
         fine = mj.__copy__()
         fine.opt.timestep = mj.opt.timestep / factor
         drifts.append(_drift(fine))
-    assert drifts[0] < 1e-4 and drifts[1] < drifts[0] / 2 and drifts[2] < drifts[1] / 2, drifts
+    assert drifts[0] < 1e-5 and drifts[1] < drifts[0] / 2 and drifts[2] < drifts[1] / 2, drifts
 
 
 def test_energy_never_increases_with_damping(model_name):
@@ -271,6 +271,7 @@ def test_conservative_variant_has_no_dissipation_and_conserves_energy(model_name
     mj = model.mj
     assert model.name == f"{model_name}_conservative"
     assert not mj.dof_damping.any() and not mj.tendon_damping.any()
+    assert not mj.dof_frictionloss.any() and not mj.tendon_frictionloss.any()  # dry friction dissipates too
     assert not mj.jnt_limited.any() and not mj.eq_active0.any()
     np.testing.assert_array_equal(mj.jnt_stiffness, load(model_name).mj.jnt_stiffness)  # springs stay
     again = mujoco.MjModel.from_xml_string(model.xml)  # its MJCF text is the variant

@@ -52,7 +52,7 @@ def test_sysid_recovers_the_joint_from_noisy_angles_and_a_prior_20_percent_off(n
     for attribute, truth in TRUTH.items():
         p = by_name[f"hinge.{attribute}"]
         assert abs(p.value / truth - 1) < 0.02, (attribute, p.value)  # within 2 %, from 15-20 % off
-        assert abs(p.value - truth) < 3 * p.interval + 1e-9 and not p.flags  # inside its interval, identified
+        assert abs(p.value - truth) < p.interval and not p.flags  # inside its 95 % interval, identified
     friction = by_name["hinge.frictionloss"]  # the joint has none: its fit is not told apart from zero
     assert friction.prior == 0 and WIDE in friction.flags and friction.value < friction.interval  # zero within it
     assert SIGMA * 0.8 < result.rms_residual < SIGMA * 1.3  # what is left is the sensors' noise
@@ -91,6 +91,12 @@ def test_bad_input_is_refused_in_one_line(noisy_joint, joint_h5):
     assert "\n" not in str(err.value)
     with Dataset(noisy_joint) as ds, pytest.raises(ValueError, match="the prior has joints"):
         fit(load("finger").xml, ds)
+    slower = mujoco.MjSpec.from_string(load("joint").xml)
+    slower.option.timestep = 0.002
+    with Dataset(noisy_joint) as ds, pytest.raises(ValueError, match="gives records every 0.02 s"):
+        fit(slower.to_xml(), ds)
+    with pytest.raises(ValueError, match="split must be one of"):
+        SysidConfig(split="training")
     with pytest.raises(ValueError, match="observations must be q or exact"):
         SysidConfig(observations="qdot")
     with pytest.raises(ValueError, match="window >= 3"):
@@ -108,5 +114,12 @@ def test_parameters_behind_an_equality_are_held_at_the_prior():
     assert {"pip.stiffness", "mcp.damping", "couple_mcp_pip.stiffness", "flexor.gear"} <= names
     assert not names & {h.name for h in held}
     assert next(h for h in held if h.name == "dip.stiffness").value == 0.7  # the prior's own value
-    assert not fitted(spec, SysidConfig(gains=False))[0][-1].name.endswith(".gear")
+    assert not any(p.attribute == "gear" for p in fitted(spec, SysidConfig(gains=False))[0])
     assert fitted(mujoco.MjSpec.from_string(load("joint").xml), SysidConfig())[1] == []  # no equality
+
+
+def test_terms_the_prior_does_not_have_are_held_not_fitted():
+    # The ideal mass-spring has no damping: a bound of [0 / f, 0 * f] would leave nothing to fit.
+    fit_list, held = fitted(mujoco.MjSpec.from_string(load("mass_spring").xml), SysidConfig())
+    assert "hinge.damping" in {h.name for h in held} and all(p.lo < p.hi for p in fit_list)
+    assert {p.name for p in fit_list} >= {"hinge.stiffness", "hinge.armature", "hinge.frictionloss"}

@@ -196,6 +196,12 @@ def test_a_structured_checkpoint_that_names_no_diagonal_map_keeps_the_softplus(j
     assert old.config.cholesky_diagonal == "softplus"
     q = torch.tensor([[0.3]], dtype=old.q_scale.dtype)
     assert not torch.equal(old.inverse_mass_matrix(q), new.inverse_mass_matrix(q))  # the same weights, its own map
+    last = load_checkpoint(tmp_path / "r" / LAST)
+    del last["learner_config"]["cholesky_diagonal"]
+    torch.save(last, tmp_path / "r" / LAST)
+    with pytest.raises(ValueError, match="keeps L's diagonal positive through softplus") as err:
+        train(TrainConfig(kind="structured", **fast), joint_h5, tmp_path / "r", resume=True)
+    assert "\n" not in str(err.value)
 
 
 def test_older_run_records_of_the_physical_model_are_read_as_its_kind():
