@@ -111,9 +111,9 @@ class _Spec:
     hi: float
 
 
-def _read(spec: mujoco.MjSpec, p: _Spec) -> float:
-    value = getattr(getattr(spec, p.element)(p.of), p.attribute)
-    return float(value[0] if p.vector else value)
+def _read(spec: mujoco.MjSpec, element: str, of: str, attribute: str, vector: bool) -> float:
+    value = getattr(getattr(spec, element)(of), attribute)
+    return float(value[0] if vector else value)
 
 
 def _write(spec: mujoco.MjSpec, p: _Spec, value: float) -> None:
@@ -157,13 +157,13 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig) -> tuple[list[_Spec], list[Hel
     attributes = (("stiffness", True), ("damping", True), ("armature", False), ("frictionloss", False))
     for jid, j in enumerate(joint_names(mj)):
         if jid in followers:
-            held += [HeldParameter(f"{j}.{a}", _read(spec, _Spec("", "joint", j, a, v, 0, 0, 0)),
+            held += [HeldParameter(f"{j}.{a}", _read(spec, "joint", j, a, v),
                                    "follows another joint through an equality: its leader's value absorbs it")
                      for a, v in attributes]
             continue
         stiffness = float(spec.joint(j).stiffness[0])
         for attribute, vector in attributes[:3]:
-            prior = _read(spec, _Spec("", "joint", j, attribute, vector, 0, 0, 0))
+            prior = _read(spec, "joint", j, attribute, vector)
             if prior <= 0:  # a term the prior does not have: fitted as a scale of it, there is nothing to scale
                 held.append(HeldParameter(f"{j}.{attribute}", prior, "zero in the prior"))
                 continue
