@@ -95,9 +95,6 @@ class SysidFit:
     seconds: float
     rms_residual: float  # rad: the fitted model's q against the observed q, over every fitted record
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
 
 @dataclasses.dataclass(frozen=True)
 class _Spec:
@@ -242,12 +239,6 @@ def _states(mj: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarra
     return simulate.initial_states(mj, np.atleast_2d(qpos), np.atleast_2d(qvel))
 
 
-def estimated_states(mj: mujoco.MjModel, obs: _Observed, window: int) -> np.ndarray:
-    """(N, nstate) initial states from each trajectory's first ``window`` observed records."""
-    estimates = [sensors.estimate_state(q[:window], obs.dt) for q in obs.q]
-    return _states(mj, np.array([e[0] for e in estimates]), np.array([e[1] for e in estimates]))
-
-
 class _OutputError:
     """mujoco.sysid's residual ``(x, params) -> ([residual], None, None)``: the observed q of every trajectory
     minus the model's, rolled out from its own fitted initial state (output error: the initial states are
@@ -260,11 +251,12 @@ class _OutputError:
         self.ind_q, self.ind_v = mj.jnt_qposadr[red.independent], mj.jnt_dofadr[red.independent]
         self.qpos_at = slice(*simulate.state_layout(mj)["qpos"])
 
-    def model(self, values: np.ndarray) -> mujoco.MjModel:
+    def spec(self, values: np.ndarray) -> mujoco.MjSpec:
+        """The prior with the model's parameters (the first ``len(specs)`` values) written in."""
         spec = mujoco.MjSpec.from_string(self.prior_xml)
         for p, v in zip(self.specs, values[:len(self.specs)], strict=True):
             _write(spec, p, v)
-        return spec.compile()
+        return spec
 
     def states(self, mj: mujoco.MjModel, values: np.ndarray) -> np.ndarray:
         n, k = len(self.obs.q), len(self.ind_q)
@@ -273,15 +265,16 @@ class _OutputError:
         qpos[:, self.ind_q], qvel[:, self.ind_v] = x[:, :k], x[:, k:]
         return _states(mj, qpos, qvel)
 
-    def predict(self, values: np.ndarray) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
-        mj = self.model(values)
-        starts = self.states(mj, values)
-        q = simulate.rollout_records(mj, starts, self.obs.ctrl, self.obs.record_every, threads=self.threads)
-        return mj, starts, q[..., self.qpos_at]
+    def predict(self, values: np.ndarray) -> np.ndarray:
+        """(N, T, nq) q of every trajectory under the model and initial states ``values`` gives."""
+        mj = self.spec(values).compile()
+        q = simulate.rollout_records(mj, self.states(mj, values), self.obs.ctrl, self.obs.record_every,
+                                     threads=self.threads)
+        return q[..., self.qpos_at]
 
     def __call__(self, x: np.ndarray, params) -> tuple[list[np.ndarray], None, None]:
         columns = x[:, None] if x.ndim == 1 else x
-        out = np.stack([(self.predict(c)[2] - self.obs.q).ravel() for c in columns.T], axis=1)
+        out = np.stack([(self.predict(c) - self.obs.q).ravel() for c in columns.T], axis=1)
         return [out[:, 0] if x.ndim == 1 else out], None, None
 
 
@@ -320,9 +313,9 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
     prior = spec.compile()
     obs = _observed(data, cfg, prior)
     residual = _OutputError(prior_xml, specs, obs, cfg.threads)
-    estimated = estimated_states(prior, obs, cfg.window)
-    qpos, qvel = slice(*simulate.state_layout(prior)["qpos"]), slice(*simulate.state_layout(prior)["qvel"])
-    starts = np.concatenate([estimated[:, qpos][:, residual.ind_q], estimated[:, qvel][:, residual.ind_v]], axis=1)
+    # Each start from its first observed records: the independent joints' q and q' (q's columns are qpos).
+    estimates = [sensors.estimate_state(q[:cfg.window], obs.dt) for q in obs.q]
+    starts = np.array([np.concatenate([q0[residual.ind_q], v0[residual.ind_v]]) for q0, v0 in estimates])
     params = _parameters(specs, starts)
     start = time.perf_counter()
     best, result = sysid.optimize(initial_params=params, residual_fn=residual, optimizer="mujoco", verbose=False,
@@ -337,11 +330,8 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
     covariance, intervals = np.asarray(covariance)[:m, :m], np.asarray(intervals)[:m]
     marks = flags(values[:m], np.array([p.lo for p in specs]), np.array([p.hi for p in specs]), intervals,
                   covariance, [p.name for p in specs])
-    out = mujoco.MjSpec.from_string(prior_xml)
-    for p, v in zip(specs, values[:m], strict=True):
-        _write(out, p, v)
     return SysidFit(
-        xml=out.to_xml(),
+        xml=residual.spec(values).to_xml(),
         parameters=tuple(FittedParameter(p.name, p.element, p.of, p.attribute, p.prior, float(v), float(ci), f, w)
                          for p, v, ci, (f, w) in zip(specs, values[:m], intervals, marks, strict=True)),
         held=tuple(held),
