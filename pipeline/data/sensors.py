@@ -83,12 +83,18 @@ def describe(cfg: DataConfig, key: str) -> dict[str, str | float]:
 STATE_WINDOW = 9
 
 
+def _weights(window: int, at: int, dt: float) -> np.ndarray:
+    """(2, window): the least-squares quadratic's value and slope at sample ``at``, as weights of the samples."""
+    t = dt * (np.arange(window) - at)
+    return np.linalg.pinv(np.vander(t, 3, increasing=True))[:2]
+
+
 def estimate_state(q: np.ndarray, dt: float, at: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(q, q') at sample ``at`` of a window of observed angles, from a least-squares quadratic in time
     over the whole window (a Savitzky-Golay smoothing differentiator).
 
     Args:
-        q: (W, dim) observed angles, W >= 3 consecutive records.
+        q: (..., W, dim) observed angles, W >= 3 consecutive records (any leading shape: trajectories).
         dt: the record interval (s).
         at: the sample to estimate at: 0 (the window's start) to W - 1 (its end, the latest record).
 
@@ -96,10 +102,29 @@ def estimate_state(q: np.ndarray, dt: float, at: int = 0) -> tuple[np.ndarray, n
         ValueError: a window shorter than 3 records or ``at`` outside it.
     """
     q = np.asarray(q, dtype=float)
-    if q.ndim != 2 or len(q) < 3:
+    if q.ndim < 2 or q.shape[-2] < 3:
         raise ValueError(f"a state is estimated from at least 3 records of (records, joints), got shape {q.shape}")
-    if not 0 <= at < len(q):
-        raise ValueError(f"at must be a sample of the window (0 to {len(q) - 1}), got {at}")
-    t = dt * (np.arange(len(q)) - at)
-    c = np.polynomial.polynomial.polyfit(t, q, 2)
-    return c[0], c[1]
+    if not 0 <= at < q.shape[-2]:
+        raise ValueError(f"at must be a sample of the window (0 to {q.shape[-2] - 1}), got {at}")
+    value, slope = np.einsum("kw,...wd->k...d", _weights(q.shape[-2], at, dt), q)
+    return value, slope
+
+
+def smoothed_states(q: np.ndarray, dt: float, window: int = STATE_WINDOW) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q') at every record of (..., T, dim) observed angles: ``estimate_state`` over the window
+    centred on each record, shifted inward at a trajectory's ends (where it has fewer neighbours).
+
+    Raises:
+        ValueError: trajectories shorter than the window, or an even window (no centre).
+    """
+    q = np.asarray(q, dtype=float)
+    T = q.shape[-2]
+    if window % 2 == 0 or window < 3 or T < window:
+        raise ValueError(f"an odd window of at least 3 records within the trajectories ({T}), got {window}")
+    starts = np.clip(np.arange(T) - window // 2, 0, T - window)
+    at = np.arange(T) - starts
+    weights = np.stack([_weights(window, a, dt) for a in range(window)])[at]  # (T, 2, window)
+    windows = q[..., starts[:, None] + np.arange(window), :]  # (..., T, window, dim)
+    value = np.einsum("tw,...twd->...td", weights[:, 0], windows)
+    slope = np.einsum("tw,...twd->...td", weights[:, 1], windows)
+    return value, slope

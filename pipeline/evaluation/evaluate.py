@@ -209,6 +209,8 @@ def _one_step_errors(folder: RunsFolder, a: Mapping[str, np.ndarray]) -> dict[st
     selected trajectories, for learners with a field, each in its own state (q, p) or (q, q')."""
     flat = lambda v: v.reshape(-1, v.shape[-1])  # noqa: E731
     out = {}
+    if folder.observed:  # learned on q alone, a model's own momentum and rates are not the recorded ones
+        return out
     for name, model in folder.learners.items():
         if not model.has_vector_field:
             continue
@@ -443,11 +445,14 @@ def _protocol(folder: RunsFolder) -> dict[str, Any]:
     """The protocol as recorded: the runs' training preset (run.json) and the dataset's own config."""
     paper = all(r.preset == "paper" for r in folder.runs)
     return {"paper": paper, "paper_reason": "every run trained with --preset paper" if paper else "",
-            "conservative": folder.conservative}
+            "conservative": folder.conservative, "observations": "q" if folder.observed else "exact",
+            "start_record": folder.start_record}
 
 
 def _identified(folder: RunsFolder) -> dict[str, Any]:
     independent = list(folder.ds.attrs["independent_joints"])
+    if folder.observed:  # from q alone, J, K, B and G are known only up to one common scale
+        return {}
     return {run.name: parameter_comparison(run.record["identified"], folder.mj, independent, folder.constraint_matrix)
             for run in folder.runs if run.family == "physical" and "identified" in run.record}
 
@@ -501,7 +506,8 @@ def _evaluate(folder: RunsFolder, request: Request) -> dict[str, Any]:
         "splits": {s: r.record for s, r in split_results.items()},
         "rollout_seconds": _rollout_seconds(rolled),
         "identified": identified,
-        "notes": _notes(split_results, protocol["paper"], excitation, reduced, identified),
+        "notes": _notes(split_results, protocol["paper"], excitation, reduced, identified, folder.observed,
+                        folder.start_record),
         "targets": [],  # judged by evaluate_runs on the finished record
         "figures": _write_figures(folder.path / FIGURES_DIR, folder.runs, split_results, identified,
                                   list(folder.coordinates.joints)),
@@ -510,8 +516,13 @@ def _evaluate(folder: RunsFolder, request: Request) -> dict[str, Any]:
 
 
 def _notes(split_results: Mapping[str, SplitResult], paper: bool, excitation: Sequence[str] | None, reduced: bool,
-           identified: Mapping) -> list[str]:
+           identified: Mapping, observed: bool = False, start: int = 0) -> list[str]:
     notes = []
+    if observed:
+        notes.append(f"trained on observed angles: every rollout starts at record {start} from the state each model "
+                     f"estimates from the observed angles up to it, and is judged against the exact q from there; "
+                     f"the floor is MuJoCo from the same estimate; learned momenta are MuJoCo's M(q) times the rate "
+                     f"of the predicted q.")
     for split, res in split_results.items():
         for h in res.record["horizons"]:
             if h["clipped"]:

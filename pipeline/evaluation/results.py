@@ -175,6 +175,9 @@ class EvaluationProtocol(Record):
     paper_target_ratio: float
     perturbation: float
     energy_floor: float
+    # exact, or q: rollouts from the state estimated at start_record from observed angles (absent before)
+    observations: str | None = absent()
+    start_record: int | None = absent()
 
 
 @dataclasses.dataclass(frozen=True)

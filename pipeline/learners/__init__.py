@@ -11,7 +11,7 @@ physical units on the outside and in scaled units inside (``Scales``, ``fit_scal
 from pipeline.learners.base import Learner
 from pipeline.learners.config import ACTIVATION_NAMES, INTEGRATORS, LearnerConfig
 from pipeline.learners.least_squares import least_squares_init, unforced_shortfall
-from pipeline.learners.losses import derivative_loss, next_state_loss, rollout_loss
+from pipeline.learners.losses import derivative_loss, next_state_loss, output_error_loss, rollout_loss
 from pipeline.learners.registry import FAMILIES, LEARNERS, build
 from pipeline.learners.rollout import rollout
 from pipeline.learners.scales import Scales, fit_scales
@@ -29,6 +29,7 @@ __all__ = [
     "fit_scales",
     "least_squares_init",
     "next_state_loss",
+    "output_error_loss",
     "rollout",
     "rollout_loss",
     "unforced_shortfall",

@@ -8,7 +8,14 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from pipeline.learners.checks import check_control, check_dt, check_integrator, check_state
+from pipeline.learners.checks import (
+    check_control,
+    check_coordinates,
+    check_dt,
+    check_integrator,
+    check_same_shape,
+    check_state,
+)
 from pipeline.learners.config import LearnerConfig
 from pipeline.learners.integrate import midpoint_step, rk4_step
 
@@ -164,6 +171,27 @@ class Learner(nn.Module):
         """
         x, u = self._check_inputs(x, u)
         return self._step(x, u, check_dt(dt), self.resolve_integrator(integrator))
+
+    def state_from_velocity(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        """The learner's own state x = (q, s) at angles q moving at q' (where only q is observed).
+
+        Here s = q': the state of a second-order model (``accel``), and the second coordinate of a
+        black box (``nn``, ``node``), which gives it no meaning of its own. The Hamiltonian kinds map
+        q' to their own momentum instead.
+
+        Args:
+            q: (..., n) joint angles (rad).
+            qdot: (..., n) their rates (rad/s), e.g. estimated from observed angles.
+
+        Returns:
+            (..., 2n) a state for ``step`` and ``rollout``.
+        """
+        q = check_coordinates(q, self.n, self.q_scale)
+        qdot = check_same_shape(qdot, "qdot", q, self.q_scale)
+        return self._state_from_velocity(q, qdot)
+
+    def _state_from_velocity(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        return torch.cat([q, qdot], dim=-1)
 
     def hamiltonian(self, x: torch.Tensor) -> torch.Tensor:
         """H(q, p) (J), shape (...,), for the Hamiltonian kinds."""

@@ -104,6 +104,9 @@ class LearnerConfig:
             of the raw entry, or ``softplus``, softplus(x + log(e - 1)), the map of a checkpoint that names
             none (both are 1 at 0).
         d_eps: ``phnn`` and ``structured``: D = R R^T + d_eps I in scaled units (0: PSD, > 0: PD).
+        momentum_map: ``hnn`` and ``phnn``: a trainable constant matrix P, p = P q', turns a velocity into
+            the model's own momentum (``Learner.state_from_velocity``): where only q is observed, no
+            canonical momentum exists to train on, and the model's H defines its own.
     """
 
     n: int
@@ -125,6 +128,7 @@ class LearnerConfig:
     minv_eps: float = 1e-3
     d_eps: float = 0.0
     cholesky_diagonal: str = "positive"
+    momentum_map: bool = False
 
     def __post_init__(self) -> None:
         # Coerce (JSON lists, dicts, numpy numbers) and validate once, here at the boundary.

@@ -192,6 +192,11 @@ class HamiltonianLearner(Learner):
         """(q - q_offset) / q_scale, the input of the q-dependent networks."""
         return (q - self.q_offset) / self.q_scale
 
+    def _state_from_velocity(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        # p = M(q) q' with the model's own mass matrix (structured, physical): the momentum its H means.
+        p = torch.linalg.solve(self.inverse_mass_matrix(q), qdot.unsqueeze(-1)).squeeze(-1)
+        return torch.cat([q, p], dim=-1)
+
     def _energy(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
@@ -260,6 +265,19 @@ class HNN(HamiltonianLearner):
         else:
             self.energy_net = energy_mlp(2 * n, config)
             self.energy_quadratic = QuadraticForm(2 * n) if config.quadratic_init else None
+        self._momentum_map(config)
+
+    def _momentum_map(self, config: LearnerConfig) -> None:
+        """``momentum_map``: P in p = diag(p_scale) P_s diag(t_scale / q_scale) q', with P_s trained from I."""
+        self.momentum_map = nn.Parameter(torch.eye(config.n)) if config.momentum_map else None
+
+    def _state_from_velocity(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        if self.momentum_map is None:
+            raise ValueError(f"this {self.kind} learned on recorded momenta and has no map from q' to its own "
+                             f"momentum: train it with --observations q")
+        scaled = qdot * self.t_scale / self.q_scale
+        p = self.p_scale * (scaled @ self.momentum_map.transpose(0, 1))
+        return torch.cat([q, p], dim=-1)
 
     def _scaled_energy(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """H / energy_scale and its gradient in z = ((q - q_offset) / q_scale, (p - p_offset) / p_scale)."""
@@ -302,6 +320,7 @@ class PHNN(HNN):
             self.energy_quadratic = QuadraticForm(2 * n) if config.quadratic_init else None
         self.port_net = port_heads(config)
         self.input_constant = constant_input(config) if config.constant_g else None
+        self._momentum_map(config)
 
     def _scaled_energy(self, q: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.normalised_inputs(torch.cat([q, p], dim=-1))

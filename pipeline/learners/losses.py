@@ -82,3 +82,30 @@ def rollout_loss(
                          f"(one control per step of x_seq), got {tuple(u_seq.shape)}")
     predicted = rollout(model, x_seq[:, 0], u_seq, dt, integrator=integrator)
     return _normalised_mse(predicted[:, 1:] - x_seq[:, 1:], model.state_scale())
+
+
+def output_error_loss(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_seq: torch.Tensor, dt: float, *,
+                      integrator: str | None = None) -> torch.Tensor:
+    """Multi-step output error: integrate k steps from x0 and match the observed angles alone.
+
+    What a learner can train on where only q is observed: no rate, momentum or exact state enters.
+
+    Args:
+        model: a learner.
+        x0: (B, 2n) initial states in the model's own coordinates (``Learner.state_from_velocity``).
+        u_seq: (B, k, m) controls, ``u_seq[:, t]`` held from record t to t + 1.
+        q_seq: (B, k, n) the observed angles of records 1 .. k.
+        dt: record interval (s).
+        integrator: as in ``rollout``.
+
+    Returns:
+        () mean of ((q_pred - q_obs) / q_scale)^2 over the k predicted records.
+    """
+    model = check_learner(model)
+    q_seq = check_tensor(q_seq, "q_seq", model.q_scale)
+    u_seq = check_tensor(u_seq, "u_seq", model.q_scale)
+    if q_seq.ndim != 3 or q_seq.shape[-1] != model.n or q_seq.shape[:2] != u_seq.shape[:2]:
+        raise ValueError(f"expected q_seq of shape ({u_seq.shape[0]}, {u_seq.shape[1]}, {model.n}) (one observation "
+                         f"per control step), got {tuple(q_seq.shape)}")
+    predicted = rollout(model, x0, u_seq, dt, integrator=integrator)
+    return _normalised_mse(predicted[:, 1:, : model.n] - q_seq, model.q_scale)

@@ -36,10 +36,11 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
         n_traj = ds.trajectories(split)
         if not 0 <= trajectory < n_traj:
             raise ValueError(f"trajectory must be in [0, {n_traj}) for split {split!r}, got {trajectory}")
-        steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1)
+        t0 = folder.start_record  # rollouts from observations start after the records they are estimated from
+        steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1 - t0)
         truth = ds.read(split, ["q", "qdot"], trajectories=slice(trajectory, trajectory + 1),
-                        samples=slice(0, steps + 1))
-        time = ds.time(split)[: steps + 1]
+                        samples=slice(t0, t0 + steps + 1))
+        time = ds.time(split)[t0 : t0 + steps + 1]
         predicted = folder.rollout(split, np.array([trajectory]), steps)
         states = {name: folder.mujoco_states(prediction) for name, prediction in predicted.items()}
         provenance = folder.provenance()

@@ -66,3 +66,12 @@ def floor_rollouts(xml: str, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndar
     args = (xml, qpos0, qvel0, ctrl, record_every)
     return {f"mujoco_{alt.name.removeprefix('mjINT_').lower()}": mujoco_floor(*args, reduced=reduced, integrator=alt),
             f"mujoco_perturbed_{PERTURBATION:g}": mujoco_floor(*args, reduced=reduced, perturbation=PERTURBATION)}
+
+
+def estimate_floor(xml: str, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndarray, record_every: int, *,
+                   reduced: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """MuJoCo itself from a state estimated from observations: what the sensors' noise costs a perfect
+    model. The estimate of the independent joints is kept; the equalities set the others."""
+    mj = from_xml(xml)
+    qpos0, qvel0 = constraints.project(mj, constraints.reduction(mj), qpos0, qvel0)
+    return {"mujoco_from_estimate": mujoco_floor(xml, qpos0, qvel0, ctrl, record_every, reduced=reduced)}

@@ -44,6 +44,7 @@ def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
         out.setdefault(option, False)
     out.setdefault("init", "random")
     out.setdefault("hold", [])
+    out.setdefault("observations", "exact")
     return out
 
 

@@ -19,6 +19,7 @@ KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
 STOPS = ("best", "plateau")
 INITS = ("auto", "random", "least_squares")
+OBSERVATIONS = ("exact", "q")
 HOLDABLE = ("J", "K", "B", "k", "b")
 
 
@@ -95,6 +96,10 @@ class TrainConfig:
     # The plan draws each trajectory's excitation at random, so the first k are a random subset, and the
     # subsets of a data-efficiency sweep are nested.
     train_trajectories: int = option(0, help="train on the first this many trajectories of the train split (0: all)")
+    # What a real finger gives: noisy angles and the commanded controls (the dataset's observation arrays).
+    observations: str = option("exact", help="exact: the simulator's states and rates; q: the observed angles "
+                                             "and controls only, through a multi-step output-error loss over "
+                                             "--rollout-steps records", choices=OBSERVATIONS)
     seed: int = option(0, help="of the weights and the minibatches")
     device: str = option("cpu", help="cpu, cuda, cuda:1, ...")
     dtype: str = option("float32", help="of the weights and the data", choices=tuple(DTYPES))
@@ -157,6 +162,14 @@ class TrainConfig:
                self.rollout_start) < 0:
             raise ValueError("rollout_steps, rollout_start, rollout_weight, weight_decay, lr_final and "
                              "steps_per_epoch must be >= 0")
+        if self.observations not in OBSERVATIONS:
+            raise ValueError(f"unknown observations {self.observations!r}: expected one of {OBSERVATIONS}")
+        if self.observations == "q" and (self.rollout_steps < 1 or self.paper_table):
+            raise ValueError("--observations q trains on the observed trajectories through a multi-step output-error "
+                             "loss: give --rollout-steps K (and no paper table)")
+        if self.observations == "q" and self.init == "least_squares":
+            raise ValueError("--init least_squares fits recorded rates, which --observations q does not have: "
+                             "use --init random or auto")
         if self.rollout_start > self.rollout_steps:
             raise ValueError(f"rollout_start {self.rollout_start} must not exceed rollout_steps {self.rollout_steps}")
 

@@ -47,6 +47,14 @@ def predict(model: learners.Learner, x0: np.ndarray, controls: np.ndarray, dt: f
     return out.detach().cpu().double().numpy()
 
 
+def state_from_velocity(model: learners.Learner, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """The learner's own (N, 2n) state at (N, n) angles moving at q' (``Learner.state_from_velocity``)."""
+    like = model.q_scale
+    tensor = lambda v: torch.as_tensor(v, dtype=like.dtype, device=like.device)  # noqa: E731
+    with torch.inference_mode():
+        return model.state_from_velocity(tensor(q), tensor(qdot)).detach().cpu().double().numpy()
+
+
 def vector_field(model: learners.Learner, x: np.ndarray, u: np.ndarray, batch: int = 8192) -> np.ndarray:
     """The learner's field (q', s') at (S, 2n) states under (S, m) controls -> (S, 2n) float64, in batches."""
     like = model.q_scale

@@ -17,12 +17,13 @@ from typing import Any
 import numpy as np
 
 from pipeline import learners
+from pipeline.data import sensors
 from pipeline.data.dataset import Coordinates, Dataset, coordinates, sha256
 from pipeline.sim import floors
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
 from pipeline.training.checkpoint import CHECKPOINT, RUN_JSON, check_compatible, load_learner, upgrade_train_config
-from pipeline.training.predictions import learned_energy, predict
+from pipeline.training.predictions import learned_energy, predict, state_from_velocity
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +58,11 @@ class Run:
         if "coordinate_system" in dataset:
             return dataset["coordinate_system"]["system"]
         return "independent" if dataset["coordinates"][0] == "q_ind" else "full"
+
+    @property
+    def observations(self) -> str:
+        """``exact`` or ``q``: what the run trained on (``TrainConfig.observations``)."""
+        return self.train_config["observations"]
 
     @property
     def preset(self) -> str | None:
@@ -123,6 +129,10 @@ def common_dataset(runs: Sequence[Run], runs_dir: Path) -> tuple[Path, dict]:
     if len(coords) > 1:
         raise ValueError(f"runs in {runs_dir} use different coordinates {sorted(coords)}: "
                          f"their errors are not comparable")
+    seen = {r.observations for r in runs}
+    if len(seen) > 1:
+        raise ValueError(f"runs in {runs_dir} trained on different observations {sorted(seen)}: they start their "
+                         f"rollouts from different states; evaluate each kind in its own folder or pass --models")
     provenance = runs[0].record["dataset"]
     recorded = Path(provenance["path"])
     # A relative path was relative to where training ran: try here, then every folder above the runs.
@@ -160,6 +170,13 @@ class Prediction:
 class RunsFolder:
     """A folder of runs, resolved once: its runs, their dataset, coordinates, mechanics and learners.
 
+    Runs trained on observations (``--observations q``) are judged as a user can judge them: every
+    rollout starts at record ``start_record`` (the last of ``sensors.STATE_WINDOW``) from the state
+    each learner estimates from the observed angles up to it, under the observed controls, and is
+    compared with the exact arrays from that record on (``read``). The floor is then MuJoCo itself from
+    the same estimate. A learner's own momentum is not MuJoCo's there, so its p is MuJoCo's M(q) times
+    the rate of its predicted q (central differences).
+
     Args:
         path: the folder, one subfolder per run (``checkpoint.pt`` and ``run.json``).
         models: only these run folders (by name); default all.
@@ -185,6 +202,8 @@ class RunsFolder:
         data_path, self.trained_on = common_dataset(self.runs, self.path)
         self._start: tuple[tuple, dict[str, np.ndarray]] | None = None  # the last _initial read
         self.ds = Dataset(data_path)
+        self.observed = self.runs[0].observations == "q"
+        self.start_record = sensors.STATE_WINDOW - 1 if self.observed else 0
         self.coordinates: Coordinates = coordinates(self.ds, self.runs[0].coordinate_system)
         mj = from_xml(self.ds.model_xml)
         if int(self.ds.attrs["record_every"]) != round(self.ds.dt / mj.opt.timestep):
@@ -240,11 +259,34 @@ class RunsFolder:
         the recorded energies; each (N, T[, dim])."""
         names = [*self.coordinates.keys(), *self.state_keys(), "ctrl", "q", "qdot", "energy_kinetic",
                  "energy_potential"]
-        return self.ds.read(split, list(dict.fromkeys(names)), trajectories=indices)
+        return self.ds.read(split, list(dict.fromkeys(names)), trajectories=indices,
+                            samples=slice(self.start_record, None))
 
     def state_keys(self) -> list[str]:
-        """Every array the learners' states and rates are read from (each in its own state kind)."""
+        """Every array the learners' states and rates are read from (each in its own state kind); none
+        where they start from observations."""
+        if self.observed:
+            return []
         return list(dict.fromkeys(k for m in self.learners.values() for k in self.coordinates.keys(m.state)))
+
+    def _observed_initial(self, selection: Mapping[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
+        """The states estimated at ``start_record`` from the observed angles up to it, in every joint's
+        coordinates (``q``, ``qdot``) and the folder's (``q_est``, ``qdot_est``), and the observed
+        controls from there on."""
+        t0 = self.start_record
+        q_key = "q_obs_ind" if self.coordinates.reduced else "q_obs"
+        missing = [k for k in (q_key, "ctrl_obs") if k not in self.ds.arrays_in[self.ds.splits[0]]]
+        if missing:
+            raise ValueError(f"{self.ds.path} has no {missing[0]}: the runs trained on observations")
+        parts = [self.ds.read(split, list(dict.fromkeys(["q_obs", q_key, "ctrl_obs"])),
+                              trajectories=np.asarray(idx), samples=slice(0, t0 + steps + 1))
+                 for split, idx in selection.items()]
+        joined = {k: np.concatenate([a[k] for a in parts]) for k in parts[0]}
+        out = {}
+        for key, (q_name, v_name) in (("q_obs", ("q", "qdot")), (q_key, ("q_est", "qdot_est"))):
+            out[q_name], out[v_name] = sensors.estimate_state(joined[key][:, : t0 + 1], self.ds.dt, at=t0)
+        out["ctrl"] = joined["ctrl_obs"][:, t0:]
+        return out
 
     def _initial(self, selection: Mapping[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
         """The selected trajectories' first records and their ``steps + 1`` controls (the last one is
@@ -252,6 +294,9 @@ class RunsFolder:
         concatenated."""
         key = (tuple((split, tuple(int(i) for i in idx)) for split, idx in selection.items()), steps)
         if self._start is not None and self._start[0] == key:  # the floors start where the learners did
+            return self._start[1]
+        if self.observed:
+            self._start = (key, self._observed_initial(selection, steps))
             return self._start[1]
         keys = [*self.state_keys(), "q", "qdot"]
         parts = [(self.ds.read(split, [*keys, "ctrl"], trajectories=np.asarray(idx), samples=slice(0, steps + 1)))
@@ -280,13 +325,20 @@ class RunsFolder:
         start = self._initial(selection, steps)
         dt, out = self.ds.dt, {split: {} for split in selection}
         for name, model in self.learners.items():
-            qk, sk = self.coordinates.keys(model.state)[:2]
             t0 = time.perf_counter()
-            pred = predict(model, np.concatenate([start[qk], start[sk]], axis=-1), start["ctrl"][:, :steps], dt)
+            if self.observed:
+                x0 = state_from_velocity(model, start["q_est"], start["qdot_est"])
+            else:
+                qk, sk = self.coordinates.keys(model.state)[:2]
+                x0 = np.concatenate([start[qk], start[sk]], axis=-1)
+            pred = predict(model, x0, start["ctrl"][:, :steps], dt)
             seconds = time.perf_counter() - t0
             n = pred.shape[-1] // 2
             own = learned_energy(model, pred) if model.has_hamiltonian else None
-            if model.state == "velocity":
+            if self.observed:  # its own momentum is not MuJoCo's: M(q) times the rate of its q
+                q = pred[..., :n]
+                pred = np.concatenate([q, self._momenta(q, np.gradient(q, dt, axis=1))], axis=-1)
+            elif model.state == "velocity":
                 pred = np.concatenate([pred[..., :n], self._momenta(pred[..., :n], pred[..., n:])], axis=-1)
             pieces = self._split_back(selection, pred)
             energies = self._split_back(selection, own) if own is not None else {}
@@ -310,8 +362,9 @@ class RunsFolder:
         """MuJoCo's floors (``pipeline.sim.floors``) from the same initial states and controls, in the
         folder's coordinates: {split: {floor name: (q, p)}}, each (N, steps + 1, n)."""
         start = self._initial(selection, steps)
-        rolled = floors.floor_rollouts(self.ds.model_xml, start["q"], start["qdot"], start["ctrl"],
-                                       int(self.ds.attrs["record_every"]), reduced=self.coordinates.reduced)
+        floor = floors.estimate_floor if self.observed else floors.floor_rollouts
+        rolled = floor(self.ds.model_xml, start["q"], start["qdot"], start["ctrl"],
+                       int(self.ds.attrs["record_every"]), reduced=self.coordinates.reduced)
         out: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {split: {} for split in selection}
         for name, (q, p) in rolled.items():
             for split, (qs, ps) in zip(selection, zip(self._split_back(selection, q).values(),

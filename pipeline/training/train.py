@@ -28,6 +28,7 @@ import torch
 
 from pipeline import learners
 from pipeline.codepaths import code_paths
+from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
@@ -94,11 +95,17 @@ def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> flo
 
 @dataclasses.dataclass(frozen=True)
 class Trajectories:
-    """One split as tensors: states x = (q, p), their rates, controls; each (N, T, dim)."""
+    """One split as tensors: states x = (q, p), their rates, controls; each (N, T, dim).
+
+    From observations (``--observations q``), x = (q, q') and its rates are the smoothing
+    differentiator's estimates from the observed angles (``sensors.smoothed_states``), u the observed
+    controls, and ``q_obs`` the observed angles themselves, which the output-error loss matches.
+    """
 
     x: torch.Tensor
     xdot: torch.Tensor
     u: torch.Tensor
+    q_obs: torch.Tensor | None = None
 
     @property
     def n(self) -> int:
@@ -111,6 +118,31 @@ def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: 
     q, p, qd, pd = (torch.as_tensor(a[k], dtype=dtype, device=device) for k in keys)
     u = torch.as_tensor(a["ctrl"], dtype=dtype, device=device)
     return Trajectories(x=torch.cat([q, p], -1), xdot=torch.cat([qd, pd], -1), u=u)
+
+
+def observed_split(ds: Dataset, split: str, q_key: str, dtype: torch.dtype, device: str,
+                   trajectories: slice | None = None) -> Trajectories:
+    """A split as its sensors saw it: the observed angles ``q_key`` and controls, and the states estimated
+    from them. Nothing else of the file is read."""
+    a = ds.read(split, [q_key, "ctrl_obs"], trajectories=trajectories)
+    q_hat, qd_hat = sensors.smoothed_states(a[q_key], ds.dt)
+    qdd_hat = np.gradient(qd_hat, ds.dt, axis=1)
+    tensor = lambda v: torch.as_tensor(v, dtype=dtype, device=device)  # noqa: E731
+    return Trajectories(x=tensor(np.concatenate([q_hat, qd_hat], -1)),
+                        xdot=tensor(np.concatenate([qd_hat, qdd_hat], -1)), u=tensor(a["ctrl_obs"]),
+                        q_obs=tensor(a[q_key]))
+
+
+def observed_key(ds: Dataset, coords) -> str:
+    """The observed angles in a coordinate system's columns (``q_obs`` or ``q_obs_ind``).
+
+    Raises:
+        DatasetError: a file without observations.
+    """
+    key = "q_obs_ind" if coords.reduced else "q_obs"
+    if key not in ds.arrays_in[ds.splits[0]]:
+        raise DatasetError(f"{ds.path} has no observations ({key}): make it with pipeline data --noise q=SIGMA")
+    return key
 
 
 def paper_split(ds: Dataset, dtype: torch.dtype, device: str) -> Trajectories:
@@ -127,7 +159,7 @@ class TrainingData:
     """What a run trains and validates on, and where it came from."""
 
     ds: Dataset
-    keys: tuple[str, str, str, str]
+    keys: tuple[str, ...]  # the arrays read: (q, s, q', s'), or the observed (q_obs, ctrl_obs)
     train: Trajectories
     val: Trajectories
     dt: float  # record interval (s)
@@ -149,9 +181,16 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
         raise ValueError(f"train_trajectories {cfg.train_trajectories}: {data_path} has {ds.trajectories('train')} "
                          f"training trajectories")
     subset = slice(0, cfg.train_trajectories) if cfg.train_trajectories else None
-    train = (paper_split(ds, dtype, device) if cfg.paper_table
-             else load_split(ds, "train", keys, dtype, device, trajectories=subset))
-    val = load_split(ds, "val", keys, dtype, device, trajectories=slice(0, cfg.val_trajectories))
+    val_subset = slice(0, cfg.val_trajectories)
+    if cfg.observations == "q":
+        q_key = observed_key(ds, coords)
+        train = observed_split(ds, "train", q_key, dtype, device, trajectories=subset)
+        val = observed_split(ds, "val", q_key, dtype, device, trajectories=val_subset)
+        keys = (q_key, "ctrl_obs")
+    else:
+        train = (paper_split(ds, dtype, device) if cfg.paper_table
+                 else load_split(ds, "train", keys, dtype, device, trajectories=subset))
+        val = load_split(ds, "val", keys, dtype, device, trajectories=val_subset)
     if cfg.rollout_steps >= train.x.shape[1]:
         raise ValueError(f"rollout_steps {cfg.rollout_steps} must be shorter than a trajectory "
                          f"({train.x.shape[1]} records)")
@@ -187,6 +226,9 @@ def resolve_start(cfg: TrainConfig, train: Trajectories) -> Start:
     """
     if cfg.init == "random":
         return Start("random", cfg.hold)
+    if cfg.observations == "q":
+        return Start("random", (), reason="--init auto: --observations q has no recorded rates to fit; started at "
+                                          "random, nothing held")
     shortfall = learners.unforced_shortfall(train.u.reshape(-1, train.u.shape[-1]).cpu().numpy())
     if shortfall is None:
         return Start("least_squares", cfg.hold)
@@ -216,6 +258,7 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: St
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
+    extra["momentum_map"] = cfg.observations == "q"
     lcfg = learners.LearnerConfig(n=n, m=m, scales=scales, **shared, **extra)
     if start.init == "least_squares":  # the fit is recorded in the config, as any initial guess
         lcfg = dataclasses.replace(lcfg, physical_init=learners.least_squares_init(lcfg, x, xd, u))
@@ -279,20 +322,58 @@ def _windows(data: Trajectories, k: int, size: int, gen: torch.Generator) -> tup
     return data.x[b[:, None], t], data.u[b[:, None], t[:, :-1]]
 
 
+def _observed_windows(data: Trajectories, k: int, size: int,
+                      gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random windows of observed data: the estimated (q, q') at their first record (size, n) each,
+    their controls (size, k, m) and observed angles of records 1 .. k (size, k, n)."""
+    N, T = data.x.shape[:2]
+    b = torch.randint(N, (size,), generator=gen).to(data.x.device)
+    t0 = torch.randint(T - k, (size,), generator=gen).to(data.x.device)
+    t = t0[:, None] + torch.arange(k + 1, device=data.x.device)[None]
+    n, start = data.n, data.x[b, t0]
+    return start[:, :n], start[:, n:], data.u[b[:, None], t[:, :-1]], data.q_obs[b[:, None], t[:, 1:]]
+
+
+def observed_start(data: Trajectories, model: learners.Learner, dt: float) -> tuple[int, torch.Tensor]:
+    """Where a rollout from observations starts (the last record of the first ``STATE_WINDOW``) and the
+    model's own state there, estimated from those records alone (what a user has before t0)."""
+    t0 = sensors.STATE_WINDOW - 1
+    q0, qd0 = sensors.estimate_state(data.q_obs[:, : t0 + 1].cpu().numpy(), dt, at=t0)
+    like = lambda v: torch.as_tensor(v, dtype=data.x.dtype, device=data.x.device)  # noqa: E731
+    return t0, model.state_from_velocity(like(q0), like(qd0))
+
+
 def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: int) -> float:
-    """RMSE of q over ``steps`` records, rolled out from each trajectory's first state (rad)."""
-    steps = min(steps, data.x.shape[1] - 1)
+    """RMSE of q over ``steps`` records, rolled out from each trajectory's first state (rad); from
+    observations, from ``observed_start`` and against the observed angles."""
+    if data.q_obs is not None:
+        t0, x0 = observed_start(data, model, dt)
+        target = data.q_obs
+    else:
+        t0, x0, target = 0, data.x[:, 0], data.x[..., : data.n]
+    steps = min(steps, data.x.shape[1] - 1 - t0)
     with torch.inference_mode():
-        pred = learners.rollout(model, data.x[:, 0], data.u[:, :steps], dt)
-    err = (pred[:, 1:, : data.n] - data.x[:, 1 : steps + 1, : data.n]).detach()
+        pred = learners.rollout(model, x0, data.u[:, t0 : t0 + steps], dt)
+    err = (pred[:, 1:, : data.n] - target[:, t0 + 1 : t0 + steps + 1]).detach()
     value = float(torch.sqrt((err**2).mean()))
     return value if math.isfinite(value) else float("inf")
 
 
 VAL_LOSS_SAMPLES = 32768  # enough for a stable mean; a bigger validation split is sampled down to it
+VAL_WINDOWS = 512  # the output error's validation windows
+
+
+def _output_error(model: learners.Learner, data: Trajectories, k: int, size: int, gen: torch.Generator,
+                  dt: float) -> torch.Tensor:
+    q0, qd0, us, qs = _observed_windows(data, k, size, gen)
+    return learners.output_error_loss(model, model.state_from_velocity(q0, qd0), us, qs, dt)
 
 
 def _validation_loss(model: learners.Learner, cfg: TrainConfig, data: Trajectories, dt: float) -> float:
+    if data.q_obs is not None:  # the output error of the same windows every epoch
+        with torch.inference_mode():
+            return float(_output_error(model, data, cfg.rollout_steps, VAL_WINDOWS, torch.Generator().manual_seed(0),
+                                       dt))
     total, count = 0.0, 0
     gen = torch.Generator().manual_seed(0)  # the same samples every epoch
     batch = 4096
@@ -377,10 +458,13 @@ def _train_epoch(state: TrainState, cfg: TrainConfig, data: TrainingData,
     model, train, dt = state.model, data.train, data.dt
     model.train()
     losses, roll_losses = [], []
+    horizon = cfg.rollout_horizon(state.epoch)
     for x, u, target in _one_sample_batches(train, cfg, state.gen, cfg.steps_per_epoch):
-        loss = _objective(model, cfg, x, u, target, dt)
-        horizon = cfg.rollout_horizon(state.epoch)
-        if horizon and state.step % cfg.rollout_every == 0:
+        if train.q_obs is not None:  # observations only: the output error is the whole loss, every step
+            loss = _output_error(model, train, horizon, cfg.rollout_batch, state.gen, dt)
+        else:
+            loss = _objective(model, cfg, x, u, target, dt)
+        if horizon and train.q_obs is None and state.step % cfg.rollout_every == 0:
             xs, us = _windows(train, horizon, cfg.rollout_batch, state.gen)
             roll = learners.rollout_loss(model, xs, us, dt)
             roll_losses.append(float(roll.detach()))

@@ -1,0 +1,170 @@
+"""Training from what a real finger gives (``--observations q``): the observed angles and controls only."""
+
+from __future__ import annotations
+
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from pipeline import learners
+from pipeline.data import sensors
+from pipeline.data.dataset import DatasetError
+from pipeline.training.checkpoint import load_checkpoint
+from pipeline.training.train import TrainConfig, config, train
+
+OBSERVED = set(sensors.OBSERVATIONS)
+SIGMA = 1e-3
+
+
+@pytest.fixture(scope="module")
+def observed_finger(tmp_path_factory):
+    """The finger (with its DIP-PIP equality) seen through 1 mrad encoders: 12 trajectories of 1 s."""
+    from pipeline import load
+    from pipeline.data.generate import generate_file
+    from pipeline.sim.plan import DataConfig
+
+    path = tmp_path_factory.mktemp("observed") / "finger.h5"
+    return generate_file(path, load("finger"), DataConfig(trajectories=12, seconds=1.0, seed=3,
+                                                          noise=(("q", SIGMA),)))
+
+
+def _corrupted_copy(path, out):
+    """A copy whose every array but the observations holds other (finite) values of the same shape."""
+    shutil.copy(path, out)
+    rng = np.random.default_rng(0)
+    with h5py.File(out, "r+") as f:
+        for split in ("train", "val", "test", "test_ood"):
+            for name, d in f[split].items():
+                if isinstance(d, h5py.Dataset) and name not in OBSERVED and d.dtype.kind == "f":
+                    d[...] = rng.standard_normal(d.shape)
+    return out
+
+
+QUICK = dict(epochs=2, steps_per_epoch=6, rollout_steps=4, rollout_batch=8, val_trajectories=2, val_horizon_s=0.2,
+             hidden=(16, 16), observations="q")
+
+
+@pytest.mark.parametrize("kind", list(learners.LEARNERS))
+def test_every_learner_trains_on_the_observations_alone(kind, observed_finger, tmp_path):
+    corrupted = _corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
+    weights = []
+    for data in (observed_finger, corrupted):
+        out = tmp_path / data.stem
+        run = train(config(kind, **QUICK, lr=1e-3), data, out)
+        assert run["train_config"]["observations"] == "q"
+        assert run["dataset"]["coordinates"] == ["q_obs_ind", "ctrl_obs"]
+        weights.append(load_checkpoint(out / "checkpoint.pt")["weights"])
+    assert weights[0].keys() == weights[1].keys()
+    for name in weights[0]:
+        assert torch.equal(weights[0][name], weights[1][name]), name
+
+
+def test_the_exact_protocol_reads_what_the_corruption_changed(observed_finger, tmp_path):
+    """The control of the test above: trained on exact labels, the corrupted copy gives other weights."""
+    corrupted = _corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
+    settings = {**QUICK, "observations": "exact"}
+    runs = []
+    for data in (observed_finger, corrupted):
+        train(config("accel", **settings), data, tmp_path / data.stem)
+        runs.append(load_checkpoint(tmp_path / data.stem / "checkpoint.pt")["weights"])
+    assert any(not torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+
+
+def test_hamiltonian_models_learn_their_own_momentum_from_a_velocity(observed_finger, tmp_path):
+    """hnn and phnn carry a learned map p = P q'; structured and physical use their own M(q): p = M q'."""
+    out = tmp_path / "structured"
+    train(config("structured", **QUICK, lr=1e-3), observed_finger, out)
+    from pipeline.training.checkpoint import load_learner
+
+    model, _ = load_learner(out)
+    q = torch.zeros(3, model.n) + 0.1
+    qd = torch.randn(3, model.n)
+    x = model.state_from_velocity(q, qd)
+    torch.testing.assert_close(model.vector_field(x, torch.zeros(3, model.m))[..., : model.n], qd)
+    hnn, _ = load_learner(_trained(observed_finger, tmp_path, "hnn"))
+    assert hnn.momentum_map is not None and hnn.momentum_map.shape == (hnn.n, hnn.n)
+    x = hnn.state_from_velocity(q, qd)
+    assert x.shape == (3, 2 * hnn.n) and torch.isfinite(x).all()
+
+
+def _trained(data, tmp_path, kind):
+    out = tmp_path / kind
+    train(config(kind, **QUICK, lr=1e-3), data, out)
+    return out
+
+
+def test_an_hnn_trained_on_momenta_has_no_map_from_velocities(finger_h5, tmp_path, fast):
+    from pipeline.training.checkpoint import load_learner
+
+    out = tmp_path / "hnn"
+    train(config("hnn", **fast), finger_h5, out)
+    model, _ = load_learner(out)
+    with pytest.raises(ValueError, match="--observations q"):
+        model.state_from_velocity(torch.zeros(1, model.n), torch.zeros(1, model.n))
+
+
+def test_bad_input_is_refused_in_one_line(finger_h5, tmp_path):
+    with pytest.raises(DatasetError, match=r"no observations \(q_obs_ind\).*pipeline data --noise q=SIGMA"):
+        train(config("accel", **QUICK), finger_h5, tmp_path / "run")
+    with pytest.raises(ValueError, match="--rollout-steps"):
+        TrainConfig(kind="accel", observations="q")
+    with pytest.raises(ValueError, match="least_squares"):
+        TrainConfig(kind="physical", observations="q", rollout_steps=4, init="least_squares")
+    with pytest.raises(ValueError, match="unknown observations"):
+        TrainConfig(kind="accel", observations="qdot", rollout_steps=4)
+
+
+def test_the_smoothed_states_are_exact_on_a_quadratic_at_every_record():
+    dt = 0.01
+    t = dt * np.arange(30)
+    q = np.stack([1 + 2 * t - 3 * t**2, -t**2], axis=-1)[None]
+    value, slope = sensors.smoothed_states(q, dt)
+    np.testing.assert_allclose(value[0], q[0], atol=1e-12)
+    np.testing.assert_allclose(slope[0], np.stack([2 - 6 * t, -2 * t], axis=-1), atol=1e-10)
+    with pytest.raises(ValueError, match="odd window"):
+        sensors.smoothed_states(q, dt, window=8)
+
+
+def test_an_observed_folder_starts_from_estimates_and_is_judged_against_the_truth(observed_finger, tmp_path):
+    from pipeline.training.runs import RunsFolder
+
+    runs = tmp_path / "runs"
+    for kind in ("accel", "hnn"):
+        train(config(kind, **QUICK, lr=1e-3), observed_finger, runs / kind)
+    steps = 40
+    with RunsFolder(runs) as folder:
+        idx = np.arange(folder.ds.trajectories("test"))
+        t0 = folder.start_record
+        assert folder.observed and t0 == sensors.STATE_WINDOW - 1
+        exact = folder.ds.read("test", ["q_ind"], trajectories=idx)["q_ind"]
+        np.testing.assert_array_equal(folder.read("test", idx)["q_ind"], exact[:, t0:])  # the truth from t0 on
+        observed = folder.ds.read("test", ["q_obs_ind"], trajectories=idx)["q_obs_ind"]
+        q0, _ = sensors.estimate_state(observed[:, : t0 + 1], folder.dt, at=t0)
+        predicted = folder.rollout("test", idx, steps)
+        np.testing.assert_allclose(predicted["accel"].q[:, 0], q0)  # from the estimate, not the exact state
+        assert np.abs(q0 - exact[:, t0]).max() > 0
+        floors = folder.floor_rollouts({"test": idx}, steps)["test"]
+        assert list(floors) == ["mujoco_from_estimate"]
+        error = np.sqrt(np.mean((floors["mujoco_from_estimate"][0] - exact[:, t0 : t0 + steps + 1]) ** 2))
+        # MuJoCo from the estimate: what the noise costs a perfect model. The estimated q' is off by a few
+        # 10 mrad/s under strong excitation, so the error grows past sigma, but stays far below a learner's.
+        learned = np.sqrt(np.mean((predicted["hnn"].q - exact[:, t0 : t0 + steps + 1]) ** 2))
+        assert 0 < error < 0.05 and error < learned
+    train(config("accel", **{**QUICK, "observations": "exact"}), observed_finger, runs / "accel_exact")
+    with pytest.raises(ValueError, match="different observations"):
+        RunsFolder(runs)
+
+
+def test_the_evaluation_records_the_observed_protocol(observed_finger, tmp_path):
+    from pipeline.evaluation.evaluate import evaluate_runs
+
+    runs = tmp_path / "runs"
+    train(config("node", **QUICK, lr=1e-3), observed_finger, runs / "node")
+    results = evaluate_runs(runs, max_trajectories=2, horizons_s=(0.5,))
+    assert results["protocol"]["observations"] == "q"
+    assert results["protocol"]["start_record"] == sensors.STATE_WINDOW - 1
+    assert set(results["splits"]["test"]["floors"]) == {"mujoco_from_estimate"}
+    assert "one_step" not in results["splits"]["test"]["models"]["node"]
