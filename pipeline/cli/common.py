@@ -47,13 +47,15 @@ def pairs(text: str) -> tuple[tuple[str, float], ...]:
 
 
 def kinds(text: str) -> list[str]:
-    """Learner kinds, comma-separated, each registered."""
+    """Learner kinds, comma-separated, each registered (the torch learners and ``sysid``)."""
     from pipeline import learners
+    from pipeline.training import fitted
 
+    known = (*learners.LEARNERS, fitted.KIND)
     given = names(text)
-    unknown = [k for k in given if k not in learners.LEARNERS]
+    unknown = [k for k in given if k not in known]
     if not given or unknown:
-        raise argparse.ArgumentTypeError(f"expected learners among {', '.join(learners.LEARNERS)}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected learners among {', '.join(known)}, got {text!r}")
     return list(dict.fromkeys(given))
 
 

@@ -14,15 +14,24 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from pipeline import learners
 from pipeline.data import sensors
 from pipeline.data.dataset import Coordinates, Dataset, coordinates, sha256
-from pipeline.sim import floors
+from pipeline.sim import constraints, floors
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
-from pipeline.training.checkpoint import CHECKPOINT, RUN_JSON, check_compatible, load_learner, upgrade_train_config
+from pipeline.training import fitted
+from pipeline.training.checkpoint import (
+    CHECKPOINT,
+    RUN_JSON,
+    check_compatible,
+    load_checkpoint,
+    load_learner,
+    upgrade_train_config,
+)
 from pipeline.training.predictions import learned_energy, predict, state_from_velocity
 
 
@@ -44,8 +53,9 @@ class Run:
 
     @property
     def family(self) -> str:
-        """``plain``, ``hamiltonian`` or ``physical``: the learner class's own metadata."""
-        return learners.LEARNERS[self.kind].family
+        """``plain``, ``hamiltonian`` or ``physical``: the learner class's own metadata; ``mjcf`` for a
+        fitted MJCF (``sysid``)."""
+        return fitted.FAMILY if self.kind == fitted.KIND else learners.LEARNERS[self.kind].family
 
     @property
     def coordinate_system(self) -> str:
@@ -211,7 +221,13 @@ class RunsFolder:
                              f"dt / timestep")
         self.mechanics = Mechanics(mj, reduced=self.coordinates.reduced)
         self.learners: dict[str, learners.Learner] = {}
+        self.fitted: dict[str, mujoco.MjModel] = {}  # fitted MJCFs (sysid), rolled out by MuJoCo itself
         for run in self.runs:
+            if run.kind == fitted.KIND:
+                payload = load_checkpoint(run.path / CHECKPOINT)
+                check_compatible(payload, self.ds, self.coordinates.keys())
+                self.fitted[run.name] = from_xml(payload["xml"])
+                continue
             model, payload = load_learner(run.path, device=device)
             check_compatible(payload, self.ds, self.coordinates.keys())
             self.learners[run.name] = model.eval()
@@ -340,13 +356,34 @@ class RunsFolder:
                 pred = np.concatenate([q, self._momenta(q, np.gradient(q, dt, axis=1))], axis=-1)
             elif model.state == "velocity":
                 pred = np.concatenate([pred[..., :n], self._momenta(pred[..., :n], pred[..., n:])], axis=-1)
-            pieces = self._split_back(selection, pred)
-            energies = self._split_back(selection, own) if own is not None else {}
-            share = seconds / len(pred)  # each split's part of the one batched rollout
-            for split, piece in pieces.items():
-                out[split][name] = Prediction(q=piece[..., :n], p=piece[..., n:], energy=energies.get(split),
-                                              seconds=share * len(piece))
+            self._put(out, selection, name, pred, own, seconds)
+        for name, mj in self.fitted.items():
+            t0 = time.perf_counter()
+            qpos, qvel = fitted.rollout(mj, start["q"], start["qdot"], start["ctrl"][:, : steps + 1],
+                                        int(self.ds.attrs["record_every"]))
+            q, v = self._in_coordinates(qpos, qvel)
+            self._put(out, selection, name, np.concatenate([q, self._momenta(q, v)], axis=-1), None,
+                      time.perf_counter() - t0)
         return out
+
+    def _put(self, out: dict, selection: Mapping[str, np.ndarray], name: str, pred: np.ndarray,
+             own: np.ndarray | None, seconds: float) -> None:
+        """One source's batched (q, p) rollout split back into its splits' Predictions."""
+        n = pred.shape[-1] // 2
+        pieces = self._split_back(selection, pred)
+        energies = self._split_back(selection, own) if own is not None else {}
+        share = seconds / len(pred)  # each split's part of the one batched rollout
+        for split, piece in pieces.items():
+            out[split][name] = Prediction(q=piece[..., :n], p=piece[..., n:], energy=energies.get(split),
+                                          seconds=share * len(piece))
+
+    def _in_coordinates(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every joint's (..., nq) q and (..., nv) q' in the folder's coordinates (the independent joints'
+        columns where it is reduced)."""
+        if not self.coordinates.reduced:
+            return qpos, qvel
+        red = constraints.reduction(self.mj)
+        return qpos[..., self.mj.jnt_qposadr[red.independent]], qvel[..., self.mj.jnt_dofadr[red.independent]]
 
     def _momenta(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """MuJoCo's momenta of (..., n) coordinates and velocities; NaN where either is not finite."""

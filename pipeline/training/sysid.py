@@ -21,6 +21,7 @@ control to the next record (``simulate.rollout_records``, as the data was made),
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 
 import mujoco
@@ -28,6 +29,7 @@ import numpy as np
 
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.options import option
 from pipeline.sim import constraints, simulate
 from pipeline.sim.models import actuator_names, joint_names
 from pipeline.sim.plan import SPLITS
@@ -35,6 +37,7 @@ from pipeline.sim.plan import SPLITS
 # Flags on a fitted parameter that the data does not identify (mujoco.sysid's intervals).
 AT_BOUND, WIDE, CORRELATED = "at_bound", "wide", "correlated"
 WIDE_FRACTION = 0.5  # an interval over half the value
+CONVERGED = ("norm(dx) < tol.", "norm(gradient) < tol.")  # mujoco.minimize's statuses of a converged fit
 CORRELATION = 0.95  # |correlation| with another parameter above this
 
 
@@ -42,14 +45,20 @@ CORRELATION = 0.95  # |correlation| with another parameter above this
 class SysidConfig:
     """How the prior is fitted."""
 
-    trajectories: int = 6  # of the split, each whole: Gauss-Newton's cost is rollouts x parameters
-    split: str = "train"
-    observations: str = "q"  # q: the observed q_obs (what a real finger gives); exact: the simulated q
-    max_iters: int = 20
-    bound_factor: float = 4.0  # each positive parameter is fitted within [prior / f, prior * f]
-    gains: bool = True  # the actuators' gains too: they scale with every other parameter (see ``flags``)
-    window: int = sensors.STATE_WINDOW  # records each initial state is first estimated from (then fitted)
-    threads: int = 0  # rollout threads (0: all cores)
+    # Gauss-Newton's cost is rollouts x parameters: a few whole trajectories identify a dozen parameters.
+    trajectories: int = option(6, help="sysid: trajectories of --sysid-split fitted, each whole",
+                               flag="sysid-trajectories")
+    split: str = option("train", help="sysid: the split fitted", choices=SPLITS, flag="sysid-split")
+    # q: the observed q_obs and ctrl_obs (what a real finger gives); exact: the simulated q and ctrl.
+    observations: str = option("q", help="what is fitted", choices=("q", "exact"), cli=False)  # --observations
+    max_iters: int = option(20, help="sysid: Gauss-Newton iterations at most", flag="sysid-iters")
+    bound_factor: float = option(4.0, help="sysid: each positive parameter is fitted within [prior / f, prior * f]",
+                                 flag="sysid-bound-factor")
+    # The gains scale with every other parameter (see ``flags``): hold them where the tension is measured.
+    gains: bool = option(True, help="sysid: fit the actuators' gears too", flag="sysid-gains")
+    window: int = option(sensors.STATE_WINDOW, help="sysid: records each initial state is first estimated from "
+                                                    "(then fitted)", flag="sysid-window")
+    threads: int = option(0, help="rollout threads (0: all cores)", cli=False)  # --threads
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -94,6 +103,14 @@ class SysidFit:
     max_iters: int
     seconds: float
     rms_residual: float  # rad: the fitted model's q against the observed q, over every fitted record
+    iterations: int = 0
+    status: str = ""  # the solver's own words: "norm(dx) < tol.", "maximum iterations reached.", ...
+    objective: tuple[float, ...] = ()  # the objective at each iteration's start
+
+    @property
+    def converged(self) -> bool:
+        """Stopped by a tolerance, not by the iteration budget, a failed factorisation or no improvement."""
+        return self.status in CONVERGED
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,17 +230,17 @@ def _parameters(specs: list[_Spec], starts: np.ndarray):
 @dataclasses.dataclass(frozen=True)
 class _Observed:
     q: np.ndarray  # (N, T, nq) the observed (or exact) q
-    ctrl: np.ndarray  # (N, T, nu) the recorded controls, each held to the next record
+    ctrl: np.ndarray  # (N, T, nu) the observed (or exact) controls, each held to the next record
     dt: float
     record_every: int
 
 
 def _observed(ds: Dataset, cfg: SysidConfig, mj: mujoco.MjModel) -> _Observed:
-    key = "q_obs" if cfg.observations == "q" else "q"
+    key, u_key = ("q_obs", "ctrl_obs") if cfg.observations == "q" else ("q", "ctrl")
     if key not in ds.arrays_in[cfg.split]:
-        raise DatasetError(f"{ds.path} has no observed q ({key}): make it with pipeline data --noise q=SIGMA")
+        raise DatasetError(f"{ds.path} has no observations ({key}): make it with pipeline data --noise q=SIGMA")
     n = min(cfg.trajectories, ds.trajectories(cfg.split))
-    a = ds.read(cfg.split, [key, "ctrl"], trajectories=slice(0, n))
+    a = ds.read(cfg.split, [key, u_key], trajectories=slice(0, n))
     if list(ds.attrs["joint_names"]) != joint_names(mj) or list(ds.attrs["actuator_names"]) != actuator_names(mj):
         raise ValueError(f"the prior has joints {joint_names(mj)} and actuators {actuator_names(mj)}, {ds.path} "
                          f"{list(ds.attrs['joint_names'])} and {list(ds.attrs['actuator_names'])}")
@@ -231,7 +248,7 @@ def _observed(ds: Dataset, cfg: SysidConfig, mj: mujoco.MjModel) -> _Observed:
     if not np.isclose(record_dt, ds.dt, rtol=1e-9, atol=0):
         raise ValueError(f"the prior's timestep {mj.opt.timestep:g} s gives records every {record_dt:g} s, "
                          f"{ds.path}'s are {ds.dt:g} s apart")
-    return _Observed(a[key], a["ctrl"], ds.dt, int(ds.attrs["record_every"]))
+    return _Observed(a[key], a[u_key], ds.dt, int(ds.attrs["record_every"]))
 
 
 def _states(mj: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -317,10 +334,12 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
     estimates = [sensors.estimate_state(q[:cfg.window], obs.dt) for q in obs.q]
     starts = np.array([np.concatenate([q0[residual.ind_q], v0[residual.ind_v]]) for q0, v0 in estimates])
     params = _parameters(specs, starts)
-    start = time.perf_counter()
+    start, printed, trace = time.perf_counter(), io.StringIO(), []
     best, result = sysid.optimize(initial_params=params, residual_fn=residual, optimizer="mujoco", verbose=False,
-                                  max_iters=cfg.max_iters, output=io.StringIO())  # the backend prints otherwise
+                                  max_iters=cfg.max_iters, output=printed,  # the backend prints its summary there
+                                  iter_callback=lambda log: trace.__setitem__(slice(None), list(log)))
     seconds = time.perf_counter() - start
+    ended = re.search(r"Terminated after (\d+) iterations: (.*?) y:", printed.getvalue())
     values = best.as_vector()
     residuals, _, _ = residual(values, best)
     if getattr(result, "jac", None) is None:  # the intervals need the Jacobian at the optimum
@@ -336,4 +355,6 @@ def fit(prior_xml: str, data: Dataset, cfg: SysidConfig = SysidConfig()) -> Sysi
                          for p, v, ci, (f, w) in zip(specs, values[:m], intervals, marks, strict=True)),
         held=tuple(held),
         trajectories=len(obs.q), observations=cfg.observations, max_iters=cfg.max_iters, seconds=seconds,
-        rms_residual=float(np.sqrt(np.mean(residuals[0] ** 2))))
+        rms_residual=float(np.sqrt(np.mean(residuals[0] ** 2))),
+        iterations=int(ended.group(1)) if ended else len(trace), status=ended.group(2) if ended else "unknown",
+        objective=tuple(float(entry.objective) for entry in trace))

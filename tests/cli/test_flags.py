@@ -45,19 +45,48 @@ PHYSICAL = {
 }
 HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": False, "val_trajectories": 2,
        "train_trajectories": 5}
+OBSERVED = {"epochs": 1, "steps_per_epoch": 2, "rollout_steps": 3, "val_trajectories": 1, "observations": "q"}
+SYSID = {"trajectories": 1, "split": "val", "max_iters": 1, "bound_factor": 3.0, "gains": False, "window": 5}
 
 
-def test_every_train_flag_reaches_run_json(joint_h5, tmp_path):
-    assert set(PHYSICAL) | set(HNN) == _cli_fields(TrainConfig), "a TrainConfig field is missing from this test"
-    for kind, values in (("physical", PHYSICAL), ("hnn", HNN)):
+@pytest.fixture(scope="module")
+def observed_joint(tmp_path_factory):
+    from pipeline import load
+    from pipeline.data.generate import generate_file
+
+    return generate_file(tmp_path_factory.mktemp("observed") / "joint.h5", load("joint"),
+                         DataConfig(trajectories=8, seconds=1.0, seed=5, noise=(("q", 1e-3),)))
+
+
+def test_every_train_flag_reaches_run_json(joint_h5, observed_joint, tmp_path):
+    assert set(PHYSICAL) | set(HNN) | set(OBSERVED) == _cli_fields(TrainConfig), \
+        "a TrainConfig field is missing from this test"
+    for kind, values, data in (("physical", PHYSICAL, joint_h5), ("hnn", HNN, joint_h5),
+                               ("node", OBSERVED, observed_joint)):
         defaults = TrainConfig(kind=kind).to_dict()
         changed = {k for k, v in values.items() if v != defaults[k]}
         assert changed == set(values) - {"device"}, f"{kind}: {set(values) - changed} are their defaults"
-        argv = ["train", "--data", str(joint_h5), "--learner", kind, "--out", str(tmp_path / kind), "--quiet"]
+        argv = ["train", "--data", str(data), "--learner", kind, "--out", str(tmp_path / kind), "--quiet"]
         assert main(argv + [a for k, v in values.items() for a in _flag(k, v)]) == 0
         recorded = json.loads((tmp_path / kind / RUN_JSON).read_text())["train_config"]
         assert {k: recorded[k] for k in values} == values
         assert recorded["kind"] == kind
+
+
+def test_every_sysid_flag_reaches_run_json(observed_joint, tmp_path):
+    from pipeline.training.sysid import SysidConfig
+
+    assert set(SYSID) == _cli_fields(SysidConfig), "a SysidConfig field is missing from this test"
+    defaults = dataclasses.asdict(SysidConfig())
+    assert all(v != defaults[k] for k, v in SYSID.items())
+    flags = {"trajectories": "sysid-trajectories", "split": "sysid-split", "max_iters": "sysid-iters",
+             "bound_factor": "sysid-bound-factor", "gains": "sysid-gains", "window": "sysid-window"}
+    argv = ["train", "--data", str(observed_joint), "--learner", "sysid", "--out", str(tmp_path / "sysid"), "--quiet",
+            "--observations", "exact", "--threads", "1"]
+    assert main(argv + [a for k, v in SYSID.items() for a in _flag(flags[k], v)]) == 0
+    recorded = json.loads((tmp_path / "sysid" / RUN_JSON).read_text())["train_config"]
+    assert {k: recorded[k] for k in SYSID} == SYSID
+    assert recorded["observations"] == "exact" and recorded["threads"] == 1 and recorded["kind"] == "sysid"
 
 
 def test_the_physical_learners_default_start_falls_back_where_least_squares_cannot_fit(tmp_path, capsys, fast):
