@@ -27,15 +27,17 @@ def _train(args: argparse.Namespace) -> int:
     if args.out is not None and len(chosen) != 1:
         raise UsageError(f"--out is one run's folder: give one learner, or --runs for {len(chosen)}")
     overrides = given(args, TrainConfig)
-    if args.prior is not None and chosen != [fitted.KIND]:
-        raise UsageError("--prior is the MJCF the sysid learner fits: give --learner sysid alone")
+    prior = overrides.pop("prior", None) if fitted.KIND in chosen else overrides.get("prior")
+    if fitted.KIND in chosen and prior is not None and len(chosen) > 1:
+        raise UsageError("--prior with --learner sysid is the MJCF it fits: give sysid alone, then the residual with "
+                         "--prior RUNS/sysid")
     sysid_cfg = SysidConfig(**given(args, SysidConfig), **{k: overrides[k] for k in ("observations", "threads")
                                                             if k in overrides})
     torch_kinds = [k for k in chosen if k != fitted.KIND]
     configs = [train.config(kind, preset=args.preset, **overrides) for kind in torch_kinds]  # every one checked first
     if fitted.KIND in chosen:
         out = args.out if args.out is not None else args.runs / fitted.KIND
-        run = fitted.train_sysid(sysid_cfg, args.data, out, prior=args.prior,
+        run = fitted.train_sysid(sysid_cfg, args.data, out, prior=None if prior is None else Path(prior),
                                  val_trajectories=overrides.get("val_trajectories", TrainConfig.val_trajectories),
                                  val_horizon_s=overrides.get("val_horizon_s", TrainConfig.val_horizon_s))
         print(f"{fitted.KIND}: {run['stopped']} in {run['seconds']:.0f} s; residual {run['fit']['rms_residual']:.3g} "
@@ -71,8 +73,6 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physical", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--prior", type=Path, help="sysid: the MJCF fitted (default: the dataset's own model, the "
-                                              "oracle case)")
     add_fields(p, TrainConfig, group="training options (each recorded in run.json)")
     add_fields(p, SysidConfig, group="the sysid learner's options (each recorded in run.json)")
     p.set_defaults(run=_train)

@@ -1,10 +1,11 @@
 """Learners of joint dynamics x = (q, p) under controls u: the pure PyTorch core.
 
-Seven kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
+Eight kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
 neural ODE), ``accel`` (a second-order MLP on (q, q')), ``hnn`` (conservative Hamiltonian network),
 ``phnn`` (port-Hamiltonian),
-``structured`` (H = 1/2 p^T Minv(q) p + V(q) with neural terms) and ``physical`` (the same form
-with physical parameters J, K, B, k, b). Each kind's metadata lives on its class. All work in
+``structured`` (H = 1/2 p^T Minv(q) p + V(q) with neural terms), ``physical`` (the same form
+with physical parameters J, K, B, k, b) and ``residual`` (``physical`` started from a prior MJCF,
+plus a neural correction of the generalised force). Each kind's metadata lives on its class. All work in
 physical units on the outside and in scaled units inside (``Scales``, ``fit_scales``).
 """
 

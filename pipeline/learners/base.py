@@ -32,8 +32,11 @@ class Learner(nn.Module):
 
     Class attributes (each kind's metadata, read by training, evaluation and the benchmarks):
         kind: the name in ``LEARNERS``.
-        family: ``"plain"`` (no physical structure), ``"hamiltonian"`` (a learned energy) or
-            ``"physical"`` (physical parameters in a fixed port-Hamiltonian form).
+        family: ``"plain"`` (no physical structure), ``"hamiltonian"`` (a learned energy),
+            ``"physical"`` (physical parameters in a fixed port-Hamiltonian form) or ``"mjcf"`` (started
+            from a prior MJCF's parameters).
+        topology: whether it is handed the mechanism's topology (the couplings, the constraint
+            matrix) and has physical parameters J, K, B, k, b (``init``, ``hold``, ``constant_force``).
         objective: the default one-sample training target: ``"derivative"`` matches the recorded
             (q', p') (``derivative_loss``), ``"next_state"`` the next recorded state
             (``next_state_loss``).
@@ -52,6 +55,7 @@ class Learner(nn.Module):
     objective: ClassVar[str] = "derivative"
     default_lr: ClassVar[float] = 3e-3
     state: ClassVar[str] = "momentum"
+    topology: ClassVar[bool] = False
     default_options: ClassVar[dict[str, Any]] = {}
     has_vector_field: ClassVar[bool] = True
     has_hamiltonian: ClassVar[bool] = False

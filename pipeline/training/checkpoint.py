@@ -45,6 +45,7 @@ def upgrade_train_config(raw: Mapping[str, Any]) -> dict[str, Any]:
     out.setdefault("init", "random")
     out.setdefault("hold", [])
     out.setdefault("observations", "exact")
+    out.setdefault("prior", None)
     return out
 
 

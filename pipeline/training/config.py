@@ -18,7 +18,7 @@ from pipeline.training.checkpoint import DTYPES, upgrade_train_config
 KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
 STOPS = ("best", "plateau")
-INITS = ("auto", "random", "least_squares")
+INITS = ("auto", "random", "least_squares", "prior")
 OBSERVATIONS = ("exact", "q")
 HOLDABLE = ("J", "K", "B", "k", "b")
 
@@ -66,7 +66,11 @@ class TrainConfig:
     init: str | None = option(None, help="physical: least_squares fits J, K, B, k, b (and f) to the training "
                                          "split first, random starts them at 1 in scaled units, auto takes "
                                          "least_squares where the split has free responses enough and random "
-                                         "otherwise (default: the kind's own)", choices=INITS)
+                                         "otherwise; residual: prior, the --prior MJCF's values (default: the "
+                                         "kind's own)", choices=INITS)
+    # A sysid run folder's fitted MJCF, or an MJCF file: what the user knows of the mechanism.
+    prior: str | None = option(None, help="residual (and sysid): the MJCF it starts from, a sysid run folder "
+                                          "(its fitted MJCF) or an MJCF file (sysid default: the dataset's own)")
     # A mechanism's gravity about its operating range, which the springs alone cannot hold.
     constant_force: bool | None = option(None, help="physical: a trainable constant generalised force "
                                                     "(default: the kind's own)")
@@ -123,15 +127,24 @@ class TrainConfig:
         if self.init is None:
             object.__setattr__(self, "init", cls.default_options.get("init", "random"))
         if self.hold is None:  # the kind's held parameters are those of its least-squares start only
-            held = cls.default_options.get("hold", ()) if self.init in ("least_squares", "auto") else ()
+            held = cls.default_options.get("hold", ()) if self.init in ("least_squares", "auto", "prior") else ()
             object.__setattr__(self, "hold", tuple(held))
         object.__setattr__(self, "hold", tuple(self.hold))
         if not set(self.hold) <= set(HOLDABLE):
             raise ValueError(f"hold names physical parameters among {HOLDABLE}, got {list(self.hold)}")
         if self.init not in INITS:
             raise ValueError(f"unknown init {self.init!r}: expected one of {INITS}")
-        if cls.family != "physical" and (self.init != "random" or self.constant_force or self.hold):
+        if not cls.topology and (self.init != "random" or self.constant_force or self.hold):
             raise ValueError(f"--init, --constant-force and --hold are the physical model's, "
+                             f"not {self.kind}'s")
+        if cls.family == "mjcf":
+            if self.prior is None:
+                raise ValueError(f"{self.kind} starts from a prior MJCF: give --prior (a sysid run folder or an "
+                                 f"MJCF file)")
+            if self.init != "prior":
+                raise ValueError(f"{self.kind} starts from its --prior: --init {self.init} is the physical model's")
+        elif self.prior is not None or self.init == "prior":
+            raise ValueError(f"--prior and --init prior are the residual learner's (and --prior sysid's), "
                              f"not {self.kind}'s")
         if self.loss not in LOSSES:
             raise ValueError(f"unknown loss {self.loss!r}: expected one of {LOSSES}")

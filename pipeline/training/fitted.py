@@ -22,8 +22,8 @@ from pipeline.codepaths import code_paths
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, coordinates, sha256
 from pipeline.sim import constraints, simulate
-from pipeline.sim.models import actuator_names, from_xml, joint_names, tendon_names
-from pipeline.training.checkpoint import CHECKPOINT, LAST, RUN_JSON, save_checkpoint, write_record
+from pipeline.sim.models import actuator_names, couplings, from_xml, joint_names, tendon_names
+from pipeline.training.checkpoint import CHECKPOINT, LAST, RUN_JSON, load_checkpoint, save_checkpoint, write_record
 from pipeline.training.sysid import SysidConfig, fit
 
 KIND = "sysid"
@@ -49,6 +49,65 @@ def mismatch(prior: mujoco.MjModel, model: mujoco.MjModel) -> str | None:
             if x != y:
                 return f"the prior's {what[:-1]} {k} is {x!r}, the dataset's model's {y!r}"
     return None
+
+
+def prior_xml(prior: str | Path, ds: Dataset) -> str:
+    """The MJCF text a prior names: a sysid run folder's fitted MJCF, or an MJCF file; checked to have the
+    dataset's joints, tendons and actuators.
+
+    Raises:
+        ValueError: no such file or run folder, a run folder of another learner, or a prior that does not fit.
+    """
+    path = Path(prior)
+    if path.is_dir():
+        payload = load_checkpoint(path / CHECKPOINT)
+        if payload.get("kind") != KIND:
+            raise ValueError(f"--prior {path}: not a sysid run folder (its checkpoint holds no fitted MJCF)")
+        xml = payload["xml"]
+    elif path.is_file():
+        xml = path.read_text()
+    else:
+        raise ValueError(f"--prior {path}: no such MJCF file or sysid run folder")
+    try:
+        mj = mujoco.MjSpec.from_string(xml).compile()
+    except ValueError as err:
+        raise ValueError(f"--prior {path}: not a loadable MJCF ({' '.join(str(err).split())[:120]})") from err
+    different = mismatch(mj, from_xml(ds.model_xml))
+    if different:
+        raise ValueError(f"--prior {path} does not fit {ds.path}: {different}")
+    return xml
+
+
+def physical_start(xml: str, constraint: np.ndarray | None) -> dict[str, tuple[float, ...]]:
+    """``physical``'s parameters read from an MJCF at its reference pose (qpos0, at rest), in physical units:
+
+    J the mass matrix's diagonal (armature and the links' inertia there), K and B the joints' stiffness
+    and damping, k and b the coupling tendons' (in ``models.couplings`` order), G = A^T dtau/du the
+    actuators' generalised force per unit control and f = -A^T (gravity's generalised force), reduced
+    by the constraint matrix A (q_full = A q) where given. What this form cannot hold (off-diagonal
+    inertia, its and gravity's change with q, friction, slack) is left to the residual's correction.
+    """
+    mj = from_xml(xml)
+    mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL  # a unit control on either side of its range
+    d = mujoco.MjData(mj)
+    mujoco.mj_forward(mj, d)
+    mass = np.zeros((mj.nv, mj.nv))
+    mujoco.mj_fullM(mj, d, mass)
+    gravity = -d.qfrc_bias.copy()  # at rest: gravity's generalised force alone
+    gains = np.zeros((mj.nv, mj.nu))
+    for j in range(mj.nu):
+        d.ctrl[:] = 0
+        d.ctrl[j] = 1.0
+        mujoco.mj_forward(mj, d)
+        gains[:, j] = d.qfrc_actuator
+    a = np.eye(mj.nv) if constraint is None else np.asarray(constraint)
+    joints = [mj.jnt_dofadr[j] for j in range(mj.njnt)]
+    tiny = 1e-12  # physical's parameters are positive (log-parametrised): a term the MJCF lacks starts at ~0
+    cs = couplings(mj)
+    return {"J": tuple(np.maximum(np.diag(mass)[joints], tiny)),
+            "K": tuple(np.maximum(mj.jnt_stiffness, tiny)), "B": tuple(np.maximum(mj.dof_damping[joints], tiny)),
+            "k": tuple(max(c.stiffness, tiny) for c in cs), "b": tuple(max(c.damping, tiny) for c in cs),
+            "G": tuple((a.T @ gains).ravel()), "f": tuple(a.T @ gravity)}
 
 
 def _rollout_rmse(xml: str, ds: Dataset, cfg: SysidConfig, trajectories: int, steps: int) -> float:

@@ -32,6 +32,7 @@ from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
+from pipeline.training import fitted
 from pipeline.training.checkpoint import (
     CHECKPOINT,
     DTYPES,
@@ -224,8 +225,8 @@ def resolve_start(cfg: TrainConfig, train: Trajectories) -> Start:
     Raises:
         ValueError: ``least_squares`` asked of a split that cannot fit it.
     """
-    if cfg.init == "random":
-        return Start("random", cfg.hold)
+    if cfg.init in ("random", "prior"):
+        return Start(cfg.init, cfg.hold)
     if cfg.observations == "q":
         return Start("random", (), reason="--init auto: --observations q has no recorded rates to fit; started at "
                                           "random, nothing held")
@@ -250,7 +251,7 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: St
     shared = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(learners.LearnerConfig)
               if f.name in TRAIN_FIELDS}
     extra: dict[str, Any] = {}
-    if learners.LEARNERS[cfg.kind].family == "physical":
+    if learners.LEARNERS[cfg.kind].topology:
         mj = from_xml(ds.model_xml)
         names = joint_names(mj)
         extra["couplings"] = tuple((names.index(c.joint_i), names.index(c.joint_j)) for c in model_couplings(mj))
@@ -259,8 +260,12 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: St
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
     extra["momentum_map"] = cfg.observations == "q"
+    if start.init == "prior":  # the prior's values, as any initial guess, are recorded in the config
+        shared["constant_g"] = True  # its gain matrix is the prior's
+        constraint = np.asarray(extra["constraint_matrix"]) if "constraint_matrix" in extra else None
+        extra["physical_init"] = tuple(fitted.physical_start(fitted.prior_xml(cfg.prior, ds), constraint).items())
     lcfg = learners.LearnerConfig(n=n, m=m, scales=scales, **shared, **extra)
-    if start.init == "least_squares":  # the fit is recorded in the config, as any initial guess
+    if start.init == "least_squares":
         lcfg = dataclasses.replace(lcfg, physical_init=learners.least_squares_init(lcfg, x, xd, u))
     return lcfg
 

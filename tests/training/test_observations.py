@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -47,13 +48,17 @@ QUICK = dict(epochs=2, steps_per_epoch=6, rollout_steps=4, rollout_batch=8, val_
              hidden=(16, 16), observations="q")
 
 
+NOMINAL = str(Path(__file__).resolve().parents[2] / "models" / "finger.xml")
+PRIOR = {"residual": {"prior": NOMINAL}}  # the learners that start from an MJCF are given the nominal one
+
+
 @pytest.mark.parametrize("kind", list(learners.LEARNERS))
 def test_every_learner_trains_on_the_observations_alone(kind, observed_finger, tmp_path):
     corrupted = _corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
     weights = []
     for data in (observed_finger, corrupted):
         out = tmp_path / data.stem
-        run = train(config(kind, **QUICK, lr=1e-3), data, out)
+        run = train(config(kind, **QUICK, lr=1e-3, **PRIOR.get(kind, {})), data, out)
         assert run["train_config"]["observations"] == "q"
         assert run["dataset"]["coordinates"] == ["q_obs_ind", "ctrl_obs"]
         weights.append(load_checkpoint(out / "checkpoint.pt")["weights"])
