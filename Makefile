@@ -28,7 +28,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark sweep clean
+.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark sweep ladder clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -214,6 +214,22 @@ sweep: $(SWEEP_DATASETS:%=data/%.h5) | setup $(if $(filter ray,$(BACKEND)),$(RAY
 	for d in $(SWEEP_DATASETS); do cp benchmark/sweep/$$d/results.json docs/sweep/$$d.json; \
 	    cp benchmark/sweep/$$d/sweep.png docs/sweep/$$d.png; done
 	$(PY) -m pipeline sweep --readme README.md --records docs/sweep/*.json
+
+# The knowledge ladder (pipeline/benchmarks/ladder.py): every learner by what it is given (nothing, energy
+# structure, the topology, the nominal MJCF) on exact labels of the nominal finger, on its noisy q alone, and
+# on the noisy q of the plant (models/finger_plant.xml). The benchmark's search and seeds for every torch
+# learner under one smaller budget, stated here; sysid under its own iteration budget; an interrupted
+# ladder resumes. Its time on 2 cores is in the table's line.
+LADDER_LEARNERS := nn,node,accel,hnn,phnn,structured,physical,residual
+LADDER_BUDGET := --seeds 3 --search-epochs 4 --epochs 12 --steps-per-epoch 50 --patience 4 \
+    --sysid-trajectories 4 --sysid-iters 15
+ladder: data/finger.h5 data/finger_plant.h5 | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
+	$(PY) -m pipeline ladder --nominal data/finger.h5 --plant data/finger_plant.h5 --prior models/finger.xml \
+	    --out benchmark/ladder --learners $(LADDER_LEARNERS) $(LADDER_BUDGET) $(BENCHMARK_BACKEND)
+	mkdir -p docs/ladder
+	cp benchmark/ladder/ladder.json docs/ladder/ladder.json
+	$(PY) -m pipeline ladder --record docs/ladder/ladder.json --readme docs/ladder.md
+	$(PY) -m pipeline ladder --record docs/ladder/ladder.json --readme README.md
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

@@ -24,7 +24,7 @@ STAGES = [
     ("evaluation", [{"metrics"}, {"results", "identification", "figures"}, {"targets"}, {"report"},
                     {"evaluate"}]),
     ("replay", [{"scene"}, {"recording"}, {"replay"}]),
-    ("benchmarks", [{"speed", "protocol"}, {"distributed", "sweep"}, {"scaling"}]),
+    ("benchmarks", [{"speed", "protocol"}, {"distributed", "sweep", "ladder"}, {"scaling"}]),
     ("api", [{"api"}]),  # the public Python API, re-exported lazily by pipeline/__init__.py
     ("cli", [{"common"}, {"data", "learning", "evaluation", "replay", "benchmarks"}, {"main"}]),
     ("__main__", [{"__main__"}]),

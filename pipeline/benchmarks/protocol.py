@@ -47,6 +47,7 @@ from pipeline.evaluation.results import (
 )
 from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.options import option
+from pipeline.training import fitted
 from pipeline.training.checkpoint import RUN_JSON
 
 
@@ -57,7 +58,9 @@ class Protocol:
     Every field but ``evaluate_kwargs`` and ``overrides`` is a flag of ``pipeline benchmark``.
     """
 
-    learners: tuple[str, ...] = option(tuple(learners.LEARNERS), help="the learners, comma-separated")
+    # The learners that start from a prior MJCF need one (the ladder gives it): not in the default.
+    learners: tuple[str, ...] = option(tuple(k for k, c in learners.LEARNERS.items() if c.family != "mjcf"),
+                                       help="the learners, comma-separated (residual with --set residual:prior=...)")
     seeds: int = option(3, help="seeds per learner at its chosen setting")
     lr_factors: tuple[float, ...] = option((1 / 3, 1.0, 3.0), help="the search: the kind's default learning rate "
                                                                     "times these")
@@ -81,11 +84,17 @@ class Protocol:
     # A data-efficiency sweep's size (pipeline.benchmarks.sweep); val, test and test_ood stay whole.
     train_trajectories: int = option(0, help="every run trains on the first this many trajectories of the train "
                                              "split (0: all)")
+    # What a real finger gives: every run trains on the observed angles alone (the multi-step output error).
+    observations: str = option("exact", help="exact: the simulator's states and rates; q: the observed angles and "
+                                             "controls alone, every candidate on the multi-step loss",
+                               choices=("exact", "q"))
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in learners.LEARNERS]
         if unknown or not self.learners:
             raise ValueError(f"unknown learners {unknown}: expected some of {tuple(learners.LEARNERS)}")
+        if self.observations == "q" and not self.rollout_steps:
+            raise ValueError("observations q trains on the multi-step output error: rollout_steps must be >= 1")
         if self.train_trajectories < 0:
             raise ValueError(f"train_trajectories must be >= 0, got {self.train_trajectories}")
         for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience"):
@@ -176,6 +185,8 @@ def _config(kind: str, protocol: Protocol, *, lr_factor: float, rollout: int, se
         cfg.update(rollout_steps=rollout, rollout_start=min(2, rollout))
     if protocol.train_trajectories:
         cfg.update(train_trajectories=protocol.train_trajectories)
+    if protocol.observations != "exact":
+        cfg.update(observations=protocol.observations)
     cfg.update(dict(dict(protocol.overrides).get(kind, ())))
     return cfg
 
@@ -198,15 +209,20 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[str], *,
         cfg = _config(kind, protocol, lr_factor=lr_factor, rollout=rollout, seed=0, epochs=protocol.search_epochs)
         return Job(data, root / "search" / kind / _setting_name(lr_factor, rollout), cfg)
 
-    first = [job(k, f, 0) for k in kinds for f in protocol.lr_factors]
+    # From observations every run trains on the multi-step loss: the learning rate is the whole search.
+    observed = protocol.observations == "q"
+    first_rollout = protocol.rollout_steps if observed else 0
+    first = [job(k, f, first_rollout) for k in kinds for f in protocol.lr_factors]
     records = dict(zip([(j.config["kind"], j.out.name) for j in first], mapper(_train_job, first, protocol.pool_size),
                        strict=True))
-    best_lr = {k: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k, _setting_name(f, 0))]))
+    best_lr = {k: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k, _setting_name(f, first_rollout))]))
                for k in kinds}
-    rollout_kinds = [k for k in kinds if protocol.rollout_steps and learners.LEARNERS[k].has_vector_field]
+    rollout_kinds = [k for k in kinds if protocol.rollout_steps and learners.LEARNERS[k].has_vector_field
+                     and not observed]
     second = [job(k, best_lr[k], protocol.rollout_steps) for k in rollout_kinds]
     # A kind's multi-step run costs in proportion to its one-sample runs: the slowest start first.
-    expected = [max(records[(k, _setting_name(f, 0))]["seconds"] for f in protocol.lr_factors) for k in rollout_kinds]
+    expected = [max(records[(k, _setting_name(f, first_rollout))]["seconds"] for f in protocol.lr_factors)
+                for k in rollout_kinds]
     records.update(zip([(j.config["kind"], j.out.name) for j in second],
                        _longest_first(mapper, _train_job, second, protocol.pool_size, expected), strict=True))
     out = {}
@@ -293,7 +309,7 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], see
     for kind, records in seeds.items():
         identified = [e.identified[kind] for e in evaluations if kind in e.identified]
         models[kind] = BenchmarkModel(
-            family=learners.LEARNERS[kind].family,
+            family=fitted.FAMILY if kind == fitted.KIND else learners.LEARNERS[kind].family,
             setting=searched[kind]["chosen"], search=searched[kind]["candidates"],
             steps=tuple(_steps(r) for r in records),
             seconds=tuple(r["seconds"] for r in records),
@@ -312,8 +328,8 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Any], see
 
 
 def _steps(record: Mapping[str, Any]) -> int:
-    cfg = record["train_config"]
-    return len(record["history"]) * cfg["steps_per_epoch"]
+    """Optimiser steps a run took; a fitted MJCF's, its solver's iterations (one history entry each)."""
+    return len(record["history"]) * record["train_config"].get("steps_per_epoch", 1)
 
 
 def run_dataset(data: Path, out: Path, protocol: Protocol, *,

@@ -10,6 +10,9 @@ from pathlib import Path
 
 from pipeline.benchmarks.protocol import Protocol
 from pipeline.cli.common import (
+    LADDER_BLOCK,
+    LADDER_OOD_BLOCK,
+    LADDER_TARGETS_BLOCK,
     SCALING_BLOCK,
     SWEEP_BLOCK,
     UsageError,
@@ -134,6 +137,53 @@ def add_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--readme", type=Path, help="with --records: the file whose sweep block is rewritten")
     _add_protocol(p)
     p.set_defaults(run=_sweep)
+
+
+def _ladder(args: argparse.Namespace) -> int:
+    from pipeline.benchmarks import ladder
+    from pipeline.training.sysid import SysidConfig
+
+    if args.record is not None:
+        if args.nominal or args.plant:
+            raise UsageError("--record rewrites the blocks from a finished ladder: give no --nominal or --plant")
+        record = json.loads(args.record.read_text())
+        LADDER_BLOCK.emit(ladder.ladder_block(record, "test"), args.readme)
+        for block, text in ((LADDER_OOD_BLOCK, ladder.ladder_block(record, "test_ood")),
+                            (LADDER_TARGETS_BLOCK, ladder.targets_block(record))):
+            if args.readme is None:
+                print(text, end="", flush=True)
+            elif block.begin in args.readme.read_text():  # the README holds the table; docs/ladder.md all three
+                block.write(args.readme, text)
+        return 0
+    if not (args.nominal and args.plant):
+        raise UsageError("give --nominal and --plant (a ladder to run) or --record (a finished one to summarise)")
+    protocol = _protocol(args)
+    sysid_cfg = SysidConfig(**given(args, SysidConfig))
+    with _mapper(args) as kwargs:
+        record = ladder.run_ladder(args.nominal, args.plant, args.prior, args.out, protocol, sysid_cfg,
+                                   progress=lambda text: print(text, flush=True), **kwargs)
+    print(f"wrote {args.out / ladder.LADDER_JSON} ({record['seconds']['total']:.0f} s)", flush=True)
+    print(ladder.ladder_block(record), end="", flush=True)
+    print(ladder.targets_block(record), end="", flush=True)
+    return 0
+
+
+def add_ladder(sub: argparse._SubParsersAction) -> None:
+    from pipeline.training.sysid import SysidConfig
+
+    p = sub.add_parser("ladder", help="the knowledge ladder: every learner by what it is given, on exact labels, "
+                                      "noisy q on the nominal model and noisy q on the plant")
+    p.add_argument("--nominal", type=Path, help="the nominal model's dataset, with observations (data/finger.h5)")
+    p.add_argument("--plant", type=Path, help="the plant's dataset, with observations (data/finger_plant.h5)")
+    p.add_argument("--prior", type=Path, default=Path("models/finger.xml"), help="the nominal MJCF sysid fits and "
+                                                                              "the residual starts from")
+    p.add_argument("--out", type=Path, default=Path("benchmark/ladder"), help="folder for one folder per condition "
+                                                                           "and ladder.json")
+    p.add_argument("--record", type=Path, help="a finished ladder.json: rewrite the blocks of --readme from it")
+    p.add_argument("--readme", type=Path, help="with --record: the file whose ladder blocks are rewritten")
+    _add_protocol(p)
+    add_fields(p, SysidConfig, group="the sysid rung (its own iteration budget)")
+    p.set_defaults(run=_ladder)
 
 
 def add_benchmark(sub: argparse._SubParsersAction) -> None:

@@ -195,3 +195,6 @@ BENCHMARK_BLOCK = Block("benchmark", "python -m pipeline results --readme FILE B
 HEADLINE_BLOCK = Block("headline", "python -m pipeline results --headline --readme FILE BENCHMARK...")
 SCALING_BLOCK = Block("scaling", "python -m pipeline scaling --readme FILE")
 SWEEP_BLOCK = Block("sweep", "python -m pipeline sweep --readme FILE --records SWEEP...")
+LADDER_BLOCK = Block("ladder", "python -m pipeline ladder --readme FILE --record LADDER")
+LADDER_OOD_BLOCK = Block("ladder_ood", "python -m pipeline ladder --readme FILE --record LADDER")
+LADDER_TARGETS_BLOCK = Block("ladder_targets", "python -m pipeline ladder --readme FILE --record LADDER")

@@ -341,6 +341,7 @@ class BenchmarkProtocol(Record):
     workers: int
     judged_on: tuple[str, ...]  # the target sets (``targets.BENCHMARK_TARGET_SETS``) this dataset is judged on
     train_trajectories: int | None = absent()  # of the train split (0: all); absent from older records
+    observations: str | None = absent()  # exact or q (TrainConfig.observations); absent from older records
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,6 +11,7 @@ own integrator on the derivative loss, or, from observations, on the multi-step 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -25,7 +26,7 @@ class Residual(Physical):
     """``residual``: ``physical``'s closed form from a prior, with p' += f_theta(q, q', u).
 
     f_theta's inputs are q, q' and u in scaled units; its output is in units of p_scale / t_scale
-    and its last layer starts at zero. G is the prior's constant gain matrix (``constant_g``).
+    and its last layer starts at zero. G is always a constant matrix (``constant_g``), the prior's.
     """
 
     kind: ClassVar[str] = "residual"
@@ -35,9 +36,7 @@ class Residual(Physical):
     default_options: ClassVar[dict] = {"init": "prior", "constant_force": True, "hold": ("J", "K", "B", "k", "b")}
 
     def __init__(self, config: LearnerConfig) -> None:
-        if not config.constant_g:
-            raise ValueError("residual keeps the prior's constant gain matrix: expected constant_g=True")
-        super().__init__(config)
+        super().__init__(dataclasses.replace(config, constant_g=True))  # G is the prior's constant matrix
         n, m = config.n, config.m
         self.correction = mlp(2 * n + m, n, config.hidden, config.activation, out_gain=0.0)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 
@@ -14,6 +15,9 @@ from pipeline.data.dataset import Dataset
 from pipeline.sim.plan import DataConfig
 from pipeline.training.checkpoint import RUN_JSON
 from pipeline.training.config import TrainConfig
+from pipeline.training.sysid import SysidConfig
+
+MODELS = Path(__file__).resolve().parents[2] / "models"
 
 
 def _flag(name: str, value) -> list[str]:
@@ -46,6 +50,8 @@ PHYSICAL = {
 HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": False, "val_trajectories": 2,
        "train_trajectories": 5}
 OBSERVED = {"epochs": 1, "steps_per_epoch": 2, "rollout_steps": 3, "val_trajectories": 1, "observations": "q"}
+RESIDUAL = {"epochs": 1, "steps_per_epoch": 2, "val_trajectories": 1, "prior": str(MODELS / "joint.xml"),
+            "init": "prior"}
 SYSID = {"trajectories": 1, "split": "val", "max_iters": 1, "bound_factor": 3.0, "gains": False, "window": 5}
 
 
@@ -59,13 +65,14 @@ def observed_joint(tmp_path_factory):
 
 
 def test_every_train_flag_reaches_run_json(joint_h5, observed_joint, tmp_path):
-    assert set(PHYSICAL) | set(HNN) | set(OBSERVED) == _cli_fields(TrainConfig), \
+    assert set(PHYSICAL) | set(HNN) | set(OBSERVED) | set(RESIDUAL) == _cli_fields(TrainConfig), \
         "a TrainConfig field is missing from this test"
     for kind, values, data in (("physical", PHYSICAL, joint_h5), ("hnn", HNN, joint_h5),
-                               ("node", OBSERVED, observed_joint)):
-        defaults = TrainConfig(kind=kind).to_dict()
-        changed = {k for k, v in values.items() if v != defaults[k]}
-        assert changed == set(values) - {"device"}, f"{kind}: {set(values) - changed} are their defaults"
+                               ("node", OBSERVED, observed_joint), ("residual", RESIDUAL, joint_h5)):
+        if kind != "residual":  # its defaults need a prior: --prior is not a default of any kind
+            defaults = TrainConfig(kind=kind).to_dict()
+            changed = {k for k, v in values.items() if v != defaults[k]}
+            assert changed == set(values) - {"device"}, f"{kind}: {set(values) - changed} are their defaults"
         argv = ["train", "--data", str(data), "--learner", kind, "--out", str(tmp_path / kind), "--quiet"]
         assert main(argv + [a for k, v in values.items() for a in _flag(k, v)]) == 0
         recorded = json.loads((tmp_path / kind / RUN_JSON).read_text())["train_config"]
@@ -144,20 +151,22 @@ def test_every_benchmark_flag_reaches_the_protocol():
                                       "--seeds", "2", "--lr-factors", "0.5,2", "--rollout-steps", "4",
                                       "--search-epochs", "3", "--epochs", "5", "--steps-per-epoch", "7",
                                       "--patience", "2", "--horizons", "1,2", "--workers", "1",
-                                      "--judged-on", "vs_plain,identified", "--train-trajectories", "3"])
+                                      "--judged-on", "vs_plain,identified", "--train-trajectories", "3",
+                                      "--observations", "q"])
     protocol = Protocol(**given(args, Protocol))
     assert protocol == Protocol(learners=("nn", "hnn"), seeds=2, lr_factors=(0.5, 2.0), rollout_steps=4,
                                 search_epochs=3, epochs=5, steps_per_epoch=7, patience=2, horizons_s=(1.0, 2.0),
-                                workers=1, judged_on=("vs_plain", "identified"), train_trajectories=3)
+                                workers=1, judged_on=("vs_plain", "identified"), train_trajectories=3,
+                                observations="q")
     assert set(given(args, Protocol)) == _cli_fields(Protocol)
 
 
-@pytest.mark.parametrize("stage", ["data", "train", "benchmark"])
-def test_every_flag_made_from_a_field_has_its_help_and_default(stage, capsys):
+@pytest.mark.parametrize("stage, cls", [("data", DataConfig), ("train", TrainConfig), ("benchmark", Protocol),
+                                        ("train", SysidConfig), ("ladder", Protocol), ("ladder", SysidConfig)])
+def test_every_flag_made_from_a_field_has_its_help_and_default(stage, cls, capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args([stage, "--help"])
     text = "".join(capsys.readouterr().out.split())  # argparse wraps long words too
-    cls = {"data": DataConfig, "train": TrainConfig, "benchmark": Protocol}[stage]
     for f in dataclasses.fields(cls):
         if f.metadata.get("cli"):
             flag = "--" + (f.metadata["flag"] or f.name.replace("_", "-"))

@@ -561,10 +561,10 @@ def test_bad_inputs_are_rejected_with_clear_messages():
 
 
 def test_bad_configs_are_rejected_with_clear_messages():
-    known = "expected one of nn, node, accel, hnn, phnn, structured, physical"
+    known = "expected one of nn, node, accel, hnn, phnn, structured, physical, residual"
     with pytest.raises(ValueError, match=f"unknown learner kind 'lstm'; {known}"):
         build("lstm", LearnerConfig(n=1, m=1))
-    assert list(LEARNERS) == ["nn", "node", "accel", "hnn", "phnn", "structured", "physical"]
+    assert list(LEARNERS) == ["nn", "node", "accel", "hnn", "phnn", "structured", "physical", "residual"]
     with pytest.raises(ValueError, match="integrator 'rk4' for nn"):
         build("nn", LearnerConfig(n=1, m=1, integrator="midpoint"))
     with pytest.raises(ValueError, match="n \\(degrees of freedom\\) >= 1"):
@@ -600,7 +600,8 @@ def test_every_kind_carries_its_metadata_on_its_class():
         assert cls.kind == kind and cls.family in FAMILIES and cls.default_lr > 0
         assert cls.objective == ("derivative" if cls.has_vector_field else "next_state")
     assert {f: [k for k, c in LEARNERS.items() if c.family == f] for f in FAMILIES} == {
-        "plain": ["nn", "node", "accel"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"]}
+        "plain": ["nn", "node", "accel"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"],
+        "mjcf": ["residual"]}
 
 
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "silu", "gelu"])
