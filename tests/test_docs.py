@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -10,6 +11,9 @@ import pytest
 from pipeline.cli.common import (
     BENCHMARK_BLOCK,
     HEADLINE_BLOCK,
+    LADDER_BLOCK,
+    LADDER_OOD_BLOCK,
+    LADDER_TARGETS_BLOCK,
     MODELS_BLOCK,
     RESULTS_BLOCK,
     SCALING_BLOCK,
@@ -19,7 +23,8 @@ from pipeline.cli.common import (
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK, SWEEP_BLOCK)}
+BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK, SWEEP_BLOCK,
+                               LADDER_BLOCK, LADDER_OOD_BLOCK, LADDER_TARGETS_BLOCK)}
 # The benchmark's records the docs quote (make benchmark copies each dataset's results.json here).
 BENCHMARK_RECORDS = sorted((ROOT / "docs" / "benchmark").glob("*.json"))
 # The sweep's (make sweep copies each dataset's results.json and sweep.png here).
@@ -74,3 +79,14 @@ def test_the_sweep_block_is_generated_from_the_records_in_docs():
     assert _block(ROOT / "README.md", SWEEP_BLOCK) == block, "stale: rerun the README step of make sweep"
     for record in SWEEP_RECORDS:
         assert record.with_suffix(".png").is_file(), f"{record.name} has no figure beside it"
+
+
+def test_the_ladder_blocks_are_generated_from_the_record_in_docs():
+    from pipeline.benchmarks.ladder import ladder_block, targets_block
+
+    record = json.loads((ROOT / "docs" / "ladder" / "ladder.json").read_text())
+    assert _block(ROOT / "README.md", LADDER_BLOCK) == ladder_block(record, "test"), "stale: rerun make ladder"
+    page = ROOT / "docs" / "ladder.md"
+    assert _block(page, LADDER_BLOCK) == ladder_block(record, "test")
+    assert _block(page, LADDER_OOD_BLOCK) == ladder_block(record, "test_ood")
+    assert _block(page, LADDER_TARGETS_BLOCK) == targets_block(record)

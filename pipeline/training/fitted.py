@@ -11,6 +11,7 @@ its history.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import time
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ import numpy as np
 
 from pipeline.codepaths import code_paths
 from pipeline.data import sensors
-from pipeline.data.dataset import Dataset, coordinates, sha256
+from pipeline.data.dataset import Dataset, coordinates
 from pipeline.sim import constraints, simulate
 from pipeline.sim.models import actuator_names, couplings, from_xml, joint_names, tendon_names
 from pipeline.training.checkpoint import CHECKPOINT, LAST, RUN_JSON, load_checkpoint, save_checkpoint, write_record
@@ -151,31 +152,24 @@ def train_sysid(cfg: SysidConfig, data_path: Path, out_dir: Path, *, prior: Path
     """
     if not available():
         raise ValueError("the sysid learner needs mujoco.sysid: pip install -e '.[sysid]'")
-    ds = Dataset(data_path)
-    ds.check_finite()
-    prior_xml = Path(prior).read_text() if prior is not None else ds.model_xml
-    try:
-        prior_mj = mujoco.MjSpec.from_string(prior_xml).compile()
-    except ValueError as err:
-        raise ValueError(f"--prior {prior}: not a loadable MJCF ({' '.join(str(err).split())[:120]})") from err
-    different = mismatch(prior_mj, from_xml(ds.model_xml))
-    if different:
-        raise ValueError(f"--prior {prior} does not fit {ds.path}: {different}")
-    t_start = time.perf_counter()
-    result = fit(prior_xml, ds, cfg)
-    coords = coordinates(ds)
-    read = (["q_obs", "ctrl_obs"] if cfg.observations == "q" else ["q", "qdot", "ctrl"])
-    provenance = {**ds.provenance(), "coordinates": read, "coordinate_system": coords.to_dict()}
+    with Dataset(data_path) as ds:
+        ds.check_finite()
+        xml = ds.model_xml if prior is None else prior_xml(prior, ds)
+        t_start = time.perf_counter()
+        result = fit(xml, ds, cfg)
+        coords = coordinates(ds)
+        read = (["q_obs", "ctrl_obs"] if cfg.observations == "q" else ["q", "qdot", "ctrl"])
+        provenance = {**ds.provenance(), "coordinates": read, "coordinate_system": coords.to_dict()}
+        learner_config = {"n": len(coords.joints), "m": len(ds.attrs["actuator_names"])}
+        val = _rollout_rmse(result.xml, ds, cfg, val_trajectories, max(1, round(val_horizon_s / ds.dt)))
     train_config = {"kind": KIND, **dataclasses.asdict(cfg), "prior": None if prior is None else str(prior),
-                    "prior_sha256": None if prior is None else sha256(Path(prior)),
+                    "prior_sha256": hashlib.sha256(xml.encode()).hexdigest(),
                     "val_trajectories": val_trajectories, "val_horizon_s": val_horizon_s, "preset": None}
-    learner_config = {"n": len(coords.joints), "m": len(ds.attrs["actuator_names"])}
-    val = _rollout_rmse(result.xml, ds, cfg, val_trajectories, max(1, round(val_horizon_s / ds.dt)))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / RUN_JSON).unlink(missing_ok=True)  # the old record must not outlive the old fit
     (out_dir / LAST).unlink(missing_ok=True)
-    save_checkpoint(out_dir / CHECKPOINT, {"kind": KIND, "xml": result.xml, "prior_xml": prior_xml,
+    save_checkpoint(out_dir / CHECKPOINT, {"kind": KIND, "xml": result.xml, "prior_xml": xml,
                                            "train_config": train_config, "learner_config": learner_config,
                                            "dataset": provenance})
     history = [{"epoch": i, "train_loss": value} for i, value in enumerate(result.objective)]

@@ -173,3 +173,22 @@ def test_the_evaluation_records_the_observed_protocol(observed_finger, tmp_path)
     assert results["protocol"]["start_record"] == sensors.STATE_WINDOW - 1
     assert set(results["splits"]["test"]["floors"]) == {"mujoco_from_estimate"}
     assert "one_step" not in results["splits"]["test"]["models"]["node"]
+
+
+def test_the_command_line_refuses_bad_input_in_one_line(finger_h5, observed_finger, tmp_path, capsys):
+    from pipeline.cli.main import main
+
+    base = ["train", "--quiet", "--out", str(tmp_path / "run")]
+    cases = [
+        (["--data", str(finger_h5), "--learner", "accel", "--observations", "q", "--rollout-steps", "4"],
+         "pipeline data --noise q=SIGMA"),
+        (["--data", str(observed_finger), "--learner", "sysid", "--prior", str(Path(NOMINAL).with_name("joint.xml"))],
+         "the prior has 1 joints"),
+        (["--data", str(observed_finger), "--learner", "residual", "--observations", "q", "--rollout-steps", "4"],
+         "give --prior"),
+    ]
+    for argv, message in cases:
+        assert main(base + argv) in (1, 2)
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "run").exists()
