@@ -20,7 +20,7 @@ STAGES = [
              {"simulate"}, {"floors"}]),
     ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
-    ("training", [{"checkpoint", "curves", "sysid"}, {"config", "predictions", "fitted"}, {"runs", "train"}]),
+    ("training", [{"checkpoint", "curves", "sysid", "splits"}, {"config", "predictions", "fitted"}, {"runs", "train"}]),
     ("evaluation", [{"metrics"}, {"results", "identification", "figures"}, {"targets"}, {"report"},
                     {"evaluate"}]),
     ("replay", [{"scene"}, {"recording"}, {"replay"}]),

@@ -28,7 +28,6 @@ import torch
 
 from pipeline import learners
 from pipeline.codepaths import code_paths
-from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
@@ -57,6 +56,16 @@ from pipeline.training.config import (  # noqa: F401  (the training API, re-expo
     config,
 )
 from pipeline.training.curves import CURVES, Curves
+from pipeline.training.splits import (
+    Trajectories,
+    load_split,
+    observed_key,
+    observed_split,
+    observed_start,
+    observed_windows,
+    paper_split,
+    windows,
+)
 
 
 class TrainingError(RuntimeError):
@@ -92,67 +101,6 @@ def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> flo
 
 
 # ----------------------------------------------------------------------------- data
-
-
-@dataclasses.dataclass(frozen=True)
-class Trajectories:
-    """One split as tensors: states x = (q, p), their rates, controls; each (N, T, dim).
-
-    From observations (``--observations q``), x = (q, q') and its rates are the smoothing
-    differentiator's estimates from the observed angles (``sensors.smoothed_states``), u the observed
-    controls, and ``q_obs`` the observed angles themselves, which the output-error loss matches.
-    """
-
-    x: torch.Tensor
-    xdot: torch.Tensor
-    u: torch.Tensor
-    q_obs: torch.Tensor | None = None
-
-    @property
-    def n(self) -> int:
-        return self.x.shape[-1] // 2
-
-
-def load_split(ds: Dataset, split: str, keys: tuple[str, str, str, str], dtype: torch.dtype,
-               device: str, trajectories: slice | None = None) -> Trajectories:
-    a = ds.read(split, [*keys, "ctrl"], trajectories=trajectories)
-    q, p, qd, pd = (torch.as_tensor(a[k], dtype=dtype, device=device) for k in keys)
-    u = torch.as_tensor(a["ctrl"], dtype=dtype, device=device)
-    return Trajectories(x=torch.cat([q, p], -1), xdot=torch.cat([qd, pd], -1), u=u)
-
-
-def observed_split(ds: Dataset, split: str, q_key: str, dtype: torch.dtype, device: str,
-                   trajectories: slice | None = None) -> Trajectories:
-    """A split as its sensors saw it: the observed angles ``q_key`` and controls, and the states estimated
-    from them. Nothing else of the file is read."""
-    a = ds.read(split, [q_key, "ctrl_obs"], trajectories=trajectories)
-    q_hat, qd_hat = sensors.smoothed_states(a[q_key], ds.dt)
-    qdd_hat = np.gradient(qd_hat, ds.dt, axis=1)
-    tensor = lambda v: torch.as_tensor(v, dtype=dtype, device=device)  # noqa: E731
-    return Trajectories(x=tensor(np.concatenate([q_hat, qd_hat], -1)),
-                        xdot=tensor(np.concatenate([qd_hat, qdd_hat], -1)), u=tensor(a["ctrl_obs"]),
-                        q_obs=tensor(a[q_key]))
-
-
-def observed_key(ds: Dataset, coords) -> str:
-    """The observed angles in a coordinate system's columns (``q_obs`` or ``q_obs_ind``).
-
-    Raises:
-        DatasetError: a file without observations.
-    """
-    key = "q_obs_ind" if coords.reduced else "q_obs"
-    if key not in ds.arrays_in[ds.splits[0]]:
-        raise DatasetError(f"{ds.path} has no observations ({key}): make it with pipeline data --noise q=SIGMA")
-    return key
-
-
-def paper_split(ds: Dataset, dtype: torch.dtype, device: str) -> Trajectories:
-    """The (750, 4) [q, p, q', p'] table as one trajectory with zero control."""
-    if not ds.has("paper_table"):
-        raise DatasetError(f"{ds.path} has no paper_table (only single-joint datasets do)")
-    table = torch.as_tensor(ds.root("paper_table"), dtype=dtype, device=device)
-    m = len(ds.attrs["actuator_names"])
-    return Trajectories(x=table[None, :, :2], xdot=table[None, :, 2:], u=table.new_zeros(1, len(table), m))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,37 +265,6 @@ def _one_sample_batches(data: Trajectories, cfg: TrainConfig, gen: torch.Generat
             yield data.x[b, t], data.u[b, t], data.xdot[b, t]
 
 
-def _windows(data: Trajectories, k: int, size: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random windows: x_seq (size, k + 1, 2n), u_seq (size, k, m)."""
-    N, T = data.x.shape[:2]
-    b = torch.randint(N, (size,), generator=gen).to(data.x.device)
-    t0 = torch.randint(T - k, (size,), generator=gen).to(data.x.device)
-    steps = torch.arange(k + 1, device=data.x.device)
-    t = t0[:, None] + steps[None]
-    return data.x[b[:, None], t], data.u[b[:, None], t[:, :-1]]
-
-
-def _observed_windows(data: Trajectories, k: int, size: int,
-                      gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Random windows of observed data: the estimated (q, q') at their first record (size, n) each,
-    their controls (size, k, m) and observed angles of records 1 .. k (size, k, n)."""
-    N, T = data.x.shape[:2]
-    b = torch.randint(N, (size,), generator=gen).to(data.x.device)
-    t0 = torch.randint(T - k, (size,), generator=gen).to(data.x.device)
-    t = t0[:, None] + torch.arange(k + 1, device=data.x.device)[None]
-    n, start = data.n, data.x[b, t0]
-    return start[:, :n], start[:, n:], data.u[b[:, None], t[:, :-1]], data.q_obs[b[:, None], t[:, 1:]]
-
-
-def observed_start(data: Trajectories, model: learners.Learner, dt: float) -> tuple[int, torch.Tensor]:
-    """Where a rollout from observations starts (the last record of the first ``STATE_WINDOW``) and the
-    model's own state there, estimated from those records alone (what a user has before t0)."""
-    t0 = sensors.STATE_WINDOW - 1
-    q0, qd0 = sensors.estimate_state(data.q_obs[:, : t0 + 1].cpu().numpy(), dt, at=t0)
-    like = lambda v: torch.as_tensor(v, dtype=data.x.dtype, device=data.x.device)  # noqa: E731
-    return t0, model.state_from_velocity(like(q0), like(qd0))
-
-
 def rollout_rmse(model: learners.Learner, data: Trajectories, dt: float, steps: int) -> float:
     """RMSE of q over ``steps`` records, rolled out from each trajectory's first state (rad); from
     observations, from ``observed_start`` and against the observed angles."""
@@ -370,7 +287,7 @@ VAL_WINDOWS = 512  # the output error's validation windows
 
 def _output_error(model: learners.Learner, data: Trajectories, k: int, size: int, gen: torch.Generator,
                   dt: float) -> torch.Tensor:
-    q0, qd0, us, qs = _observed_windows(data, k, size, gen)
+    q0, qd0, us, qs = observed_windows(data, k, size, gen)
     return learners.output_error_loss(model, model.state_from_velocity(q0, qd0), us, qs, dt)
 
 
@@ -470,7 +387,7 @@ def _train_epoch(state: TrainState, cfg: TrainConfig, data: TrainingData,
         else:
             loss = _objective(model, cfg, x, u, target, dt)
         if horizon and train.q_obs is None and state.step % cfg.rollout_every == 0:
-            xs, us = _windows(train, horizon, cfg.rollout_batch, state.gen)
+            xs, us = windows(train, horizon, cfg.rollout_batch, state.gen)
             roll = learners.rollout_loss(model, xs, us, dt)
             roll_losses.append(float(roll.detach()))
             loss = loss + cfg.rollout_weight * roll
