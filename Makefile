@@ -217,12 +217,11 @@ sweep: $(SWEEP_DATASETS:%=data/%.h5) | setup $(if $(filter ray,$(BACKEND)),$(RAY
 
 # The knowledge ladder (pipeline/benchmarks/ladder.py): every learner by what it is given (nothing, energy
 # structure, the topology, the nominal MJCF) on exact labels of the nominal finger, on its noisy q alone, and
-# on the noisy q of the plant (models/finger_plant.xml). The benchmark's search and seeds for every torch
-# learner under one smaller budget, stated here; sysid under its own iteration budget; an interrupted
-# ladder resumes. Its time on 2 cores is in the table's line.
+# on the noisy q of the plant (models/finger_plant.xml). Every torch learner gets make benchmark's search,
+# seeds and budget; sysid its own iteration budget, stated here; an interrupted ladder resumes. Its time
+# on 2 cores is in the table's line.
 LADDER_LEARNERS := nn,node,accel,hnn,phnn,structured,physical,residual
-LADDER_BUDGET := --seeds 3 --search-epochs 4 --epochs 12 --steps-per-epoch 50 --patience 4 \
-    --sysid-trajectories 4 --sysid-iters 15
+LADDER_BUDGET := --sysid-trajectories 4 --sysid-iters 15
 ladder: data/finger.h5 data/finger_plant.h5 | setup $(if $(filter ray,$(BACKEND)),$(RAY_STAMP))
 	$(PY) -m pipeline ladder --nominal data/finger.h5 --plant data/finger_plant.h5 --prior models/finger.xml \
 	    --out benchmark/ladder --learners $(LADDER_LEARNERS) $(LADDER_BUDGET) $(BENCHMARK_BACKEND)
