@@ -134,7 +134,10 @@ def _cell(results: Mapping[str, Any], kind: str, split: str) -> dict[str, float 
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
-    return None if a is None or b is None or b == 0 else a / b
+    """a / b; inf over a reference of 0 (sysid on exact labels is exact); None where either has no number."""
+    if a is None or b is None:
+        return None
+    return a / b if b != 0 else (np.inf if a > 0 else 1.0)
 
 
 def table(conditions: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
@@ -147,15 +150,22 @@ def table(conditions: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
             cells = {k: _cell(results, k, split) for k in KINDS}
             plain = [c["median"] for k, c in cells.items() if k in PLAIN and c and c["median"] is not None]
             best = min(plain) if plain else None
-            out[name][split] = {k: None if c is None else {**c, "ratio": _ratio(c["median"], best)}
+            out[name][split] = {k: None if c is None else {**c, "ratio": _finite(_ratio(c["median"], best))}
                                 for k, c in cells.items()}
     return out
 
 
+def _finite(value: float | None) -> float | None:
+    return value if value is None or np.isfinite(value) else None
+
+
 def _target(name: str, what: str, value: float | None, threshold: float, ran: bool = True) -> dict[str, Any]:
-    """A verdict: NOT RUN where a learner it compares was not in the ladder, DIVERGED where one has no number."""
-    status = "NOT RUN" if not ran else "DIVERGED" if value is None else "MET" if value <= threshold else "MISSED"
-    return {"name": name, "what": what, "value": value, "threshold": threshold, "status": status}
+    """A verdict: NOT RUN where a learner it compares was not in the ladder, DIVERGED where one has no number;
+    an infinite ratio (over a reference of 0) is MISSED, its value null as JSON has no infinity."""
+    status = ("NOT RUN" if not ran else "DIVERGED" if value is None else "MET" if value <= threshold
+              else "MISSED")
+    return {"name": name, "what": what, "value": value if value is None or np.isfinite(value) else None,
+            "threshold": threshold, "status": status}
 
 
 def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | None]],
@@ -255,6 +265,6 @@ def targets_block(record: Mapping[str, Any]) -> str:
     """One line per ladder target: its verdict and number."""
     lines = []
     for t in record["targets"]:
-        value = "n/a" if t["value"] is None else f"{t['value']:.3g}"
+        value = ("inf" if t["status"] == "MISSED" else "n/a") if t["value"] is None else f"{t['value']:.3g}"
         lines.append(f"- {t['name']}: **{t['status']}**, {value} (target <= {t['threshold']:g}): {t['what']}")
     return "\n".join(lines) + "\n"
