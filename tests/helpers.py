@@ -32,3 +32,22 @@ def satisfy_equalities(mj: mujoco.MjModel, q: np.ndarray) -> np.ndarray:
         q2 = q[mj.jnt_qposadr[mj.eq_obj2id[e]]] if mj.eq_obj2id[e] >= 0 else 0.0
         q[mj.jnt_qposadr[mj.eq_obj1id[e]]] = sum(c[k] * q2**k for k in range(5))
     return q
+
+
+def corrupted_copy(path, out):
+    """A copy of a dataset whose every array but the observations (``sensors.OBSERVATIONS``) holds other,
+    finite values of the same shape: what reads only the observations cannot tell it from the original."""
+    import shutil
+
+    import h5py
+
+    from pipeline.data.sensors import OBSERVATIONS
+
+    shutil.copy(path, out)
+    rng = np.random.default_rng(0)
+    with h5py.File(out, "r+") as f:
+        for split in ("train", "val", "test", "test_ood"):
+            for name, d in f[split].items():
+                if isinstance(d, h5py.Dataset) and name not in OBSERVATIONS and d.dtype.kind == "f":
+                    d[...] = rng.standard_normal(d.shape)
+    return out

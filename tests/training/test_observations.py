@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
 
+from helpers import corrupted_copy
 from pipeline import learners
 from pipeline.data import sensors
 from pipeline.data.dataset import DatasetError
 from pipeline.training.checkpoint import load_checkpoint
 from pipeline.training.train import TrainConfig, config, train
 
-OBSERVED = set(sensors.OBSERVATIONS)
 SIGMA = 1e-3
 
 
@@ -32,18 +30,6 @@ def observed_finger(tmp_path_factory):
                                                           noise=(("q", SIGMA),)))
 
 
-def _corrupted_copy(path, out):
-    """A copy whose every array but the observations holds other (finite) values of the same shape."""
-    shutil.copy(path, out)
-    rng = np.random.default_rng(0)
-    with h5py.File(out, "r+") as f:
-        for split in ("train", "val", "test", "test_ood"):
-            for name, d in f[split].items():
-                if isinstance(d, h5py.Dataset) and name not in OBSERVED and d.dtype.kind == "f":
-                    d[...] = rng.standard_normal(d.shape)
-    return out
-
-
 QUICK = dict(epochs=2, steps_per_epoch=6, rollout_steps=4, rollout_batch=8, val_trajectories=2, val_horizon_s=0.2,
              hidden=(16, 16), observations="q")
 
@@ -54,7 +40,7 @@ PRIOR = {"residual": {"prior": NOMINAL}}  # the learners that start from an MJCF
 
 @pytest.mark.parametrize("kind", list(learners.LEARNERS))
 def test_every_learner_trains_on_the_observations_alone(kind, observed_finger, tmp_path):
-    corrupted = _corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
+    corrupted = corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
     weights = []
     for data in (observed_finger, corrupted):
         out = tmp_path / data.stem
@@ -69,7 +55,7 @@ def test_every_learner_trains_on_the_observations_alone(kind, observed_finger, t
 
 def test_the_exact_protocol_reads_what_the_corruption_changed(observed_finger, tmp_path):
     """The control of the test above: trained on exact labels, the corrupted copy gives other weights."""
-    corrupted = _corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
+    corrupted = corrupted_copy(observed_finger, tmp_path / "corrupted.h5")
     settings = {**QUICK, "observations": "exact"}
     runs = []
     for data in (observed_finger, corrupted):

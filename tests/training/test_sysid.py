@@ -193,22 +193,11 @@ def test_the_sysid_learners_bad_input_is_refused_in_one_line(noisy_joint, joint_
 
 def test_the_sysid_learner_reads_the_observations_alone(noisy_joint, tmp_path):
     """Every array but q_obs and ctrl_obs overwritten in a copy: the same fit, to the bit."""
-    import shutil
-
-    import h5py
-
-    from pipeline.data.sensors import OBSERVATIONS
+    from helpers import corrupted_copy
     from pipeline.training import fitted as fitted_run
     from pipeline.training.checkpoint import load_checkpoint
 
-    corrupted = tmp_path / "corrupted.h5"
-    shutil.copy(noisy_joint, corrupted)
-    rng = np.random.default_rng(0)
-    with h5py.File(corrupted, "r+") as f:
-        for split in ("train", "val", "test", "test_ood"):
-            for name, d in f[split].items():
-                if isinstance(d, h5py.Dataset) and name not in OBSERVATIONS and d.dtype.kind == "f":
-                    d[...] = rng.standard_normal(d.shape)
+    corrupted = corrupted_copy(noisy_joint, tmp_path / "corrupted.h5")
     cfg = SysidConfig(trajectories=1, max_iters=2, gains=False, threads=1)
     xml = []
     for data in (noisy_joint, corrupted):
