@@ -4,7 +4,7 @@ Rows (``RUNGS``): nothing (nn, node, accel); energy structure (hnn, phnn, struct
 (physical); the nominal MJCF (sysid, residual). Columns (``CONDITIONS``): exact labels on the nominal
 model, noisy q only on the nominal model, noisy q only on a plant that is not its nominal model.
 
-Each condition is the benchmark's protocol (``protocol.search`` and ``protocol.train_seeds``: the same
+Each condition is the benchmark's protocol (``protocol.run_dataset``: the same
 learning-rate search on val and budget for every torch learner, several seeds) run on its dataset with
 its observations. The white-box rung is one ``sysid`` fit of the nominal MJCF per condition under its own
 iteration budget; the fit is deterministic, so the same run stands in every seed folder. The residual
@@ -18,17 +18,16 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
-import shutil
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
-from pipeline.benchmarks.protocol import Mapper, Protocol, _evaluate_seed, _map, aggregate, search, train_seeds
-from pipeline.evaluation.report import RESULTS_JSON
+from pipeline.benchmarks.protocol import Mapper, Protocol, _map, run_dataset
+from pipeline.evaluation.results import load
 from pipeline.files import atomic_write_text
 from pipeline.training import fitted
 from pipeline.training.checkpoint import RUN_JSON
@@ -66,48 +65,27 @@ CONDITIONS = (
 )
 
 
-def _sysid_run(data: Path, out: Path, prior: Path, cfg: SysidConfig) -> dict[str, Any]:
-    if (out / RUN_JSON).is_file():  # a finished fit is not redone: the ladder resumes
-        return json.loads((out / RUN_JSON).read_text())
-    return fitted.train_sysid(cfg, data, out, prior=prior)
-
-
 def run_condition(cond: Condition, data: Path, root: Path, prior: Path, protocol: Protocol, sysid_cfg: SysidConfig,
                   *, progress: Callable[[str], None], mapper: Mapper = _map) -> dict[str, Any]:
-    """One column: sysid, then the benchmark's search and seeds for the torch learners (the residual from the
-    fit), every seed folder evaluated with the fit in it. Writes and returns ``root/results.json``."""
-    t0 = time.perf_counter()
+    """One column: sysid, then the benchmark's protocol for the torch learners (the residual from the fit)
+    with the fit in every seed folder. Writes ``root/results.json``; returns it with MuJoCo's floor."""
     fit_dir = root / "sysid_fit"
     progress(f"{cond.name}: sysid from {prior} ({sysid_cfg.max_iters} iterations at most)")
-    fit = _sysid_run(data, fit_dir, prior, dataclasses.replace(sysid_cfg, observations=cond.observations))
+    if not (fit_dir / RUN_JSON).is_file():  # a finished fit is not redone: the ladder resumes
+        fitted.train_sysid(dataclasses.replace(sysid_cfg, observations=cond.observations), data, fit_dir, prior=prior)
     overrides = dict(protocol.overrides)
     overrides["residual"] = (*overrides.get("residual", ()), ("prior", str(fit_dir)))
     proto = dataclasses.replace(protocol, observations=cond.observations, overrides=tuple(overrides.items()))
-    kinds = list(proto.learners)
-    progress(f"{cond.name}: search for {', '.join(kinds)}")
-    searched = search(data, root, proto, kinds, mapper=mapper)
-    seeds = train_seeds(data, root, proto, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper,
-                        expected={k: s["seconds"][s["chosen"]] for k, s in searched.items()})
-    for s in range(proto.seeds):  # one deterministic fit: the same run in every seed folder
-        target = root / f"seed{s}" / fitted.KIND
-        if not (target / RUN_JSON).is_file():
-            shutil.copytree(fit_dir, target, dirs_exist_ok=True)
-    searched[fitted.KIND] = {"chosen": fitted.KIND, "candidates": {}, "seconds": {}}
-    seeds[fitted.KIND] = [fit] * proto.seeds
-    folders = [(root / f"seed{s}", dict(horizons_s=proto.horizons_s, **dict(proto.evaluate_kwargs)))
-               for s in range(proto.seeds)]
-    progress(f"{cond.name}: evaluating {len(folders)} seed folders")
-    evaluations = mapper(_evaluate_seed, folders, proto.pool_size)
-    record = aggregate(cond.name, proto, searched, seeds, evaluations, time.perf_counter() - t0)
-    record.write(root / RESULTS_JSON)
-    out = record.to_dict()
-    out["floors"] = {split: _floor(evaluations, split) for split in SPLITS}
+    out = run_dataset(data, root, proto, progress=lambda text: progress(f"{cond.name}: {text}"), mapper=mapper,
+                      fixed={fitted.KIND: fit_dir})
+    first = load(Path(out["seed_results"][0]))  # MuJoCo from the estimate is the same in every seed folder
+    out["floors"] = {split: _floor(first, split) for split in SPLITS}
     return out
 
 
-def _floor(evaluations: Sequence[Any], split: str) -> float | None:
-    """MuJoCo itself from the estimated state (conditions on observations), the same in every seed folder."""
-    floors = evaluations[0].splits[split].floors
+def _floor(evaluation: Any, split: str) -> float | None:
+    """MuJoCo itself from the estimated state (conditions on observations), or None."""
+    floors = evaluation.splits[split].floors
     if FLOOR not in floors:
         return None
     return floors[FLOOR].horizons[HORIZON].q_rmse.median

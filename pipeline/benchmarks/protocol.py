@@ -332,12 +332,14 @@ def _steps(record: Mapping[str, Any]) -> int:
     return len(record["history"]) * record["train_config"].get("steps_per_epoch", 1)
 
 
-def run_dataset(data: Path, out: Path, protocol: Protocol, *,
-                progress: Callable[[str], None] | None = None, mapper: Mapper = _map) -> dict[str, Any]:
+def run_dataset(data: Path, out: Path, protocol: Protocol, *, progress: Callable[[str], None] | None = None,
+                mapper: Mapper = _map, fixed: Mapping[str, Path] | None = None) -> dict[str, Any]:
     """The whole protocol on one dataset; writes and returns ``out/results.json``.
 
     ``mapper`` runs each batch of runs and evaluations: the local process pool, or the Ray
     backend's (``pipeline.benchmarks.distributed.ray_map``); the results are the same either way.
+    ``fixed``: {kind: a finished run folder} with no search or seed of its own (a deterministic fit,
+    such as sysid's), the same run in every seed folder.
     """
     t0 = time.perf_counter()
     say = progress or (lambda _: None)
@@ -347,6 +349,13 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *,
     say(f"{data}: {protocol.seeds} seeds at " + ", ".join(f"{k} {s['chosen']}" for k, s in searched.items()))
     seeds = train_seeds(data, out, protocol, {k: s["chosen"] for k, s in searched.items()}, mapper=mapper,
                         expected={k: s["seconds"][s["chosen"]] for k, s in searched.items()})
+    for kind, run in (fixed or {}).items():
+        for s in range(protocol.seeds):
+            target = out / f"seed{s}" / kind
+            if not (target / RUN_JSON).is_file():
+                shutil.copytree(run, target, dirs_exist_ok=True)
+        searched[kind] = {"chosen": kind, "candidates": {}, "seconds": {}}
+        seeds[kind] = [json.loads((Path(run) / RUN_JSON).read_text())] * protocol.seeds
     folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
                for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")
