@@ -51,8 +51,15 @@ CONDITIONS = (
     Condition("exact_nominal", "exact labels, nominal model", "nominal", "exact"),
     Condition("q_nominal", "noisy q only, nominal model", "nominal", "q"),
     Condition("q_plant", "noisy q only, the plant", "plant", "q"),
+    # The ablation of free window starts: the same noisy conditions with every window of the learners that take
+    # no prior started from the smoother's estimate (the MJCF rung's starts are the prior's own fits).
+    Condition("q_nominal_smoothed", "noisy q only, nominal model, smoother's window starts", "nominal", "q",
+              window_starts="smoothed"),
+    Condition("q_plant_smoothed", "noisy q only, the plant, smoother's window starts", "plant", "q",
+              window_starts="smoothed"),
 )
-EXACT, NOMINAL, PLANT = (c.name for c in CONDITIONS)
+EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED = (c.name for c in CONDITIONS)
+ABLATION = {NOMINAL_SMOOTHED: NOMINAL, PLANT_SMOOTHED: PLANT}  # each smoothed column and its free one
 # The learners the ladder's own targets compare: the fitted MJCF and the residual on top of it.
 FIT, RESIDUAL = RUNGS[-1].learners
 
@@ -75,8 +82,22 @@ def run_condition(cond: Condition, data: Path, root: Path, protocol: Protocol, *
             out.append(run_dataset(data, root, _with(protocol, mine, observations=cond.observations, judged_on=()),
                                    progress=say, mapper=mapper))
         return out
+    if cond.window_starts is not None:
+        kinds = tuple(k for k in kinds if _starts_windows(k))
+        if not kinds:
+            return []
+        fixed = tuple((k, (*dict(protocol.overrides).get(k, ()), ("window_starts", cond.window_starts)))
+                      for k in kinds)
+        protocol = dataclasses.replace(protocol, overrides=tuple((k, v) for k, v in protocol.overrides
+                                                                 if k not in kinds) + fixed)
     proto = _with(protocol, kinds, observations=cond.observations, judged_on=())
     return [run_dataset(data, root, proto, progress=say, mapper=mapper)]
+
+
+def _starts_windows(kind: str) -> bool:
+    """A learner that takes no prior and whose training windows start where --window-starts says."""
+    return not REGISTRY[kind].takes_prior and "window_starts" in {f.name for f in
+                                                                  dataclasses.fields(REGISTRY[kind].options)}
 
 
 def _shared(protocol: Protocol, kinds: Sequence[str]) -> Protocol:
@@ -110,6 +131,8 @@ def _same_budget(a: BenchmarkProtocol, b: BenchmarkProtocol) -> bool:
 
 def _floor(results: Sequence[BenchmarkResults], split: str, name: str = FROM_ESTIMATE) -> float | None:
     """MuJoCo itself from an estimated state (conditions on observations), or None."""
+    if not results:
+        return None
     floors = load(Path(results[0].seed_results[0])).splits[split].floors  # the same in every seed folder
     return floors[name].horizons[HORIZON].q_rmse.median if name in floors else None
 
@@ -186,7 +209,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                            "sysid's", gap, 0.5, ran))
         out.append(_target("residual_vs_floor", split, "residual on the plant over MuJoCo with the plant itself, "
                            "from the same start estimator", _ratio(res, floor), 1.5, ran))
-        for cond in CONDITIONS:
+        for cond in (c for c in CONDITIONS if c.window_starts is None):
             here = cells[cond.name][split]
             out.append(_target(f"residual_vs_sysid {cond.name}", split, f"residual over sysid alone, "
                                f"{cond.label}", _ratio(median(here[RESIDUAL]), median(here[FIT])), 1.0,
@@ -236,8 +259,9 @@ def run_ladder(nominal: Path, plant: Path, prior: Path, out: Path, protocol: Pro
     errors: dict[str, float] = {}
     if fitter is not None:
         for name, records in results.items():
-            model = next(r.models[fitter] for r in records if fitter in r.models)
-            fits[name] = Fitted(stopped=model.stopped[0], seconds=model.seconds[0])
+            model = next((r.models[fitter] for r in records if fitter in r.models), None)
+            if model is not None:  # not in the ablation's columns
+                fits[name] = Fitted(stopped=model.stopped[0], seconds=model.seconds[0])
         with Dataset(data["nominal"]) as ds:
             errors = _parameter_errors(out / NOMINAL / "seed0" / fitter, ds.model_xml)
     cells = table(results)

@@ -107,7 +107,8 @@ class Residual(Kind):
             read = ["q_obs", "ctrl_obs"] if cfg.observations == "q" else ["q", "qdot", "ctrl"]
             provenance = ds.trained_on(read, coordinates(ds))
         learner_config = {"n": len(coordinates(ds).joints), "m": mj.nu, "nq": mj.nq, "nv": mj.nv,
-                          "ntendon": mj.ntendon, "continuity_rms": result.continuity_rms}
+                          "ntendon": mj.ntendon, "continuity_rms": result.continuity_rms,
+                          "output_scale": result.output_scale}
         train_config = {"kind": self.name, **dataclasses.asdict(cfg),
                         "prior_sha256": hashlib.sha256(xml.encode()).hexdigest(), "preset": None}
         out = Path(out)

@@ -28,6 +28,9 @@ class Condition(Record):
     label: str
     dataset: str  # nominal or plant
     observations: str  # exact or q
+    # Where every torch learner's training windows start (the ablation's smoothed columns); None: each kind's
+    # default (free from observations). Absent before.
+    window_starts: str | None = absent()
 
 
 @dataclasses.dataclass(frozen=True)

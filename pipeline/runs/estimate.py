@@ -69,7 +69,8 @@ def fit_start(roll: Callable[[np.ndarray, np.ndarray], np.ndarray], target: np.n
 
 
 def fit_mujoco_start(mj, roll: Callable[[np.ndarray, np.ndarray], np.ndarray], target: np.ndarray,
-                     qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     qpos: np.ndarray, qvel: np.ndarray, *,
+                     iterations: int = ITERATIONS) -> tuple[np.ndarray, np.ndarray]:
     """``fit_start`` for a MuJoCo model in every joint's coordinates: the independent joints' (q, q') are fitted
     and the joint equalities set the rest.
 
@@ -78,6 +79,7 @@ def fit_mujoco_start(mj, roll: Callable[[np.ndarray, np.ndarray], np.ndarray], t
         roll: (M, nq) qpos, (M, nv) qvel -> (M, T, nq) the model's qpos over the prefix (rows as in ``fit_start``).
         target: (N, T, nq) every joint's observed angles over the prefix.
         qpos, qvel: (N, nq), (N, nv) the first guess.
+        iterations: Levenberg-Marquardt's, at most.
     """
     from pipeline.sim import constraints
 
@@ -91,5 +93,6 @@ def fit_mujoco_start(mj, roll: Callable[[np.ndarray, np.ndarray], np.ndarray], t
         fq[:, iq], fv[:, iv] = q, v
         return constraints.project(mj, red, fq, fv)
 
-    q, v = fit_start(lambda q, v: roll(*full(q, v))[..., iq], target[..., iq], qpos[:, iq], qvel[:, iv])
+    q, v = fit_start(lambda q, v: roll(*full(q, v))[..., iq], target[..., iq], qpos[:, iq], qvel[:, iv],
+                     iterations=iterations)
     return full(q, v)

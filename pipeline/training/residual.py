@@ -33,8 +33,12 @@ from pipeline.options import option
 from pipeline.records.run import OBSERVATION_MODES
 from pipeline.runs import estimate
 from pipeline.sim import constraints, floors, simulate, stepping
-from pipeline.training.config import VAL_HORIZON_S, VAL_TRAJECTORIES, WINDOW_STARTS
+from pipeline.training.config import FREE_START_LR, VAL_HORIZON_S, VAL_TRAJECTORIES, WINDOW_STARTS
 
+# The windows' starts fitted through the prior: from the smoother's guess Gauss-Newton has converged in two
+# iterations (the fit's error then moves in its third digit); every iteration is 2n + 2 rollouts of every window.
+START_ITERATIONS = 2
+OUTPUT_SCALE_RANGE = (1e-3, 1.0)  # the default unit's bounds: a prior exact to the noise, one off by its whole size
 FORCE_FLOOR = 1e-3  # of the largest joint's force scale: a joint the actuators barely reach still gets a scale
 
 
@@ -55,6 +59,13 @@ class ResidualConfig:
     window_s: float = option(0.5, help="residual: each training window's length (s)", flag="residual-window-s")
     lr: float | None = option(None, help="Adam's learning rate (residual: default 2e-3)", cli=False)  # --lr
     hidden: tuple[int, ...] = option((64, 64), help="hidden-layer widths", cli=False)  # --hidden
+    # A prior is off by a force of about its relative error: a prior fitted to the data by a percent of the
+    # actuators' force, one 40 % off by tens of percent. With the correction's unit at that size, Adam's first
+    # steps (each of about the learning rate in every weight) move the rollout by about the prior's own error,
+    # neither throwing it far from the prior's nor taking thousands of steps to reach the force it lacks.
+    output_scale: float | None = option(None, help="residual: the correction's unit, a fraction of each joint's RMS "
+                                                   "actuator force (default: the prior's validation RMSE over the "
+                                                   "angles' spread)", flag="residual-output-scale")
     activation: str = option("tanh", help="the MLP's activation", choices=ACTIVATION_NAMES, cli=False)
     grad_clip: float = option(10.0, help="gradient norm clip", cli=False)  # --grad-clip
     # From observations, as every learner's: free starts (multiple shooting) by default, or the fitted ones held.
@@ -62,6 +73,10 @@ class ResidualConfig:
                                        cli=False)  # --window-starts
     continuity_weight: float = option(1.0, help="free window starts: the continuity term's weight",
                                       cli=False)  # --continuity-weight
+    # The starts are fitted by the prior before training: they move by a fraction of the state's spread, not
+    # by the weights' steps.
+    start_lr: float | None = option(None, help="free window starts: Adam's learning rate of the starts, in units "
+                                               "of the state's scale", cli=False)  # --start-lr
     validate_every: int = option(25, help="residual: validate (and keep the best weights) every this many steps",
                                  flag="residual-validate-every")
     observations: str = option(OBSERVATION_MODES[0], help="what it is trained on", choices=OBSERVATION_MODES,
@@ -83,20 +98,28 @@ class ResidualConfig:
         if min(self.steps, self.windows, self.validate_every, self.val_trajectories) < 1 or self.train_trajectories < 0:
             raise ValueError("residual steps, windows, validate_every and val_trajectories must be >= 1, "
                              "train_trajectories >= 0")
-        if not (self.window_s > 0 and self.val_horizon_s > 0 and self.grad_clip > 0 and self.continuity_weight >= 0):
-            raise ValueError("residual window_s, val_horizon_s and grad_clip must be positive, continuity_weight >= 0")
+        if not (self.window_s > 0 and self.val_horizon_s > 0 and self.grad_clip > 0
+                and (self.output_scale is None or self.output_scale > 0) and self.continuity_weight >= 0):
+            raise ValueError("residual window_s, val_horizon_s, grad_clip and output_scale must be positive, "
+                             "continuity_weight >= 0")
         if self.window_starts is None and self.observations == "q":
             object.__setattr__(self, "window_starts", "free")
         if self.window_starts not in (None, *WINDOW_STARTS):
             raise ValueError(f"window_starts must be one of {WINDOW_STARTS}, got {self.window_starts!r}")
         if self.lr is not None and not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
+        if self.start_lr is not None and not self.start_lr > 0:
+            raise ValueError(f"start_lr must be positive, got {self.start_lr}")
         if self.activation not in ACTIVATION_NAMES:
             raise ValueError(f"activation must be one of {ACTIVATION_NAMES}, got {self.activation!r}")
 
     @property
     def learning_rate(self) -> float:
         return self.DEFAULT_LR if self.lr is None else self.lr
+
+    @property
+    def start_learning_rate(self) -> float:
+        return FREE_START_LR if self.start_lr is None else self.start_lr
 
 
 class Correction(nn.Module):
@@ -160,6 +183,7 @@ class ResidualFit:
     best_step: int
     best_val: float
     continuity_rms: float | None  # rad: the free starts' last continuity gap, in q (None without free starts)
+    output_scale: float  # the correction's unit, a fraction of each joint's RMS actuator force
     seconds: float
     stopped: str
 
@@ -168,9 +192,10 @@ class GradientError(ValueError):
     """A gradient that came out non-finite (one line naming the step and the window)."""
 
 
-def _scales(records: stepping.MjRecords, q: np.ndarray, v: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
-    """The inputs' offsets and spreads, and each joint's force scale: the RMS of the prior's actuator force
-    over the training records (a sample of them)."""
+def _scales(records: stepping.MjRecords, q: np.ndarray, v: np.ndarray, u: np.ndarray,
+            output_scale: float) -> dict[str, np.ndarray]:
+    """The inputs' offsets and spreads, and each joint's force scale: ``output_scale`` of the RMS of the prior's
+    actuator force over the training records (a sample of them)."""
     mj = records.mj
     flat_q, flat_v, flat_u = q.reshape(-1, mj.nq), v.reshape(-1, mj.nv), u.reshape(-1, mj.nu)
     pick = np.linspace(0, len(flat_q) - 1, min(len(flat_q), 2000)).astype(int)
@@ -184,7 +209,7 @@ def _scales(records: stepping.MjRecords, q: np.ndarray, v: np.ndarray, u: np.nda
     inputs = np.concatenate([flat_q[pick], flat_v[pick], lengths, flat_u[pick]], axis=-1)
     force = np.sqrt(np.mean(forces**2, axis=0))
     return {"offset": inputs.mean(0), "scale": np.maximum(inputs.std(0), 1e-6),
-            "force_scale": np.maximum(force, FORCE_FLOOR * force.max() + 1e-9)}
+            "force_scale": output_scale * np.maximum(force, FORCE_FLOOR * force.max() + 1e-9)}
 
 
 def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windows, arrays: dict[str, np.ndarray],
@@ -206,7 +231,7 @@ def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windo
                                        threads=cfg.threads)
         return states[..., slice(*layout["qpos"])]
 
-    q0, v0 = estimate.fit_mujoco_start(mj, roll, target, q0, v0)
+    q0, v0 = estimate.fit_mujoco_start(mj, roll, target, q0, v0, iterations=START_ITERATIONS)
     return np.concatenate([q0, v0], axis=-1)
 
 
@@ -246,16 +271,28 @@ def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[C
     x0 = _starts(mj, ds, cfg, windows, arrays, ctrl)
     q_all, v_all = (sensors.smoothed_states(target, ds.dt) if observed else (arrays["q"], arrays["qdot"]))
     correction = Correction(mj.nq, mj.nv, mj.ntendon, mj.nu, cfg.hidden, cfg.activation)
-    for name, value in _scales(records, q_all, v_all, ctrl).items():
-        getattr(correction, name).copy_(torch.as_tensor(value))
     q_scale = torch.as_tensor(np.maximum(target.reshape(-1, mj.nq).std(0), 1e-6))
+    prior_val = validate(correction)  # the untrained correction is zero: the prior's own error
+    output_scale = cfg.output_scale
+    if output_scale is None:
+        relative = prior_val / float(torch.sqrt(torch.mean(q_scale**2)))
+        output_scale = float(np.clip(relative, *OUTPUT_SCALE_RANGE)) if np.isfinite(relative) else 1.0
+    for name, value in _scales(records, q_all, v_all, ctrl, output_scale).items():
+        getattr(correction, name).copy_(torch.as_tensor(value))
     x_scale = torch.cat([q_scale, torch.as_tensor(np.maximum(v_all.reshape(-1, mj.nv).std(0), 1e-6))])
     free = observed and cfg.window_starts == "free"
-    starts = nn.Parameter(torch.as_tensor(x0)) if free else torch.as_tensor(x0)
-    params = list(correction.parameters()) + ([starts] if free else [])
-    opt = torch.optim.Adam(params, lr=cfg.learning_rate)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps, eta_min=cfg.learning_rate / 20)
-    best_val, best_step, best = validate(correction), 0, {k: v.clone() for k, v in correction.state_dict().items()}
+    # The starts in units of the state's spread, so that their learning rate is one number for every joint.
+    z0 = torch.as_tensor(x0) / x_scale
+    scaled = nn.Parameter(z0.clone()) if free else z0
+    params = list(correction.parameters()) + ([scaled] if free else [])
+    groups = [{"params": list(correction.parameters()), "lr": cfg.learning_rate}]
+    if free:
+        groups.append({"params": [scaled], "lr": cfg.start_learning_rate})
+    opt = torch.optim.Adam(groups)
+    # Cosine decay of every group to a twentieth of its rate.
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(k, cfg.steps) / cfg.steps)))
+    best_val, best_step, best = prior_val, 0, {k: v.clone() for k, v in correction.state_dict().items()}
     history: list[tuple[int, float, float | None]] = []
     gap = None
     for step in range(1, cfg.steps + 1):
@@ -263,6 +300,7 @@ def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[C
         t, s = windows.trajectory[idx], windows.start[idx]
         span = s[:, None] + np.arange(length + 1)
         records.labels = [f"trajectory {a} from record {b}" for a, b in zip(t, s, strict=True)]
+        starts = scaled * x_scale
         pred = rollout(records, correction, starts[idx], ctrl[t[:, None], span], length)
         truth = torch.as_tensor(target[t[:, None], span[:, 1:]])
         loss = torch.mean(((pred[:, 1:, : mj.nq] - truth) / q_scale) ** 2)
@@ -296,5 +334,5 @@ def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[C
             progress({"step": step, "train_loss": history[-1][1],
                       **({"val_rollout_rmse": val} if val is not None else {})})
     return ResidualFit(weights=best, history=tuple(history), best_step=best_step, best_val=best_val,
-                       continuity_rms=gap, seconds=time.perf_counter() - t_start,
+                       continuity_rms=gap, output_scale=output_scale, seconds=time.perf_counter() - t_start,
                        stopped=f"completed {cfg.steps} steps")

@@ -44,9 +44,19 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     assert (full / "finger" / "seed0" / "accel" / "run.json").is_file()
     assert not (full / "finger" / "seed0" / "sysid").exists()
     for cond in ladder.CONDITIONS:
+        cells = record.cells[cond.name]["test"]
+        assert set(cells) == set(ladder.KINDS)
+        if cond.window_starts is not None:  # the ablation: the learners that take no prior, from the smoother
+            assert cells["sysid"] is None and cells["residual"] is None and cells["accel"].ratio == 1.0
+            run = json.loads((tmp_path / "ladder" / cond.name / "seed1" / "accel" / "run.json").read_text())
+            free = json.loads((tmp_path / "ladder" / ladder.ABLATION[cond.name] / "seed1" / "accel" /
+                               "run.json").read_text())
+            assert (run["train_config"]["window_starts"], free["train_config"]["window_starts"]) == \
+                ("smoothed", "free")
+            assert run["train_config"]["observations"] == "q"
+            continue
         for seed in range(2):
             assert (tmp_path / "ladder" / cond.name / f"seed{seed}" / "sysid" / "run.json").is_file()
-        cells = record.cells[cond.name]["test"]
         assert set(cells) == set(ladder.KINDS)
         assert cells["nn"] is None  # not trained here: an empty cell, not a number
         accel, residual, sysid = cells["accel"], cells["residual"], cells["sysid"]
@@ -60,6 +70,7 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     floors = record.floors
     assert floors["exact_nominal"]["test"] is None and floors["q_nominal"]["test"] > 0  # only from estimates
     by_name = {(t.name, t.split): t for t in record.targets}
+    assert not [t for t in record.targets if "smoothed" in t.name]  # the residual's targets are on its columns
     t = by_name[("sysid_vs_floor", "test")]
     assert t.value == pytest.approx(record.cells["q_nominal"]["test"]["sysid"].median / floors["q_nominal"]["test"])
     assert t.status == ("MET" if t.value <= 3 else "MISSED")

@@ -52,7 +52,7 @@ HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": 
        "train_trajectories": 5}
 OBSERVED = {"epochs": 1, "steps_per_epoch": 2, "rollout_steps": 3, "val_trajectories": 1, "observations": "q",
             "window_starts": "free", "continuity_weight": 0.5, "start_lr": 0.01}
-RESIDUAL = {"steps": 2, "windows": 3, "window_s": 0.1, "validate_every": 1}
+RESIDUAL = {"steps": 2, "windows": 3, "window_s": 0.1, "output_scale": 0.05, "validate_every": 1}
 SYSID = {"trajectories": 1, "split": "val", "max_iters": 1, "bound_factor": 3.0, "gains": False, "window": 5,
          "slack": ["cord"], "slack_stiffness": 500.0, "friction": ["hinge"], "friction_max": 0.05,
          "friction_start": 0.002, "transmission": ["torque"],
