@@ -17,10 +17,10 @@ STAGES = [
     ("files", [{"files"}]),  # atomic writes: every stage's files
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
     ("records", [{"codec"}, {"results", "run"}, {"sweep", "ladder"}]),  # every JSON file as typed records
-    ("sim", [{"models"}, {"constraints", "priors"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
+    ("sim", [{"models"}, {"constraints", "priors", "fitted_mjcf"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate"}, {"floors", "stepping"}]),
     ("execution", [{"local", "distributed"}]),  # where batches of jobs run: the data stage's and the benchmarks'
-    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "export", "check"}]),
+    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "export", "check", "logs"}, {"importer"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     # run folders: written by training, read after
     ("runs", [{"checkpoint", "predictions", "estimate"}, {"kind"}, {"folder"}]),

@@ -37,6 +37,10 @@ def _train(args: argparse.Namespace) -> int:
     if args.out is not None and len(chosen) != 1:
         raise UsageError(f"--out is one run's folder: give one learner, or --runs for {len(chosen)}")
     options = {k: v for cls in _option_classes() for k, v in given(args, cls).items()}
+    options = _observations(args.data, options)
+    if args.export_mjcf is not None and chosen != ["sysid"]:
+        raise UsageError(f"--export-mjcf writes the MJCF that sysid fits: train --learner sysid, not "
+                         f"{','.join(chosen)}")
     takers = [k for k in chosen if REGISTRY[k].takes_prior]
     if options.get("prior") is not None and len(takers) > 1:
         raise UsageError(f"--prior is the MJCF that {' and '.join(takers)} each start from: train them one by one "
@@ -56,7 +60,27 @@ def _train(args: argparse.Namespace) -> int:
 
             run = kind.train(cfg, args.data, out, resume=args.resume, progress=show)
         print(f"{kind.summary(run)} -> {out}", flush=True)
+        if args.export_mjcf is not None:
+            from pipeline.kinds.sysid import FITTED_MJCF
+            from pipeline.files import atomic_write_text
+
+            atomic_write_text(args.export_mjcf, (out / FITTED_MJCF).read_text())
+            print(f"wrote {args.export_mjcf}: the prior with every fitted value and its interval noted", flush=True)
     return 0
+
+
+def _observations(data: Path, options: dict) -> dict:
+    """A file of recorded logs (``truth: none``) trains from its observations: ``--observations q`` is implied,
+    and exact labels, which it does not have, are refused in one line."""
+    from pipeline.data.dataset import Dataset
+
+    with Dataset(data) as ds:
+        if not ds.observation_only:
+            return options
+    if options.get("observations", "q") != "q":
+        raise UsageError(f"{data} holds recorded logs, no simulator truth: it trains from the observed angles "
+                         f"(--observations q, implied), not --observations {options['observations']}")
+    return {**options, "observations": "q"}
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:
@@ -73,6 +97,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physical", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--resume", action="store_true", help="continue from the run folder's last.pt")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--export-mjcf", type=Path, help="sysid: also write the fitted MJCF here (the run folder holds it "
+                                                    "as fitted.xml): the prior's text, layout and comments, with "
+                                                    "every fitted value written in and noted with its interval")
     declared: set[str] = set()  # a field two config classes share is one flag, the first class's
     for cls, names in _option_classes().items():
         add_fields(p, cls, skip=declared, group=f"options of {', '.join(names)} (each recorded in run.json)")

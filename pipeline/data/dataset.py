@@ -14,7 +14,10 @@ Layout (schema version 2, documented in docs/data.md):
                                 joint angles and the controls as observed (``pipeline.data.sensors``)
     root attributes             schema_version, model_name, model_sha256, mujoco_version, timestep,
                                 record_every, integrator, seed, config (JSON), joint_names,
-                                actuator_names, independent_joints, versions, created_utc
+                                actuator_names, independent_joints, versions, created_utc; ``truth``:
+                                ``simulated`` (or absent) where the exact arrays are stored, ``none``
+                                in an observation-only file (``pipeline import``: a real finger's logs),
+                                which holds ``q_obs``, ``q_obs_ind`` and ``ctrl_obs`` alone
 """
 
 from __future__ import annotations
@@ -49,6 +52,10 @@ PER_TRAJECTORY = ("time", "excitation", "initial_state")  # a split's datasets t
 
 
 COORDINATES = ("auto", "independent", "full")
+# The ``truth`` root attribute: what the file says of the simulator's exact arrays.
+TRUTH_SIMULATED, TRUTH_NONE = "simulated", "none"
+# What an observation-only file holds per split: the observations, and the times and provenance of its records.
+OBSERVED_ARRAYS = ("q_obs", "q_obs_ind", "ctrl_obs")
 
 
 class DatasetError(ValueError):
@@ -250,13 +257,25 @@ class Dataset:
         return state
 
     @property
+    def observation_only(self) -> bool:
+        """Whether the file declares that it holds no simulator truth (``truth: none``): a real finger's logs."""
+        return self.attrs.get("truth", TRUTH_SIMULATED) == TRUTH_NONE
+
+    @property
     def config(self) -> DataConfig:
+        """The simulation's config; an observation-only file was not simulated and has none.
+
+        Raises:
+            DatasetError: an observation-only file.
+        """
+        if self.observation_only:
+            raise DatasetError(f"{self.path} holds recorded logs (truth: none): it has no simulation config")
         return DataConfig.from_json(self.attrs["config"])
 
     @property
     def conservative(self) -> bool:
         """Whether it was made under the conservative protocol (free responses of a conservative variant)."""
-        return self.config.conservative
+        return False if self.observation_only else self.config.conservative
 
     @property
     def dt(self) -> float:
@@ -309,8 +328,26 @@ class Dataset:
         return tuple(g[key].shape)
 
     def initial_state(self, split: str) -> np.ndarray:
-        """(trajectories, nstate) ``mj_getState`` vectors the trajectories started from (layout: ``describe``)."""
+        """(trajectories, nstate) ``mj_getState`` vectors the trajectories started from (layout: ``describe``).
+
+        Raises:
+            DatasetError: an observation-only file (no exact state is known).
+        """
+        self.refuse_truth(["initial_state"])
         return self._split(split)["initial_state"][()]
+
+    def refuse_truth(self, keys: Sequence[str]) -> None:
+        """Refuses, in one line, simulator truth asked of an observation-only file (``truth: none``).
+
+        Raises:
+            DatasetError: naming the arrays asked for that such a file cannot hold.
+        """
+        if not self.observation_only:
+            return
+        truth = [k for k in keys if k not in (*OBSERVED_ARRAYS, *PER_TRAJECTORY) or k == "initial_state"]
+        if truth:
+            raise DatasetError(f"{self.path} holds observations only (truth: none, recorded logs): it has no exact "
+                               f"{', '.join(truth)}; train and judge it from the observed angles (--observations q)")
 
     def excitation(self, split: str) -> list[dict]:
         return [json.loads(s) for s in self._split(split)["excitation"].asstr()[()]]
@@ -379,6 +416,7 @@ class Dataset:
         """
         g = self._split(split)
         keys = tuple(keys) if keys is not None else self.arrays_in[split]
+        self.refuse_truth(keys)
         missing = [k for k in keys if k not in g]
         if missing:
             have = list(self.arrays_in[split])
@@ -427,7 +465,8 @@ def coordinates(ds: Dataset, choice: str = "auto") -> Coordinates:
     """
     if choice not in COORDINATES:
         raise ValueError(f"unknown coordinates {choice!r}: expected one of {COORDINATES}")
-    reduced = "p_ind" in ds.arrays_in[ds.splits[0]]
+    have = ds.arrays_in[ds.splits[0]]
+    reduced = ("q_obs_ind" if ds.observation_only else "p_ind") in have
     if choice == "independent" and not reduced:
         raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
     system = "independent" if choice == "independent" or (choice == "auto" and reduced) else "full"
@@ -444,6 +483,7 @@ def coordinate_keys(ds: Dataset, choice: str = "auto", state: str = "momentum") 
             without the accelerations a velocity state needs (made before they were stored).
     """
     keys = coordinates(ds, choice).keys(state)
+    ds.refuse_truth(keys)
     if state == "velocity" and keys[3] not in ds.arrays_in[ds.splits[0]]:
         raise DatasetError(f"{ds.path} has no {keys[3]} (written before it was stored): regenerate it with "
                            f"python -m pipeline data")

@@ -1,6 +1,8 @@
 """``sysid``: a prior MJCF fitted to a dataset (``training.sysid.fit``), as a kind whose rollouts are MuJoCo's own.
 
-Its ``checkpoint.pt`` holds the fitted MJCF text (and the prior's), not weights. ``run.json`` holds every
+Its ``checkpoint.pt`` holds the fitted MJCF text (and the prior's), not weights; ``fitted.xml`` beside it is the
+fit as a file to open in MuJoCo's viewer or simulate: the prior's own text, layout and comments, with every fitted
+value written in and noted with its interval (``sim.fitted_mjcf``). ``run.json`` holds every
 fitted parameter with its 95 % interval (the declared extras' among them: a tendon's slack, a joint's friction,
 an actuator's transmission) and the flags on those the data does not identify, what was held
 and why, the solver's status (a fit that stopped on its iteration budget says so, and competes as it is)
@@ -20,15 +22,18 @@ import mujoco
 import numpy as np
 
 from pipeline.codepaths import code_paths
+from pipeline.files import atomic_write_text
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, coordinates
 from pipeline.records.run import RUN_JSON, Best, Epoch, Fit, RunRecord
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, LAST, Checkpoint, mjcf_text, save_checkpoint
 from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
-from pipeline.sim import floors, priors, simulate
+from pipeline.sim import fitted_mjcf, floors, priors, simulate
 from pipeline.sim.models import from_xml
 from pipeline.training.sysid import SysidConfig, check_extras, fit
+
+FITTED_MJCF = "fitted.xml"  # in the run folder: the prior's text with the fitted values written in and noted
 
 
 def available() -> bool:
@@ -143,9 +148,11 @@ class Sysid(Kind):
         out.mkdir(parents=True, exist_ok=True)
         (out / RUN_JSON).unlink(missing_ok=True)  # the old record must not outlive the old fit
         (out / LAST).unlink(missing_ok=True)
+        (out / FITTED_MJCF).unlink(missing_ok=True)
         save_checkpoint(out / CHECKPOINT, Checkpoint(kind=self.name, xml=result.xml, prior_xml=xml,
                                                      train_config=train_config, learner_config=learner_config,
                                                      dataset=provenance.to_dict()).payload())
+        atomic_write_text(out / FITTED_MJCF, fitted_mjcf.annotate(xml, result.xml, result.parameters))
         history = tuple(Epoch(epoch=i, train_loss=value) for i, value in enumerate(result.objective))
         stopped = ("converged" if result.converged else "not converged") + \
             f" after {result.iterations} iterations ({result.status})"
