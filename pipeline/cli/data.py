@@ -1,5 +1,6 @@
-"""Stages of the data: ``models`` (parameter tables), ``data`` (simulate a dataset), ``check``
-(validate a whole file), ``upgrade`` (an older schema) and ``export`` (LeRobot)."""
+"""Stages of the data: ``models`` (parameter tables), ``data`` (simulate a dataset), ``import`` (a real finger's
+logs), ``check`` (validate a whole file), ``upgrade`` (an older schema) and ``export`` (LeRobot, or a logger's
+table)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cli.common import MODELS_BLOCK, add_backend, add_fields, given, ray_config
+from pipeline.cli.common import MODELS_BLOCK, UsageError, add_backend, add_fields, given, ray_config
 from pipeline.sim.models import load, model_names
 from pipeline.sim.plan import DataConfig
 from pipeline.sim.tables import parameter_tables
@@ -76,6 +77,78 @@ def add_data(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_data)
 
 
+def _assignments(text: str) -> tuple[str, str]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    name, value = text.split("=", 1)
+    return name.strip(), value.strip()
+
+
+def _pairs(text: str) -> tuple[tuple[str, str], ...]:
+    """TARGET=COLUMN,TARGET=COLUMN,... (--map)."""
+    return tuple(_assignments(item) for item in text.split(",") if item.strip())
+
+
+def _units(text: str) -> tuple[tuple[str, str], ...]:
+    """deg (every angle), or JOINT=deg,JOINT=rad,... (--units)."""
+    return tuple(("*", item.strip()) if "=" not in item else _assignments(item) for item in text.split(",")
+                 if item.strip())
+
+
+def _split_list(text: str) -> tuple[str, tuple[int, ...]]:
+    """SPLIT=I,J,... (--split)."""
+    name, value = _assignments(text)
+    try:
+        return name, tuple(int(x) for x in value.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SPLIT=I,J,... with trajectory indices, got {text!r}") from None
+
+
+def _import(args: argparse.Namespace) -> int:
+    from pipeline.data.importer import ImportConfig, import_logs
+
+    cfg = ImportConfig(mapping=tuple(p for group in args.map for p in group),
+                       units=tuple(p for group in args.units for p in group), ignore=tuple(args.ignore),
+                       time_column=args.time, rate=args.rate, max_gap=args.max_gap, seconds=args.seconds,
+                       min_seconds=args.min_seconds, splits=tuple(args.split), seed=args.seed)
+    done = import_logs(load(args.model), args.sources, args.out, cfg, overwrite=args.overwrite)
+    print(f"wrote {done.path}: {done.summary()}")
+    return 0
+
+
+def add_import(sub: argparse._SubParsersAction) -> None:
+    from pipeline.data.importer import GAP_RECORDS, MIN_SECONDS, SPLIT_FRACTIONS
+
+    p = sub.add_parser("import", help="a real finger's logs (CSV, Parquet, .npz, LeRobot) as an observation-only "
+                                      "dataset for an MJCF")
+    p.add_argument("--model", required=True, help="the MJCF the logs were recorded on (a path, or a shipped name)")
+    p.add_argument("--from", dest="sources", required=True, type=Path, action="append",
+                   help="a .csv, .parquet or .npz log, or a LeRobot v3 folder (repeat for several; each file, and "
+                        "each LeRobot episode, gives its own trajectories)")
+    p.add_argument("--out", required=True, type=Path, help="output .h5 file")
+    p.add_argument("--map", type=_pairs, action="append", default=[],
+                   help="JOINT=COLUMN,ACTUATOR=COLUMN,...: columns not named as their joint or actuator")
+    p.add_argument("--units", type=_units, action="append", default=[],
+                   help="deg or rad for every angle column, or JOINT=deg,... per joint (default: what the source "
+                        "states, else rad)")
+    p.add_argument("--ignore", type=lambda t: [x.strip() for x in t.split(",") if x.strip()], default=[],
+                   help="columns that map to nothing on purpose, comma-separated")
+    p.add_argument("--time", help="the timestamps' column, in s (default: timestamp, time or t)")
+    p.add_argument("--rate", type=float, help="records per second (default: the median interval, rounded to whole "
+                                              "timesteps of the model)")
+    p.add_argument("--max-gap", type=float, help=f"s between stamps that ends a trajectory (default: {GAP_RECORDS} "
+                                                 f"record intervals)")
+    p.add_argument("--seconds", type=float, help="each trajectory's length in s (default: the shortest stretch's)")
+    p.add_argument("--min-seconds", type=float, default=MIN_SECONDS,
+                   help=f"stretches shorter than this are dropped (default {MIN_SECONDS:g})")
+    p.add_argument("--split", type=_split_list, action="append", default=[],
+                   help="SPLIT=I,J,...: put these trajectories (numbered in the order imported) in SPLIT; the rest "
+                        f"are shuffled with --seed and dealt train, val, test, test_ood by {SPLIT_FRACTIONS}")
+    p.add_argument("--seed", type=int, default=0, help="of the shuffle that deals the trajectories to splits")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.set_defaults(run=_import)
+
+
 def _check(args: argparse.Namespace) -> int:
     from pipeline.data.check import check_file
 
@@ -113,16 +186,42 @@ def add_upgrade(sub: argparse._SubParsersAction) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     from pipeline.data.export import export_lerobot, summary
+    from pipeline.data.logger import LoggerStyle, write_table
 
-    info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite, license=args.license)
-    print(f"wrote {args.out}: {summary(info)}")
+    styled = [f for f in ("units", "jitter", "gap", "trajectories", "seed") if getattr(args, f) is not None]
+    if not args.strip_truth and (styled or args.format != "lerobot"):
+        raise UsageError(f"--format {args.format}{' with --' + ', --'.join(styled) if styled else ''} writes what a "
+                         f"logger writes: give --strip-truth")
+    style = None
+    if args.strip_truth:
+        style = LoggerStyle(**{f: getattr(args, f) for f in styled})
+    if args.format == "lerobot":
+        info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite, license=args.license,
+                              observed=style)
+        print(f"wrote {args.out}: {summary(info)}{' (truth stripped)' if style else ''}")
+        return 0
+    done = write_table(args.data, args.out, args.format, style, overwrite=args.overwrite)
+    sizes = ", ".join(f"{s} {n}" for s, n in done["trajectories"].items())
+    print(f"wrote {args.out}: {done['rows']} rows of {', '.join(done['columns'])} ({sizes} trajectories, one after "
+          f"another; angles in {style.units}, truth stripped)")
     return 0
 
 
 def add_export(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="write a dataset for other tools (LeRobot v3: parquet and metadata)")
+    p = sub.add_parser("export", help="write a dataset for other tools (LeRobot v3: parquet and metadata), or its "
+                                      "observations as a logger's table (--strip-truth)")
     p.add_argument("--data", required=True, type=Path, help="the .h5 dataset")
-    p.add_argument("--format", required=True, choices=["lerobot"], help="the layout to write")
+    p.add_argument("--format", required=True, choices=["lerobot", "csv", "parquet"],
+                   help="the layout to write: a LeRobot v3 folder, or (with --strip-truth) one CSV or Parquet table")
+    p.add_argument("--strip-truth", action="store_true",
+                   help="only what a real finger's logger records: the observed angles and controls, a timestamp "
+                        "column, each named as in the MJCF; no exact state, rate, momentum or energy")
+    p.add_argument("--units", choices=["rad", "deg"], help="--strip-truth: of the angles (default: deg)")
+    p.add_argument("--jitter", type=float, help="--strip-truth: s, each stamp moved by a uniform draw within +/- this "
+                                                "(default: 0, the grid's own stamps)")
+    p.add_argument("--gap", type=float, help="--strip-truth: s between trajectories in a table (default: 1)")
+    p.add_argument("--trajectories", type=int, help="--strip-truth: the first this many of each split (default: all)")
+    p.add_argument("--seed", type=int, help="--strip-truth: of the jitter (default: 0)")
     p.add_argument("--out", required=True, type=Path, help="the folder to write")
     p.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                    help="of the float features: float32 (LeRobot's convention) or float64 (exact)")

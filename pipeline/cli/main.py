@@ -19,6 +19,7 @@ and the Hamiltonian family), their evaluation against MuJoCo, and Rerun recordin
 The stages, in the order data flows:
   models     parameter tables of an MJCF model (any MJCF file works)
   data       simulate a dataset: tendon-finger data --model finger --out data/finger.h5
+  import     a real finger's logs: tendon-finger import --model MY.xml --from LOGS.csv --out data/mine.h5
   check      validate a whole dataset file
   train      train learners: tendon-finger train --data data/finger.h5 --learner nn,physical --runs runs/finger
   evaluate   every run of a folder against MuJoCo: tendon-finger evaluate --runs runs/finger
@@ -33,7 +34,7 @@ exit status: 0 done; 1 a runtime error (a one-line 'error:' on stderr, nothing h
 143 terminated (SIGTERM)."""
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    data.add_models, data.add_data, data.add_check, data.add_upgrade, data.add_export, learning.add_train,
+    data.add_models, data.add_data, data.add_import, data.add_check, data.add_upgrade, data.add_export, learning.add_train,
     evaluation.add_evaluate, evaluation.add_results, replay.add_replay, benchmarks.add_bench,
     benchmarks.add_benchmark, benchmarks.add_sweep, benchmarks.add_ladder, benchmarks.add_scaling,
 ]

@@ -10,6 +10,10 @@ a one-line ``DatasetError`` naming the file and the place):
 3. physics on a sample of records per split: p = M(q) q' with MuJoCo's own M(q) at the stored q
    (and the reduced p_ind = A^T M A q'_ind where the model has joint equalities), within a
    tolerance relative to the split's largest |p|.
+
+An observation-only file (``truth: none``, recorded logs from ``pipeline import``) has no exact arrays and no
+momenta: its schema is checked (the observations' shapes, units and the model's joint and actuator names, each
+split's times evenly spaced and so increasing, no exact array present), and every value finite.
 """
 
 from __future__ import annotations
@@ -22,10 +26,10 @@ import mujoco
 import numpy as np
 
 from pipeline.data import schema, sensors
-from pipeline.data.dataset import SPLIT_ARRAYS, Dataset, DatasetError
+from pipeline.data.dataset import OBSERVED_ARRAYS, SPLIT_ARRAYS, Dataset, DatasetError
 from pipeline.sim import constraints
 from pipeline.sim.mechanics import Mechanics
-from pipeline.sim.models import ModelError, from_xml
+from pipeline.sim.models import ModelError, actuator_names, from_xml, joint_names
 from pipeline.sim.plan import DataConfig
 
 SAMPLES = 200  # records per split on which p = M(q) q' is recomputed: M(q) is one MuJoCo call each
@@ -51,8 +55,14 @@ class CheckReport:
     samples: int
     tolerance: float
 
+    truth: bool = True  # False: an observation-only file, whose momenta there are none to check
+
     def summary(self) -> str:
         sizes = ", ".join(f"{s} {n} x {t}" for s, (n, t) in self.splits.items())
+        if not self.truth:
+            return (f"{self.path}: ok. schema {self.schema_version} ({self.model_name}; {sizes} trajectories x "
+                    f"samples); observations only (truth: none); {self.arrays} arrays finite, times evenly spaced, "
+                    f"names the model's")
         worst = max(self.momentum_error.values(), default=0.0)
         return (f"{self.path}: ok. schema {self.schema_version} ({self.model_name}; {sizes} trajectories x samples); "
                 f"{self.arrays} arrays finite; p = M(q) q' on {self.samples} records per split within {worst:.2g} "
@@ -76,8 +86,12 @@ def _check_root(ds: Dataset) -> mujoco.MjModel:
         mj = from_xml(xml)
     except (ModelError, ValueError) as err:
         raise _fail(ds, f"model_xml does not compile: {' '.join(str(err).split())}") from None
+    for attribute, names in (("joint_names", joint_names(mj)), ("actuator_names", actuator_names(mj))):
+        if list(ds.attrs[attribute]) != names:
+            raise _fail(ds, f"{attribute} {list(ds.attrs[attribute])} are not the model's {names}")
     try:
-        DataConfig.from_json(ds.attrs["config"])
+        if not ds.observation_only:  # recorded logs were imported, not simulated: their config is the import's
+            DataConfig.from_json(ds.attrs["config"])
     except (ValueError, TypeError, KeyError) as err:
         raise _fail(ds, f"config is not a DataConfig: {' '.join(str(err).split())}") from None
     expected_dt = float(ds.attrs["timestep"]) * int(ds.attrs["record_every"])
@@ -91,18 +105,34 @@ def _check_split(ds: Dataset, mj: mujoco.MjModel, red: constraints.Reduction, sp
     steps = len(time)
     if steps < 1 or not np.allclose(np.diff(time), ds.dt, rtol=1e-9, atol=0):
         raise _fail(ds, f"{split}/time is not spaced by record_dt {ds.dt}")
-    expected = list(SPLIT_ARRAYS) + ([] if red.is_trivial else list(REDUCED_ARRAYS))
-    if sensors.observed(ds.config):
-        expected += [k for k in sensors.OBSERVATIONS if k != "q_obs_ind" or not red.is_trivial]
+    observed_only = [k for k in OBSERVED_ARRAYS if k != "q_obs_ind" or not red.is_trivial]
+    if ds.observation_only:
+        expected = observed_only
+        extra = [k for k in ds.arrays_in[split] if k not in expected]
+        if extra or ds.has(f"{split}/initial_state"):
+            raise _fail(ds, f"split {split!r} declares no truth (truth: none) but holds "
+                            f"{extra or ['initial_state']}")
+    else:
+        expected = list(SPLIT_ARRAYS) + ([] if red.is_trivial else list(REDUCED_ARRAYS))
+        if sensors.observed(ds.config):
+            expected += observed_only
     missing = [k for k in expected if k not in ds.arrays_in[split]]
     if missing:
         raise _fail(ds, f"split {split!r} lacks the arrays {missing}")
     if len(ds.excitation(split)) != n:
         raise _fail(ds, f"{split}/excitation holds {len(ds.excitation(split))} entries for {n} trajectories")
+    if ds.observation_only:
+        return _check_arrays(ds, mj, red, split, expected, n, steps)
     initial = ds.initial_state(split)
     if initial.shape != (n, mujoco.mj_stateSize(mj, schema.STATE_SPEC)):
         raise _fail(ds, f"{split}/initial_state has shape {initial.shape}, expected "
                         f"({n}, {mujoco.mj_stateSize(mj, schema.STATE_SPEC)})")
+    return _check_arrays(ds, mj, red, split, expected, n, steps)
+
+
+def _check_arrays(ds: Dataset, mj: mujoco.MjModel, red: constraints.Reduction, split: str, expected: list[str],
+                  n: int, steps: int) -> tuple[int, int]:
+    """Each expected array's shape, and its ``units`` and ``names`` as the model gives them."""
     for key in expected:
         attrs = ds.describe_in(split, key)
         want = schema.describe(mj, key, red)
@@ -166,14 +196,18 @@ def check_file(path: Path, *, samples: int = SAMPLES, tolerance: float = MOMENTU
         red = constraints.reduction(mj)
         sizes = {split: _check_split(ds, mj, red, split) for split in ds.splits}
         ds.check_finite()
+        count = sum(len(ds.arrays_in[s]) + 1 + (not ds.observation_only) for s in ds.splits) + \
+            sum(ds.has(k) for k in ("constraint_matrix", "paper_table"))
+        if ds.observation_only:  # no exact q, q' or p: nothing to hold p = M(q) q' against
+            return CheckReport(path=Path(path), schema_version=int(ds.attrs["schema_version"]),
+                               model_name=str(ds.attrs["model_name"]), splits=sizes, arrays=count, momentum_error={},
+                               samples=0, tolerance=tolerance, truth=False)
         rng = np.random.default_rng(seed)
         errors = {split: _momentum_error(ds, mj, red, split, samples, rng) for split in ds.splits}
         for split, error in errors.items():
             if not error <= tolerance:
                 raise _fail(ds, f"{split}: p differs from M(q) q' by {error:.3g} of max |p| on sampled records "
                                 f"(tolerance {tolerance:g}): the momenta are not this model's")
-        count = sum(len(ds.arrays_in[s]) + 2 for s in ds.splits) + sum(ds.has(k) for k in ("constraint_matrix",
-                                                                                             "paper_table"))
         return CheckReport(path=Path(path), schema_version=int(ds.attrs["schema_version"]),
                            model_name=str(ds.attrs["model_name"]), splits=sizes, arrays=count,
                            momentum_error=errors, samples=samples, tolerance=tolerance)

@@ -24,6 +24,7 @@ Hugging Face dataset card laid out as LeRobot's, with the provenance.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.data import logger
 from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.data.logger import LoggerStyle
 from pipeline.files import atomic_dir
 
 CODEBASE_VERSION = "v3.0"
@@ -273,7 +276,7 @@ def dataset_card(info: dict, *, license: str = CARD_LICENSE) -> str:
 
 
 def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: bool = False,
-                   license: str = CARD_LICENSE) -> dict:
+                   license: str = CARD_LICENSE, observed: LoggerStyle | None = None) -> dict:
     """Writes a dataset file as a LeRobot v3 folder, atomically (nothing is left of a failed export).
 
     The folder holds the frames, LeRobot's metadata and statistics (per episode in ``meta/episodes``,
@@ -286,6 +289,9 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
             ``float64`` (every value exactly as MuJoCo computed it).
         overwrite: replace an existing ``out``.
         license: the dataset card's license identifier (default: none chosen).
+        observed: the truth stripped (``pipeline.data.logger``): each episode's ``observation.state`` is the
+            observed angles and ``action`` the observed controls, named as the MJCF names them, in the style's
+            units, with its jitter on the timestamps; nothing the simulator alone knows is written.
 
     Returns:
         The written ``meta/info.json``.
@@ -296,10 +302,13 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
     out = _check_request(Path(out), dtype, overwrite)
     pa, pq = _pyarrow()
     ds = Dataset(data)
-    layout = _layout(pa, ds, dtype)
+    if observed is not None:
+        observed.check(ds.dt)
+    layout = _layout(pa, ds, dtype, None if observed is None else observed_features(ds, observed, dtype))
     with atomic_dir(out) as tmp:
         files = _DataFiles(pq, tmp, layout.schema)
-        episodes = _write_frames(pa, ds, layout, files)
+        frames = None if observed is None else _logged_frames(ds, observed)
+        episodes = _write_frames(pa, ds, layout, files, frames)
         files.close()
         info = _info(ds, layout, episodes)
         _write_meta(pa, pq, tmp, layout, episodes, info, license)
@@ -340,9 +349,28 @@ class _Layout:
         return self.kinds.index(kind)
 
 
-def _layout(pa, ds: Dataset, dtype: str) -> _Layout:
+def observed_features(ds: Dataset, style: LoggerStyle, dtype: str = "float32") -> dict[str, dict]:
+    """The feature table of an export with the truth stripped: ``observation.state`` the observed angles,
+    ``action`` the observed controls, each column named as its joint or actuator, in the style's units."""
+    first = next(logger.episodes(ds, dataclasses.replace(style, trajectories=1)))
+    joints, actuators = ds.describe("q_obs")["names"], ds.describe("ctrl_obs")["names"]
+    out = {feature: {"dtype": dtype, "shape": [len(names)], "names": list(names),
+                     "units": [first.units[n] for n in names]}
+           for feature, names in (("observation.state", joints), ("action", actuators))}
+    return {**out, **INDEX_FEATURES}
+
+
+def _logged_frames(ds: Dataset, style: LoggerStyle):
+    """(split, index, {feature: (T, dim)}, stamps) of every trajectory as its logger writes it."""
+    joints, actuators = ds.describe("q_obs")["names"], ds.describe("ctrl_obs")["names"]
+    for e in logger.episodes(ds, style):
+        yield e.split, e.index, {"observation.state": np.stack([e.columns[j] for j in joints], -1),
+                                 "action": np.stack([e.columns[a] for a in actuators], -1)}, e.time
+
+
+def _layout(pa, ds: Dataset, dtype: str, feats: dict[str, dict] | None = None) -> _Layout:
     """The export's metadata, read off the file before any frame is written."""
-    feats = features(ds, dtype)
+    feats = features(ds, dtype) if feats is None else feats
     fps = 1.0 / ds.dt
     fps = int(round(fps)) if abs(fps - round(fps)) < 1e-9 else fps
     kinds = sorted({e["kind"] for s in ds.splits for e in ds.excitation(s)})
@@ -403,9 +431,21 @@ class _DataFiles:
         self._writer, self._bytes = None, 0
 
 
-def _write_frames(pa, ds: Dataset, layout: _Layout, files: _DataFiles) -> _Episodes:
-    """Every trajectory as an episode, split after split, into ``files``."""
+def _write_frames(pa, ds: Dataset, layout: _Layout, files: _DataFiles, frames=None) -> _Episodes:
+    """Every trajectory as an episode, split after split, into ``files``; ``frames`` (``_logged_frames``) gives
+    each one's features and stamps where they are not the file's own arrays."""
     episodes = _Episodes()
+    if frames is not None:
+        first: dict[str, int] = {}
+        for split, index, values, stamps in frames:
+            first.setdefault(split, len(episodes.rows))
+            kind = ds.excitation(split)[index]["kind"]
+            columns = _episode_frames(values, stamps.astype(np.float32), layout.dtype, episode=len(episodes.rows),
+                                      frame=episodes.frames, task=layout.task_index(kind))
+            files.write(_frames_table(pa, columns, layout.schema))
+            episodes.add(split, kind, columns, files.chunk, files.file)
+            episodes.splits[split] = f"{first[split]}:{len(episodes.rows)}"
+        return episodes
     for split in ds.splits:
         first = len(episodes.rows)
         values, excitation = _frames(ds, split), ds.excitation(split)

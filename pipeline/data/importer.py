@@ -1,0 +1,467 @@
+"""A real finger's logs as an observation-only dataset: mapped to an MJCF's joints and actuators, resampled to one
+rate, cut into trajectories, assigned to splits, and written as the schema every stage reads, with ``truth: none``.
+
+The steps, each a small function with its own one-line refusal:
+
+- **Mapping** (``mapping``): a log's columns map to the model's joints (encoder angles) and actuators (commands) by
+  name, unless ``--map TARGET=COLUMN`` says otherwise. Every joint or actuator without a column and every column
+  that maps to nothing (and is not ``--ignore``'d) are named together in one line.
+- **Units** (``to_model_units``): a hinge's angles are in rad unless the source says otherwise (a LeRobot
+  feature's ``units``) or ``--units deg`` does (for every angle, or ``--units JOINT=deg`` per joint). An angle
+  beyond its joint's range by more than a turn cannot be in rad: refused, with ``--units deg`` suggested.
+  Commands are taken in the model's units (a tendon motor's tension in N).
+- **Time** (``resample``): the record interval is ``1 / --rate``, by default the median interval of every log,
+  rounded to a whole number of the model's timesteps (each record is that many MuJoCo steps). A log is split where
+  its stamps are more than ``--max-gap`` apart (default ``GAP_RECORDS`` record intervals); each stretch is
+  resampled onto a grid from its first stamp: the angles by linear interpolation between the two samples around
+  each grid time, the commands held from the last sample at or before it (a command holds until the next, as the
+  simulator holds a control to the next record). A grid time within ``SNAP`` of an interval of a sample takes that
+  sample as it is, so that logs stamped on the grid come back bit for bit.
+- **Trajectories** (``cut``): the schema stores trajectories of one length: each stretch is cut into as many whole
+  trajectories of ``--seconds`` as it holds (default: the shortest stretch of at least ``--min-seconds``), in
+  order; what is left over, and stretches shorter than ``--min-seconds``, are dropped, and the provenance counts
+  them. Several files, and a LeRobot folder's episodes, give trajectories in the order given.
+- **Splits** (``assign``): trajectories listed with ``--split SPLIT=I,J,...`` go there; the rest are shuffled with
+  ``--seed`` and dealt to train, val, test and test_ood by ``SPLIT_FRACTIONS`` (each held-out split at least one).
+  Only the user knows which logs are out of distribution: a shuffled test_ood is another in-distribution test.
+
+The file holds, per split, ``time``, ``q_obs`` (every joint, rad), ``q_obs_ind`` (the independent joints, where the
+model has joint equalities), ``ctrl_obs`` and ``excitation`` (each trajectory's source: file, episode, start);
+at the root, the MJCF text as the user wrote it (its comments kept, for sysid's fitted.xml), and the provenance:
+each source's sha256, the mapping, the units, the resampling and the trajectories dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import h5py
+import mujoco
+import numpy as np
+
+from pipeline.data import schema, sensors
+from pipeline.data.dataset import SCHEMA_VERSION, TRUTH_NONE, _versions, check_output
+from pipeline.data.logs import Episode, Log, LogError, read_log
+from pipeline.files import atomic_path
+from pipeline.sim import constraints
+from pipeline.sim.models import Model, actuator_names, check_supported, joint_names
+from pipeline.sim.plan import SPLITS
+
+GAP_RECORDS = 5  # a gap of more than this many record intervals ends a stretch (a logger's dropped samples)
+SNAP = 1e-6  # of a record interval: a grid time this close to a stamp takes that sample exactly
+MIN_SECONDS = 1.0  # shorter stretches are dropped: the observed-prefix start (0.5 s) and a rollout need more
+SPLIT_FRACTIONS = (0.6, 0.15, 0.15, 0.1)  # train, val, test, test_ood of the trajectories not listed
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+RECORDED_NOISE = "recorded: the sensors' own noise, unknown to the file (evaluate estimates it)"
+KIND = "logged"  # every imported trajectory's excitation kind: what drove it is the user's, not the simulator's
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportConfig:
+    """How logs become a dataset (recorded in the file as ``config``).
+
+    Attributes:
+        mapping: (target, column) pairs: a joint's or an actuator's column where it is not named as the target.
+        units: (joint or column, unit) pairs, ``*`` for every angle; units ``rad`` or ``deg``.
+        ignore: columns that map to nothing on purpose.
+        time_column: the timestamps' column (default: ``timestamp``, ``time`` or ``t``).
+        rate: records per second (Hz); default the median interval's, rounded to whole timesteps.
+        max_gap: s between stamps beyond which a stretch ends (default ``GAP_RECORDS`` records).
+        seconds: each trajectory's length (default: the shortest stretch's).
+        min_seconds: stretches shorter than this are dropped.
+        splits: (split, trajectory indices) placed by hand.
+        seed: of the shuffle that deals the rest.
+    """
+
+    mapping: tuple[tuple[str, str], ...] = ()
+    units: tuple[tuple[str, str], ...] = ()
+    ignore: tuple[str, ...] = ()
+    time_column: str | None = None
+    rate: float | None = None
+    max_gap: float | None = None
+    seconds: float | None = None
+    min_seconds: float = MIN_SECONDS
+    splits: tuple[tuple[str, tuple[int, ...]], ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("rate", "max_gap", "seconds"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value}")
+        if not self.min_seconds >= 0:
+            raise ValueError(f"min_seconds must be >= 0, got {self.min_seconds}")
+        bad = [u for _, u in self.units if u not in ANGLE_UNITS]
+        if bad:
+            raise ValueError(f"units must be among {', '.join(ANGLE_UNITS)}, got {bad}")
+        unknown = [s for s, _ in self.splits if s not in SPLITS]
+        if unknown:
+            raise ValueError(f"unknown split(s) {unknown}: expected among {', '.join(SPLITS)}")
+        listed = [i for _, idx in self.splits for i in idx]
+        if len(set(listed)) != len(listed) or any(i < 0 for i in listed):
+            raise ValueError(f"a trajectory is listed in two splits, or below 0: {dict(self.splits)}")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """One imported trajectory: (T, nq) angles in rad and (T, nu) commands on the record grid, and its source."""
+
+    q: np.ndarray
+    ctrl: np.ndarray
+    source: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Imported:
+    """What ``import_logs`` wrote: the file, its splits' sizes and the provenance it records."""
+
+    path: Path
+    splits: dict[str, int]
+    records: int
+    dt: float
+    provenance: dict
+
+    def summary(self) -> str:
+        sizes = ", ".join(f"{s} {n}" for s, n in self.splits.items())
+        dropped = self.provenance["resampling"]["dropped_records"]
+        return (f"{sizes} trajectories x {self.records} records at {1 / self.dt:g} Hz (truth: none); "
+                f"{dropped} records dropped at stretch ends")
+
+
+# ----------------------------------------------------------------------------- mapping and units
+
+
+def mapping(mj: mujoco.MjModel, log: Log, cfg: ImportConfig) -> tuple[dict[str, str], dict[str, str]]:
+    """({joint: column}, {actuator: column}) of one log.
+
+    Raises:
+        LogError: a ``--map`` target that is no joint or actuator, or a column the log lacks; joints or actuators
+            without a column and columns that map to nothing, all named in one line.
+    """
+    joints, actuators = joint_names(mj), actuator_names(mj)
+    given = dict(cfg.mapping)
+    unknown = [t for t in given if t not in joints and t not in actuators]
+    if unknown:
+        raise LogError(f"--map names {unknown}, which are no joints or actuators of the model: its joints are "
+                       f"{joints}, its actuators {actuators}")
+    absent = [c for c in given.values() if c not in log.columns]
+    if absent:
+        raise LogError(f"{log.path}: --map names column(s) {absent} it does not have: its columns are "
+                       f"{list(log.columns)}")
+    column = {t: given.get(t, t) for t in [*joints, *actuators]}
+    lacking = [t for t, c in column.items() if c not in log.columns]
+    used = set(column.values())
+    unmapped = [c for c in log.columns if c not in used and c not in cfg.ignore]
+    if lacking or unmapped:
+        parts = []
+        missing_joints = [t for t in lacking if t in joints]
+        missing_actuators = [t for t in lacking if t in actuators]
+        if missing_joints:
+            parts.append(f"no column for joint(s) {missing_joints}")
+        if missing_actuators:
+            parts.append(f"no column for actuator(s) {missing_actuators}")
+        if unmapped:
+            parts.append(f"column(s) {unmapped} map to nothing")
+        raise LogError(f"{log.path}: {'; '.join(parts)}: name them with --map TARGET=COLUMN or leave columns out "
+                       f"with --ignore COLUMN (columns: {list(log.columns)})")
+    return {j: column[j] for j in joints}, {a: column[a] for a in actuators}
+
+
+def joint_units(mj: mujoco.MjModel, log: Log, joints: Mapping[str, str], cfg: ImportConfig) -> dict[str, str]:
+    """Each joint's angle unit: ``--units`` for it (by joint or column name) or for every angle, else what the
+    source says, else rad (m for a slide, whose unit is not converted).
+
+    Raises:
+        LogError: a ``--units`` name that is no joint or column, degrees given for a slide joint, or a unit the
+            source states that is no angle unit.
+    """
+    given = dict(cfg.units)
+    names = set(joints) | set(joints.values())
+    stray = [k for k in given if k != "*" and k not in names]
+    if stray:
+        raise LogError(f"--units names {stray}, which are no joints or their columns: {sorted(names)}")
+    out = {}
+    for j, (name, column) in enumerate(joints.items()):
+        slide = int(mj.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_SLIDE)
+        unit = given.get(name, given.get(column, given.get("*", log.units.get(column, "m" if slide else "rad"))))
+        if slide:
+            if unit != "m":
+                raise LogError(f"{log.path}: joint {name!r} slides: its column {column!r} is in m, not {unit}")
+        elif unit not in ANGLE_UNITS:
+            raise LogError(f"{log.path}: column {column!r} is stated in {unit!r}: an angle is in rad or deg "
+                           f"(--units {name}=deg)")
+        out[name] = unit
+    return out
+
+
+def to_model_units(mj: mujoco.MjModel, log: Log, episode: Episode, joints: Mapping[str, str],
+                   units: Mapping[str, str]) -> np.ndarray:
+    """(T, nq) the episode's angles in the model's units, checked against each limited joint's range.
+
+    Raises:
+        LogError: an angle beyond its joint's range by more than a turn (in rad, ``--units deg`` is suggested).
+    """
+    q = np.empty((len(episode.time), len(joints)))
+    for j, (name, column) in enumerate(joints.items()):
+        q[:, j] = episode.columns[column] * ANGLE_UNITS.get(units[name], 1.0)
+        if not mj.jnt_limited[j] or units[name] == "m":
+            continue
+        lo, hi = mj.jnt_range[j]
+        beyond = np.maximum(lo - q[:, j], q[:, j] - hi)
+        if (beyond > 2 * math.pi).any():
+            i = int(np.argmax(beyond))
+            hint = ": are they degrees? (--units deg)" if units[name] == "rad" else ""
+            raise LogError(f"{log.where(episode, i, column)}: {episode.columns[column][i]:g} {units[name]} is beyond "
+                           f"joint {name}'s range [{lo:g}, {hi:g}] rad by more than a turn{hint}")
+    return q
+
+
+# ----------------------------------------------------------------------------- time
+
+
+def record_interval(mj: mujoco.MjModel, logs: Sequence[Log], rate: float | None) -> tuple[float, int]:
+    """(record interval in s, MuJoCo steps per record): ``1 / rate``, or the median interval of every log's
+    stamps rounded to whole timesteps.
+
+    Raises:
+        LogError: a rate whose interval is not a whole number of the model's timesteps, or logs of one sample.
+    """
+    step = float(mj.opt.timestep)
+    if rate is not None:
+        every = round(1.0 / rate / step)
+        if every < 1 or not math.isclose(every * step, 1.0 / rate, rel_tol=1e-9):
+            raise LogError(f"--rate {rate:g} Hz gives records every {1 / rate:g} s, not a whole number of the model's "
+                           f"{step:g} s timestep: choose a rate of 1 / (k x {step:g} s)")
+        return every * step, every
+    intervals = np.concatenate([np.diff(e.time) for log in logs for e in log.episodes])
+    if intervals.size == 0:
+        raise LogError(f"{logs[0].path}: one sample per episode gives no interval: give --rate")
+    every = max(1, round(float(np.median(intervals)) / step))
+    return every * step, every
+
+
+def stretches(episode: Episode, max_gap: float) -> list[slice]:
+    """The episode's samples between gaps longer than ``max_gap`` s, as slices, in order."""
+    cuts = np.flatnonzero(np.diff(episode.time) > max_gap) + 1
+    bounds = [0, *cuts.tolist(), len(episode.time)]
+    return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def resample(t: np.ndarray, q: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(grid times, angles, commands) on the grid ``t[0] + k dt`` up to the last stamp: angles linearly
+    interpolated, commands held from the last sample at or before each grid time (module docstring).
+
+    Args:
+        t: (S,) increasing stamps (s); q: (S, nq) angles; u: (S, nu) commands.
+        dt: the record interval (s).
+    """
+    count = int(math.floor((t[-1] - t[0]) / dt + SNAP)) + 1
+    grid = t[0] + dt * np.arange(count)
+    tol = SNAP * dt
+    right = np.clip(np.searchsorted(t, grid, side="right"), 1, len(t))  # first stamp after each grid time
+    left = right - 1
+    exact_left = np.abs(t[left] - grid) <= tol
+    nxt = np.minimum(right, len(t) - 1)
+    exact_right = (np.abs(t[nxt] - grid) <= tol) & (nxt != left)
+    left = np.where(exact_right, nxt, left)
+    exact = exact_left | exact_right
+    span = t[nxt] - t[left]
+    w = np.where(exact | (span <= 0), 0.0, (grid - t[left]) / np.where(span > 0, span, 1.0))[:, None]
+    q_grid = np.where(exact[:, None], q[left], (1.0 - w) * q[left] + w * q[nxt])
+    return grid, q_grid, u[left]
+
+
+# ----------------------------------------------------------------------------- trajectories and splits
+
+
+def cut(pieces: Sequence[tuple[np.ndarray, np.ndarray, dict]], dt: float, seconds: float | None,
+        min_seconds: float) -> tuple[list[Trajectory], int, int]:
+    """Stretches (q, ctrl, source) cut into trajectories of one length: (trajectories, records each, records
+    dropped).
+
+    Raises:
+        LogError: no stretch as long as ``min_seconds`` or ``seconds``.
+    """
+    least = int(math.ceil(min_seconds / dt - SNAP)) + 1
+    kept = [p for p in pieces if len(p[0]) >= least]
+    if seconds is not None:
+        records = int(round(seconds / dt)) + 1
+    elif kept:
+        records = min(len(p[0]) for p in kept)
+    else:
+        records = least
+    longest = max((len(p[0]) for p in pieces), default=0)
+    if not kept or records > longest:
+        want = (records - 1) * dt if seconds is not None else min_seconds
+        raise LogError(f"no stretch of the logs is {want:g} s long (the longest is {(longest - 1) * dt:g} s between "
+                       f"gaps): lower --seconds or --min-seconds, or raise --max-gap")
+    out, dropped = [], sum(len(p[0]) for p in pieces if len(p[0]) < least)
+    for q, u, source in kept:
+        whole = len(q) // records
+        dropped += len(q) - whole * records
+        for k in range(whole):
+            at = slice(k * records, (k + 1) * records)
+            out.append(Trajectory(q=q[at], ctrl=u[at], source={**source, "start_s": source["start_s"] + k * records * dt}))
+    return out, records, dropped
+
+
+def assign(count: int, cfg: ImportConfig) -> dict[str, list[int]]:
+    """Each split's trajectory indices: the listed ones where listed, the rest shuffled with the seed and dealt by
+    ``SPLIT_FRACTIONS``.
+
+    Raises:
+        LogError: a listed index beyond the trajectories, too few trajectories for every split, or a split left
+            empty.
+    """
+    listed = {s: list(idx) for s, idx in cfg.splits}
+    beyond = [i for idx in listed.values() for i in idx if i >= count]
+    if beyond:
+        raise LogError(f"--split lists trajectories {beyond}, beyond the {count} the logs give (0..{count - 1})")
+    rest = [i for i in range(count) if all(i not in idx for idx in listed.values())]
+    order = np.random.default_rng(cfg.seed).permutation(len(rest))
+    rest = [rest[k] for k in order]
+    open_splits = [s for s in SPLITS if s not in listed]
+    fractions = np.array([SPLIT_FRACTIONS[SPLITS.index(s)] for s in open_splits])
+    counts = {}
+    if open_splits:
+        share = fractions / fractions.sum() * len(rest)
+        for s, x in zip(open_splits, share, strict=True):
+            counts[s] = int(math.floor(x)) if s == "train" else max(1, int(round(x)))
+        counts[open_splits[0]] = len(rest) - sum(v for s, v in counts.items() if s != open_splits[0])
+    out = {s: sorted(listed.get(s, [])) for s in SPLITS}
+    at = 0
+    for s in open_splits:
+        take = max(0, counts[s])
+        out[s] = sorted(rest[at : at + take])
+        at += take
+    empty = [s for s in SPLITS if not out[s]]
+    if empty:
+        raise LogError(f"the logs give {count} trajectories, too few for every split: {empty} would be empty (each of "
+                       f"{', '.join(SPLITS)} needs one): record more, cut shorter ones with --seconds, or list them "
+                       f"with --split")
+    return out
+
+
+# ----------------------------------------------------------------------------- the whole import
+
+
+def _trajectories(mj: mujoco.MjModel, logs: Sequence[Log], cfg: ImportConfig
+                  ) -> tuple[list[Trajectory], int, int, float, int, dict]:
+    dt, every = record_interval(mj, logs, cfg.rate)
+    max_gap = cfg.max_gap if cfg.max_gap is not None else GAP_RECORDS * dt
+    pieces, sources = [], []
+    for log in logs:
+        joints, actuators = mapping(mj, log, cfg)
+        units = joint_units(mj, log, joints, cfg)
+        for episode in log.episodes:
+            q = to_model_units(mj, log, episode, joints, units)
+            u = np.stack([episode.columns[c] for c in actuators.values()], axis=-1) if actuators \
+                else np.zeros((len(q), 0))
+            for k, at in enumerate(stretches(episode, max_gap)):
+                if at.stop - at.start < 2:
+                    pieces.append((q[at], u[at], {}))  # a lone sample: dropped by cut
+                    continue
+                _, qg, ug = resample(episode.time[at], q[at], u[at], dt)
+                pieces.append((qg, ug, {"kind": KIND, "source": str(log.path), "episode": episode.episode,
+                                        "stretch": k, "start_s": float(episode.time[at][0]),
+                                        "first_row": int(episode.rows[at][0])}))
+        sources.append({"path": str(log.path), "format": log.format, "sha256": log.sha256, "files": dict(log.files),
+                        "time_column": log.time_column, "episodes": len(log.episodes),
+                        "rows": int(sum(len(e.time) for e in log.episodes)), "mapping": {**joints, **actuators},
+                        "units": units})
+    trajectories, records, dropped = cut(pieces, dt, cfg.seconds, cfg.min_seconds)
+    resampling = {"record_dt": dt, "rate_hz": 1.0 / dt, "record_every": every, "max_gap_s": max_gap,
+                  "trajectory_s": (records - 1) * dt, "records": records, "min_seconds": cfg.min_seconds,
+                  "dropped_records": dropped, "snap": SNAP,
+                  "method": "angles: linear interpolation onto t0 + k dt from each stretch's first stamp; commands: "
+                            "held from the last sample at or before each grid time; a stamp within snap x dt of a "
+                            "grid time is taken as it is"}
+    return trajectories, records, dropped, dt, every, {"sources": sources, "resampling": resampling}
+
+
+def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportConfig = ImportConfig(), *,
+                overwrite: bool = False) -> Imported:
+    """Imports logs for a model into an observation-only dataset, atomically (module docstring).
+
+    Args:
+        model: the MJCF the logs were recorded on (``pipeline.sim.models.load``); its text is stored as written.
+        sources: ``.csv``, ``.parquet``, ``.npz`` files and LeRobot folders, in order.
+        out: the ``.h5`` file.
+        cfg: mapping, units, time, trajectories and splits.
+        overwrite: replace an existing ``out``.
+
+    Raises:
+        LogError: bad logs (named by file, row and column), a mapping that leaves a joint, actuator or column out,
+            implausible units, too few trajectories; nothing is written.
+        ModelError: a free or ball joint.
+        DatasetError: an ``out`` that exists without ``overwrite`` or cannot be written.
+    """
+    check_supported(model.mj, model.name)
+    out = check_output(Path(out), overwrite=overwrite)
+    if not sources:
+        raise LogError("no logs given: --from FILE_OR_FOLDER (repeat for several)")
+    mj = model.mj
+    logs = [read_log(Path(s), time_column=cfg.time_column) for s in sources]
+    trajectories, records, _, dt, every, provenance = _trajectories(mj, logs, cfg)
+    splits = assign(len(trajectories), cfg)
+    xml = Path(model.path).read_text()  # as the user wrote it: sysid's fitted.xml keeps its layout and comments
+    provenance = {**provenance, "model": {"path": str(model.path), "name": model.name,
+                                          "sha256": _digest(xml)},
+                  "splits": splits}
+    _write(out, mj, model.name, xml, cfg, trajectories, splits, dt, every, provenance)
+    return Imported(path=out, splits={s: len(v) for s, v in splits.items()}, records=records, dt=dt,
+                    provenance=provenance)
+
+
+def _digest(text: str) -> str:
+    import hashlib
+
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _write(out: Path, mj: mujoco.MjModel, name: str, xml: str, cfg: ImportConfig, trajectories: list[Trajectory],
+           splits: Mapping[str, list[int]], dt: float, every: int, provenance: dict) -> None:
+    red = constraints.reduction(mj)
+    jnames = joint_names(mj)
+    with atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs.update(
+            schema_version=SCHEMA_VERSION, truth=TRUTH_NONE, model_name=name, model_sha256=_digest(xml),
+            mujoco_version=mujoco.__version__, timestep=mj.opt.timestep, record_every=every, record_dt=dt,
+            integrator=mujoco.mjtIntegrator(mj.opt.integrator).name.removeprefix("mjINT_"), seed=cfg.seed,
+            config=cfg.to_json(), joint_names=jnames, actuator_names=actuator_names(mj),
+            independent_joints=[jnames[j] for j in red.independent], versions=json.dumps(_versions(), sort_keys=True),
+            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            provenance=json.dumps(provenance, sort_keys=True))
+        f.create_dataset("model_xml", data=xml, dtype=h5py.string_dtype())
+        matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
+        if matrix is not None:
+            d = f.create_dataset("constraint_matrix", data=matrix)
+            d.attrs["rows"] = schema.describe(mj, "q")["names"]
+            d.attrs["columns"] = schema.describe(mj, "q_ind", red)["names"]
+        independent = mj.jnt_qposadr[red.independent]
+        for split, indices in splits.items():
+            g = f.create_group(split)
+            g.attrs["trajectories"] = len(indices)
+            chosen = [trajectories[i] for i in indices]
+            records = len(chosen[0].q)
+            g.create_dataset("time", data=dt * np.arange(records)).attrs.update(schema.describe(mj, "time"))
+            g.create_dataset("excitation", data=[json.dumps({**t.source, "index": i}, sort_keys=True)
+                                                 for i, t in zip(indices, chosen, strict=True)],
+                             dtype=h5py.string_dtype())
+            q = np.stack([t.q for t in chosen])
+            arrays = {"q_obs": q, "ctrl_obs": np.stack([t.ctrl for t in chosen])}
+            if not red.is_trivial:
+                arrays["q_obs_ind"] = q[..., independent]
+            for key, values in arrays.items():
+                d = g.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), compression="gzip",
+                                     compression_opts=1, shuffle=True)
+                d.attrs.update(schema.describe(mj, key, red))
+                d.attrs.update(observation_of=sensors.OBSERVATIONS[key], noise_model=RECORDED_NOISE)
