@@ -40,6 +40,7 @@ from pipeline.evaluation.targets import (
 )
 from pipeline.files import atomic_write_text
 from pipeline.kinds import REGISTRY, open_runs
+from pipeline.learners.least_squares import noise_sigma
 from pipeline.options import option
 from pipeline.records.results import (
     EVALUATION_SCHEMA,
@@ -218,10 +219,26 @@ def _evaluate(folder: RunsFolder, cfg: EvaluationConfig) -> EvaluationResults:
         targets=(), figures=tuple(figures), seconds=0.0, skipped=dict(folder.skipped) or None)
 
 
+def _logged_note(folder: RunsFolder, compared: Mapping[str, Compared]) -> str:
+    """What a file of recorded logs is judged against, with the sensors' noise that every error includes."""
+    q_key = folder.coordinates.keys()[0]
+    observed = np.concatenate([c.motion.inputs.arrays[q_key] for c in compared.values()])
+    sigma = noise_sigma(observed)
+    noise = ", ".join(f"{j} {s:.2g}" for j, s in zip(folder.coordinates.joints, sigma, strict=True))
+    return (f"recorded logs (truth: none): every model starts at record {folder.start_record}, the end of a "
+            f"{estimate.PREFIX_S:g} s observed prefix, from the state it fits to the prefix's observed angles (the "
+            f"same prefix for every model), and is judged against the observed q from there, so that every q error "
+            f"includes the sensors' noise, estimated at {noise} rad (the robust spread of the observed angles' third "
+            f"differences); p is MuJoCo's M(q) q' at the observed q and the smoother's q'; no MuJoCo floor is "
+            f"reported: the file's MJCF is the user's model, not the finger's truth.")
+
+
 def _notes(folder: RunsFolder, compared: Mapping[str, Compared], protocol: EvaluationProtocol,
            identified: Mapping[str, Identified]) -> list[str]:
     notes = [f"left out {name}: {why}." for name, why in folder.skipped.items()]
-    if folder.observed:
+    if folder.ds.observation_only:
+        notes.append(_logged_note(folder, compared))
+    elif folder.observed:
         notes.append(f"trained on observed angles: every rollout starts at record {folder.start_record}, the end of "
                      f"a {estimate.PREFIX_S:g} s observed prefix, from the state each model estimates by fitting its "
                      f"own rollout to the prefix's observed angles, and is judged against the exact q from there; "

@@ -18,6 +18,7 @@ from typing import Any
 import mujoco
 import torch
 
+from pipeline.data import sensors
 from pipeline.files import atomic_path
 from pipeline.records.run import TrainedOn
 
@@ -134,7 +135,10 @@ def mjcf_text(prior: str | Path) -> str:
 def check_dimensions(n: int, m: int, model_name: str, ds: Any, keys: tuple[str, ...]) -> None:
     """Raises a one-line error when a run of ``n`` coordinates and ``m`` controls (trained on ``model_name``)
     does not fit a dataset whose coordinates are read from ``keys[0]``."""
-    q_dim = ds.read(ds.splits[0], [keys[0]], trajectories=slice(0, 1))[keys[0]].shape[-1]
+    key = keys[0]
+    if ds.observation_only:  # recorded logs: the coordinates' width is their observations'
+        key = {of: obs for obs, of in sensors.OBSERVATIONS.items()}[key]
+    q_dim = ds.shape(ds.splits[0], key)[-1]
     m_ds = len(ds.attrs["actuator_names"])
     if (n, m) != (q_dim, m_ds):
         raise ValueError(f"checkpoint trained on {model_name} (n={n}, m={m}) does not fit {ds.path} "

@@ -233,11 +233,32 @@ class RunsFolder:
     def read(self, split: str, indices: np.ndarray) -> dict[str, np.ndarray]:
         """The selected trajectories' arrays a comparison in the folder's coordinates needs: (q, p) and
         their rates, every learner's own state and rate, the controls, every joint's q and q', and
-        the recorded energies; each (N, T[, dim])."""
+        the recorded energies; each (N, T[, dim]). From a file of recorded logs (no truth), the same arrays
+        made from the observations (``observed_truth``)."""
+        if self.ds.observation_only:
+            return self.observed_truth(split, indices)
         names = [*self.coordinates.keys(), *self.state_keys(), "ctrl", "q", "qdot", "energy_kinetic",
                  "energy_potential"]
         return self.ds.read(split, list(dict.fromkeys(names)), trajectories=indices,
                             samples=slice(self.start_record, None))
+
+    def observed_truth(self, split: str, indices: np.ndarray) -> dict[str, np.ndarray]:
+        """What a file without truth (recorded logs) judges against, in ``read``'s keys, from the judged start on:
+        q is the observed q itself, so that every error includes the sensors' noise (``sensors.noise_sigma``
+        estimates it); q' is the smoother's (``sensors.smoothed_states``), p MuJoCo's M(q) q' of the observed q
+        and that q', their rates its differences; the energies MuJoCo's at those states; the controls as
+        observed."""
+        q_key = "q_obs_ind" if self.coordinates.reduced else "q_obs"
+        a = self.ds.read(split, list(dict.fromkeys(["q_obs", q_key, "ctrl_obs"])), trajectories=indices)
+        dt = self.ds.dt
+        q, v = a[q_key], sensors.smoothed_states(a[q_key], dt)[1]
+        p = self.frame.momenta(q, v)
+        motion = self.mechanics.motion(q, p, a["ctrl_obs"])
+        qk, pk, qdk, pdk = self.coordinates.keys()
+        out = {qk: q, pk: p, qdk: v, pdk: np.gradient(p, dt, axis=1), "ctrl": a["ctrl_obs"], "q": a["q_obs"],
+               "qdot": sensors.smoothed_states(a["q_obs"], dt)[1], "energy_kinetic": motion.kinetic,
+               "energy_potential": motion.potential}
+        return {k: v[:, self.start_record:] for k, v in out.items()}
 
     def state_keys(self) -> list[str]:
         """Every array the models' own states and rates are read from (each in its own state kind); none
@@ -362,6 +383,8 @@ class RunsFolder:
         coordinates: {split: {floor name: (q, p)}}, each (N, steps + 1, n)."""
         start = self._initial(selection, steps)
         xml, every, reduced = self.ds.model_xml, self.frame.record_every, self.coordinates.reduced
+        if self.ds.observation_only:  # the file's MJCF is the user's model, not the finger's truth: no floor
+            return {split: {} for split in selection}
         if self.observed:
             truth = from_xml(xml)
 
