@@ -19,7 +19,7 @@ def _joint_grid(labels: Sequence[str], name: str, legend: bool) -> rrb.Grid:
 
 def build_blueprint(
     model_names: Sequence[str], joint_labels: Sequence[str], energy_terms: Sequence[str] = ("potential",),
-    joint_groups: Sequence[str] | None = None,
+    joint_groups: Sequence[str] | None = None, reference: str = "MuJoCo (truth)",
 ) -> rrb.Blueprint:
     """The default layout: one 3D view per copy in a row above the plots.
 
@@ -29,9 +29,11 @@ def build_blueprint(
         energy_terms: the energy plots present, a subset of ``pipeline.replay.plots.ENERGY_TERMS``.
         joint_groups: ``qpos_branches(mj)``: with more than one branch (a hand's fingers), a tab
             of joint plots per branch instead of one grid.
+        reference: the reference copy's view name (MuJoCo's truth, or a real finger's observed angles).
     """
-    views_3d = [rrb.Spatial3DView(origin=entity_root(TRUTH), name="MuJoCo (truth)")]
-    views_3d += [rrb.Spatial3DView(origin=entity_root(m), name=f"{m} (ghost: truth)") for m in model_names]
+    ghost = "truth" if reference == "MuJoCo (truth)" else "observed"
+    views_3d = [rrb.Spatial3DView(origin=entity_root(TRUTH), name=reference)]
+    views_3d += [rrb.Spatial3DView(origin=entity_root(m), name=f"{m} (ghost: {ghost})") for m in model_names]
     groups = list(dict.fromkeys(joint_groups or []))
     # Small plots keep no legend (it covers their lines); the error plot's names every model's colour.
     legend = len(joint_labels) <= 4

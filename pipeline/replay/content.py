@@ -51,6 +51,8 @@ class RecordingContent:
         properties: recording properties, name -> {field: value}: what the recording was made from
             (the dataset's sha256, each model's checkpoint and config); shown in the viewer's
             recording panel. Values that are not str, int, float or bool are stored as JSON.
+        measured: the reference is a real finger's observed angles (recorded logs, no simulator truth), not
+            MuJoCo's: plotted as measured points, named ``observed``.
 
     Raises:
         ValueError: inputs of the wrong shape or kind, or a reserved or clashing model name.
@@ -64,6 +66,12 @@ class RecordingContent:
     predicted_qvel: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
     title: str = ""
     properties: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    measured: bool = False
+
+    @property
+    def reference(self) -> str:
+        """The reference copy's name in plots and views: MuJoCo's truth, or the observed angles."""
+        return "observed" if self.measured else "MuJoCo"
 
     def __post_init__(self) -> None:
         mj = self.mj

@@ -1,6 +1,7 @@
 """The time series of a recording, the truth and every model on each plot:
 
     /plots/joints/<joint>                    Scalars: joint positions (rad, or m for slides)
+    /plots/joints/<joint>/observed           Scalars as points: a real finger's measured angles (recorded logs)
     /plots/energy/{potential,kinetic,total}  Scalars: energies (J)
     /plots/error                             Scalars: RMS over qpos of q_pred - q_true per model
 """
@@ -50,6 +51,15 @@ def _log_series(
     rec.send_columns(path, indexes=time_index(time), columns=columns, strict=True)
 
 
+def _log_points(rec: rr.RecordingStream, path: str, time: np.ndarray, values: np.ndarray, name: str,
+                color: np.ndarray) -> None:
+    """(T,) values as one series of points (measured samples, not a line)."""
+    rec.log(path, rr.SeriesPoints(names=[name], colors=[color], markers=["circle"], marker_sizes=[2.0]),
+            static=True, strict=True)
+    rec.send_columns(path, indexes=time_index(time), columns=rr.Scalars.columns(scalars=_plottable(values)),
+                     strict=True)
+
+
 def log_plots(rec: rr.RecordingStream, content: RecordingContent, energy: Mapping[str, Energies]) -> None:
     """Joint angles, energies and the running error as time series under ``/plots``.
 
@@ -60,11 +70,18 @@ def log_plots(rec: rr.RecordingStream, content: RecordingContent, energy: Mappin
     """
     time, truth_qpos, predictions = content.time, content.truth_qpos, content.predictions
     models = list(predictions)
-    names = ["MuJoCo", *models]
+    names = [content.reference, *models]
     colors = plot_colors(len(models))
     for j, label in enumerate(qpos_labels(content.mj)):
+        path = f"/{PLOTS}/joints/{rr.escape_entity_path_part(label)}"
+        if content.measured:  # measured samples are points; each model's rollout a line through them
+            _log_points(rec, f"{path}/observed", time, truth_qpos[:, j], content.reference, colors[0])
+            if models:
+                _log_series(rec, path, time, np.column_stack([predictions[m][:, j] for m in models]), models,
+                            colors[1:])
+            continue
         values = np.column_stack([truth_qpos[:, j]] + [predictions[m][:, j] for m in models])
-        _log_series(rec, f"/{PLOTS}/joints/{rr.escape_entity_path_part(label)}", time, values, names, colors)
+        _log_series(rec, path, time, values, names, colors)
     for term in energy_terms(energy):
         nan = np.full(len(time), np.nan)
         columns = [e.term(term) for e in energy.values()]

@@ -1,5 +1,8 @@
 """The replay stage: every run of a folder rolled out on one held-out trajectory, recorded with the truth.
 
+On a file of recorded logs (no truth) the reference is the observed angles, shown as measured points beside each
+model's rollout; a sysid run's copy is its fitted MJCF rolled out by MuJoCo (the fit changes no geometry).
+
 The folder is read as the evaluation reads it (``pipeline.runs.folder.RunsFolder``: the runs, their
 dataset checked, each run's model loaded through its kind and checked, their rollouts), each model's
 (q, p) mapped to MuJoCo's qpos and qvel, and ``pipeline.replay.recording`` writes the Rerun file.
@@ -44,8 +47,12 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
             raise ValueError(f"trajectory must be in [0, {n_traj}) for split {split!r}, got {trajectory}")
         t0 = folder.start_record  # rollouts from observations start after the records they are estimated from
         steps = min(max(1, round(horizon_s / ds.dt)), len(ds.time(split)) - 1 - t0)
-        truth = ds.read(split, ["q", "qdot"], trajectories=slice(trajectory, trajectory + 1),
-                        samples=slice(t0, t0 + steps + 1))
+        if ds.observation_only:  # recorded logs: the reference is what the encoders measured
+            truth = folder.observed_truth(split, np.array([trajectory]))
+            truth = {k: truth[k][:, : steps + 1] for k in ("q", "qdot")}
+        else:
+            truth = ds.read(split, ["q", "qdot"], trajectories=slice(trajectory, trajectory + 1),
+                            samples=slice(t0, t0 + steps + 1))
         time = ds.time(split)[t0 : t0 + steps + 1]
         predicted = folder.rollout(split, np.array([trajectory]), steps)
         states = {name: folder.mujoco_states(prediction) for name, prediction in predicted.items()}
@@ -59,5 +66,5 @@ def replay_runs(runs_dir: Path, trajectory: int, out: Path | None, *, models: li
     content = RecordingContent(mj, time, truth["q"][0], {name: qpos[0] for name, (qpos, _) in states.items()},
                                truth_qvel=truth["qdot"][0],
                                predicted_qvel={name: qvel[0] for name, (_, qvel) in states.items()},
-                               title=title, properties=properties)
+                               title=title, properties=properties, measured=ds.observation_only)
     return write_recording(content, out, spawn=spawn)
