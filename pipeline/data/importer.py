@@ -19,7 +19,7 @@ The steps, each a small function with its own one-line refusal:
   sample as it is, so that logs stamped on the grid come back bit for bit.
 - **Trajectories** (``cut``): the schema stores trajectories of one length: each stretch is cut into as many whole
   trajectories of ``--seconds`` as it holds (default: the shortest stretch of at least ``--min-seconds``), in
-  order; what is left over, and stretches shorter than ``--min-seconds``, are dropped, and the provenance counts
+  order, each starting on the record where the last one ended; what is left over, and stretches shorter than ``--min-seconds``, are dropped, and the provenance counts
   them. Several files, and a LeRobot folder's episodes, give trajectories in the order given.
 - **Splits** (``assign``): trajectories listed with ``--split SPLIT=I,J,...`` go there; the rest are shuffled with
   ``--seed`` and dealt to train, val, test and test_ood by ``SPLIT_FRACTIONS`` (each held-out split at least one).
@@ -304,12 +304,13 @@ def cut(pieces: Sequence[tuple[np.ndarray, np.ndarray, dict]], dt: float, second
         raise LogError(f"no stretch of the logs is {want:g} s long (the longest is {(longest - 1) * dt:g} s between "
                        f"gaps): lower --seconds or --min-seconds, or raise --max-gap")
     out, dropped = [], sum(len(p[0]) for p in pieces if len(p[0]) < least)
+    step = records - 1  # one trajectory ends on the record the next starts from: a stretch's whole span is kept
     for q, u, source in kept:
-        whole = len(q) // records
-        dropped += len(q) - whole * records
+        whole = (len(q) - 1) // step
+        dropped += len(q) - (whole * step + 1)
         for k in range(whole):
-            at = slice(k * records, (k + 1) * records)
-            out.append(Trajectory(q=q[at], ctrl=u[at], source={**source, "start_s": source["start_s"] + k * records * dt}))
+            at = slice(k * step, k * step + records)
+            out.append(Trajectory(q=q[at], ctrl=u[at], source={**source, "start_s": source["start_s"] + k * step * dt}))
     return out, records, dropped
 
 

@@ -198,7 +198,8 @@ def _csv(path: Path) -> dict[str, np.ndarray]:
     import pyarrow.csv as csv
 
     try:
-        table = csv.read_csv(path)
+        # Only an empty cell is missing: "nan" is a value (refused as not finite), not a null as Arrow reads it.
+        table = csv.read_csv(path, convert_options=csv.ConvertOptions(null_values=[""]))
     except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
         raise LogError(f"{path}: cannot read it as CSV: {' '.join(str(err).split())}") from None
     return _arrow_columns(path, table)
