@@ -20,7 +20,9 @@ STAGES = [
     ("sim", [{"models"}, {"constraints", "priors", "fitted_mjcf"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate"}, {"floors", "stepping"}]),
     ("execution", [{"local", "distributed"}]),  # where batches of jobs run: the data stage's and the benchmarks'
-    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"}, {"logger"}, {"export"}]),
+    # logs are read, imported, and written as a logger would (which the LeRobot export reuses)
+    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"}, {"logger"},
+              {"export"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     # run folders: written by training, read after
     ("runs", [{"checkpoint", "predictions", "estimate"}, {"kind"}, {"folder"}]),

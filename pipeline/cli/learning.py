@@ -61,8 +61,8 @@ def _train(args: argparse.Namespace) -> int:
             run = kind.train(cfg, args.data, out, resume=args.resume, progress=show)
         print(f"{kind.summary(run)} -> {out}", flush=True)
         if args.export_mjcf is not None:
-            from pipeline.kinds.sysid import FITTED_MJCF
             from pipeline.files import atomic_write_text
+            from pipeline.kinds.sysid import FITTED_MJCF
 
             atomic_write_text(args.export_mjcf, (out / FITTED_MJCF).read_text())
             print(f"wrote {args.export_mjcf}: the prior with every fitted value and its interval noted", flush=True)

@@ -34,7 +34,8 @@ exit status: 0 done; 1 a runtime error (a one-line 'error:' on stderr, nothing h
 143 terminated (SIGTERM)."""
 
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
-    data.add_models, data.add_data, data.add_import, data.add_check, data.add_upgrade, data.add_export, learning.add_train,
+    data.add_models, data.add_data, data.add_import, data.add_check, data.add_upgrade, data.add_export,
+    learning.add_train,
     evaluation.add_evaluate, evaluation.add_results, replay.add_replay, benchmarks.add_bench,
     benchmarks.add_benchmark, benchmarks.add_sweep, benchmarks.add_ladder, benchmarks.add_scaling,
 ]

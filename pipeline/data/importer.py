@@ -19,8 +19,9 @@ The steps, each a small function with its own one-line refusal:
   sample as it is, so that logs stamped on the grid come back bit for bit.
 - **Trajectories** (``cut``): the schema stores trajectories of one length: each stretch is cut into as many whole
   trajectories of ``--seconds`` as it holds (default: the shortest stretch of at least ``--min-seconds``), in
-  order, each starting on the record where the last one ended; what is left over, and stretches shorter than ``--min-seconds``, are dropped, and the provenance counts
-  them. Several files, and a LeRobot folder's episodes, give trajectories in the order given.
+  order, each starting on the record where the last one ended; what is left over, and stretches shorter than
+  ``--min-seconds``, are dropped, and the provenance counts them. Several files, and a LeRobot folder's episodes,
+  give trajectories in the order given.
 - **Splits** (``assign``): trajectories listed with ``--split SPLIT=I,J,...`` go there; the rest are shuffled with
   ``--seed`` and dealt to train, val, test and test_ood by ``SPLIT_FRACTIONS`` (each held-out split at least one).
   Only the user knows which logs are out of distribution: a shuffled test_ood is another in-distribution test.
@@ -310,7 +311,8 @@ def cut(pieces: Sequence[tuple[np.ndarray, np.ndarray, dict]], dt: float, second
         dropped += len(q) - (whole * step + 1)
         for k in range(whole):
             at = slice(k * step, k * step + records)
-            out.append(Trajectory(q=q[at], ctrl=u[at], source={**source, "start_s": source["start_s"] + k * step * dt}))
+            start = source["start_s"] + k * step * dt
+            out.append(Trajectory(q=q[at], ctrl=u[at], source={**source, "start_s": start}))
     return out, records, dropped
 
 

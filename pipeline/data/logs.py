@@ -98,8 +98,8 @@ def source_format(path: Path) -> str:
         return suffix
     if suffix == "pq":
         return "parquet"
-    raise LogError(f"{path}: cannot tell its format from the suffix {path.suffix!r}: expected .csv, .parquet, .npz or a "
-                   f"LeRobot folder")
+    raise LogError(f"{path}: cannot tell its format from the suffix {path.suffix!r}: expected .csv, .parquet, .npz "
+                   f"or a LeRobot folder")
 
 
 def read_log(path: Path, *, time_column: str | None = None) -> Log:

@@ -22,9 +22,9 @@ import mujoco
 import numpy as np
 
 from pipeline.codepaths import code_paths
-from pipeline.files import atomic_write_text
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, coordinates
+from pipeline.files import atomic_write_text
 from pipeline.records.run import RUN_JSON, Best, Epoch, Fit, RunRecord
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, LAST, Checkpoint, mjcf_text, save_checkpoint

@@ -236,7 +236,8 @@ def test_units_that_cannot_be_right(tmp_path, capsys):
     src = _bad(tmp_path, degrees)
     err = _error(capsys)
     worst = int(np.argmax(np.maximum(-0.5 - degrees["mcp"], degrees["mcp"] - 1.6)))
-    assert f"{src}: row {worst + 1}, column 'mcp'" in err and "by more than a turn: are they degrees? (--units deg)" in err
+    assert f"{src}: row {worst + 1}, column 'mcp'" in err
+    assert "by more than a turn: are they degrees? (--units deg)" in err
     assert main(["import", "--model", "finger", "--from", str(src), "--out", str(tmp_path / "ok.h5"),
                  "--units", "deg", "--seconds", "0.5"]) == 0  # the same log, in the right units
 
