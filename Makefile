@@ -28,7 +28,7 @@ CONSERVATIVE_LEARNERS := nn node hnn
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
 
-.PHONY: all setup test lint models data export lerobot-check train evaluate replay bench scaling benchmark sweep ladder clean
+.PHONY: all setup test lint models data export lerobot-check import-demo train evaluate replay bench scaling benchmark sweep ladder clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -117,6 +117,25 @@ lerobot-check: setup $(LEROBOT_STAMP)
 	    $(PY) -m pipeline export --data $(LEROBOT_CHECK)/$$m.h5 --format lerobot --out $(LEROBOT_CHECK)/$$m; \
 	    HF_HUB_OFFLINE=1 HF_HOME=$(LEROBOT_CHECK)/hf-home $(LEROBOT_PY) tools/lerobot_check.py $(LEROBOT_CHECK)/$$m; \
 	done
+
+# Your own finger's logs (docs/own-finger.md), shown on the plant: its observations written as a logger writes
+# them (truth stripped, degrees, a timestamp column with 0.2 ms of jitter; the first IMPORT_DEMO_TRAJECTORIES of each
+# split), imported for the nominal MJCF, sysid fitted to them (IMPORT_DEMO_SYSID), the fit written as an MJCF,
+# evaluated and replayed. Not part of all.
+IMPORT_DEMO := imports/plant
+IMPORT_DEMO_TRAJECTORIES := 4
+IMPORT_DEMO_SYSID := --sysid-trajectories 4 --sysid-iters 10
+import-demo: data/finger_plant.h5 | setup
+	@mkdir -p $(IMPORT_DEMO)
+	$(PY) -m pipeline export --data $< --format csv --strip-truth --units deg --jitter 0.0002 \
+	    --trajectories $(IMPORT_DEMO_TRAJECTORIES) --out $(IMPORT_DEMO)/plant.csv --overwrite
+	$(PY) -m pipeline import --model models/finger.xml --from $(IMPORT_DEMO)/plant.csv --units deg \
+	    --out $(IMPORT_DEMO)/plant.h5 --overwrite
+	$(PY) -m pipeline check --data $(IMPORT_DEMO)/plant.h5
+	$(PY) -m pipeline train --data $(IMPORT_DEMO)/plant.h5 --learner sysid --runs $(IMPORT_DEMO)/runs \
+	    $(IMPORT_DEMO_SYSID) --export-mjcf $(IMPORT_DEMO)/fitted.xml --quiet
+	$(PY) -m pipeline evaluate --runs $(IMPORT_DEMO)/runs
+	$(PY) -m pipeline replay --runs $(IMPORT_DEMO)/runs --trajectory 0 --out $(IMPORT_DEMO)/plant.rrd
 
 # ---------------------------------------------------------------- training: runs/<folder>/<learner>/
 
