@@ -356,8 +356,17 @@ def assign(count: int, cfg: ImportConfig) -> dict[str, list[int]]:
 # ----------------------------------------------------------------------------- the whole import
 
 
-def _trajectories(mj: mujoco.MjModel, logs: Sequence[Log], cfg: ImportConfig
-                  ) -> tuple[list[Trajectory], int, int, float, int, dict]:
+@dataclasses.dataclass(frozen=True)
+class _Resampled:
+    """Every log's trajectories on one grid, with what the file's provenance says of them."""
+
+    trajectories: list[Trajectory]
+    dt: float
+    every: int
+    provenance: dict
+
+
+def _trajectories(mj: mujoco.MjModel, logs: Sequence[Log], cfg: ImportConfig) -> _Resampled:
     dt, every = record_interval(mj, logs, cfg.rate)
     max_gap = cfg.max_gap if cfg.max_gap is not None else GAP_RECORDS * dt
     pieces, sources = [], []
@@ -387,7 +396,7 @@ def _trajectories(mj: mujoco.MjModel, logs: Sequence[Log], cfg: ImportConfig
                   "method": "angles: linear interpolation onto t0 + k dt from each stretch's first stamp; commands: "
                             "held from the last sample at or before each grid time; a stamp within snap x dt of a "
                             "grid time is taken as it is"}
-    return trajectories, records, dropped, dt, every, {"sources": sources, "resampling": resampling}
+    return _Resampled(trajectories, dt, every, {"sources": sources, "resampling": resampling})
 
 
 def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportConfig = ImportConfig(), *,
@@ -413,15 +422,14 @@ def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportCon
         raise LogError("no logs given: --from FILE_OR_FOLDER (repeat for several)")
     mj = model.mj
     logs = [read_log(Path(s), time_column=cfg.time_column) for s in sources]
-    trajectories, records, _, dt, every, provenance = _trajectories(mj, logs, cfg)
-    splits = assign(len(trajectories), cfg)
+    done = _trajectories(mj, logs, cfg)
+    splits = assign(len(done.trajectories), cfg)
     xml = Path(model.path).read_text()  # as the user wrote it: sysid's fitted.xml keeps its layout and comments
-    provenance = {**provenance, "model": {"path": str(model.path), "name": model.name,
-                                          "sha256": _digest(xml)},
+    provenance = {**done.provenance, "model": {"path": str(model.path), "name": model.name, "sha256": _digest(xml)},
                   "splits": splits}
-    _write(out, mj, model.name, xml, cfg, trajectories, splits, dt, every, provenance)
-    return Imported(path=out, splits={s: len(v) for s, v in splits.items()}, records=records, dt=dt,
-                    provenance=provenance)
+    _write(out, mj, model.name, xml, cfg, done, splits, provenance)
+    return Imported(path=out, splits={s: len(v) for s, v in splits.items()},
+                    records=provenance["resampling"]["records"], dt=done.dt, provenance=provenance)
 
 
 def _digest(text: str) -> str:
@@ -430,8 +438,9 @@ def _digest(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _write(out: Path, mj: mujoco.MjModel, name: str, xml: str, cfg: ImportConfig, trajectories: list[Trajectory],
-           splits: Mapping[str, list[int]], dt: float, every: int, provenance: dict) -> None:
+def _write(out: Path, mj: mujoco.MjModel, name: str, xml: str, cfg: ImportConfig, done: _Resampled,
+           splits: Mapping[str, list[int]], provenance: dict) -> None:
+    trajectories, dt, every = done.trajectories, done.dt, done.every
     red = constraints.reduction(mj)
     jnames = joint_names(mj)
     with atomic_path(out) as tmp, h5py.File(tmp, "w") as f:

@@ -76,10 +76,17 @@ class Log:
 
     def where(self, episode: Episode, index: int, column: str | None = None) -> str:
         """A sample's place, as messages name it: file, row (episode and frame for LeRobot) and column."""
-        place = f"{self.path}: row {int(episode.rows[index])}"
-        if episode.episode is not None:
-            place += f" (episode {episode.episode}, frame {index})"
-        return place + (f", column {column!r}" if column is not None else "")
+        return place(self.path, int(episode.rows[index]), episode.episode, index, column)
+
+
+def place(path: Path, row: int, episode: int | None = None, frame: int | None = None, column: str | None = None
+          ) -> str:
+    """Where a cell is, as every message names it: the file, its row (a LeRobot frame's episode and frame index too)
+    and its column."""
+    at = f"{path}: row {row}"
+    if episode is not None:
+        at += f" (episode {episode}, frame {frame})"
+    return at + (f", column {column!r}" if column is not None else "")
 
 
 def source_format(path: Path) -> str:
@@ -147,10 +154,7 @@ def _episode(path: Path, episode: int | None, rows: np.ndarray, table: Mapping[s
              time_name: str, frames: np.ndarray | None = None) -> Episode:
     """One episode's columns as float64, with every cell checked; ``None`` entries of a column are empty cells."""
     def where(i: int, column: str) -> str:
-        at = f"{path}: row {int(rows[i])}"
-        if episode is not None:
-            at += f" (episode {episode}, frame {int(frames[i]) if frames is not None else i})"
-        return f"{at}, column {column!r}"
+        return place(path, int(rows[i]), episode, int(frames[i]) if frames is not None else i, column)
 
     columns = {}
     for name, values in table.items():
