@@ -108,6 +108,21 @@ def test_an_observation_only_file_refuses_exact_arrays_in_one_line(tmp_path):
         assert not ds.conservative
 
 
+def test_check_refuses_truth_in_a_file_that_declares_none_and_names_that_are_not_the_models(tmp_path):
+    src = _write_csv(tmp_path / "log.csv", _stretches_log(np.random.default_rng(2)))
+    out = tmp_path / "mine.h5"
+    import_logs(load("finger"), [src], out, ImportConfig(seconds=1.0))
+    with h5py.File(out, "a") as f:
+        f["train"].create_dataset("q", data=f["train"]["q_obs"][()])
+    with pytest.raises(DatasetError, match=r"split 'train' declares no truth \(truth: none\) but holds \['q'\]"):
+        check_file(out)
+    import_logs(load("finger"), [src], out, ImportConfig(seconds=1.0), overwrite=True)
+    with h5py.File(out, "a") as f:
+        f.attrs["joint_names"] = ["a", "b", "c", "d"]
+    with pytest.raises(DatasetError, match=r"joint_names \['a', 'b', 'c', 'd'\] are not the model's"):
+        check_file(out)
+
+
 def test_every_source_format_gives_the_same_file(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
