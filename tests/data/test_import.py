@@ -291,3 +291,25 @@ def test_episode_rows_count_from_one_after_the_header(tmp_path):
         pass  # an .h5 is no log
     with pytest.raises(LogError, match="cannot tell its format from the suffix '.h5'"):
         read_log(tmp_path / "x.h5")
+
+
+def test_every_import_flag_reaches_the_file(tmp_path):
+    columns = _stretches_log(np.random.default_rng(14))
+    renamed = {("clock" if k == "timestamp" else "PIP" if k == "pip" else k): v for k, v in columns.items()}
+    renamed["PIP"] = np.degrees(renamed["PIP"])
+    renamed["spare"] = np.zeros(len(renamed["clock"]))
+    src = _write_csv(tmp_path / "log.csv", renamed)
+    out = tmp_path / "mine.h5"
+    assert main(["import", "--model", "finger", "--from", str(src), "--out", str(out), "--map", "pip=PIP",
+                 "--units", "PIP=deg", "--ignore", "spare", "--time", "clock", "--rate", "50", "--max-gap", "0.5",
+                 "--seconds", "1", "--min-seconds", "0.5", "--split", "val=1,2", "--split", "test=3", "--seed",
+                 "9"]) == 0
+    with Dataset(out) as ds:
+        cfg = json.loads(ds.attrs["config"])
+        assert cfg == {"mapping": [["pip", "PIP"]], "units": [["PIP", "deg"]], "ignore": ["spare"],
+                       "time_column": "clock", "rate": 50.0, "max_gap": 0.5, "seconds": 1.0, "min_seconds": 0.5,
+                       "splits": [["val", [1, 2]], ["test", [3]]], "seed": 9}
+        assert ds.dt == pytest.approx(0.02) and ds.trajectories("val") == 2 and ds.trajectories("test") == 1
+        resampling = json.loads(ds.attrs["provenance"])["resampling"]
+        assert resampling["max_gap_s"] == 0.5 and resampling["records"] == 51
+    assert main(["import", "--model", "finger", "--from", str(src), "--out", str(out), "--map", "pip=PIP"]) == 1
