@@ -302,6 +302,9 @@ def export_lerobot(data: Path, out: Path, *, dtype: str = "float32", overwrite: 
     out = _check_request(Path(out), dtype, overwrite)
     pa, pq = _pyarrow()
     ds = Dataset(data)
+    if observed is None and ds.observation_only:
+        ds.close()
+        raise DatasetError(f"{data} holds recorded logs (truth: none): export its observations with --strip-truth")
     if observed is not None:
         observed.check(ds.dt)
     layout = _layout(pa, ds, dtype, None if observed is None else observed_features(ds, observed, dtype))
