@@ -66,10 +66,12 @@ class LoggerStyle:
 
 @dataclasses.dataclass(frozen=True)
 class LoggedEpisode:
-    """One trajectory as logged: its split and index in the file, its stamps and named columns."""
+    """One trajectory as logged: its split and index in the file, its stamps (jittered) and named columns, and the
+    span of its grid (s: the last record's time before any jitter)."""
 
     split: str
     index: int
+    span: float
     time: np.ndarray
     columns: dict[str, np.ndarray]
     units: dict[str, str]
@@ -91,7 +93,6 @@ def episodes(ds: Dataset, style: LoggerStyle) -> Iterator[LoggedEpisode]:
     units = {j: (style.units if u == "rad" else u) for j, u in zip(joints, q_units, strict=True)}
     units |= {a: u for a, u in zip(actuators, u_units, strict=True)}
     scale = np.array([UNITS[style.units] if u == "rad" else 1.0 for u in q_units])
-    t = ds.time(ds.splits[0])
     for split in ds.splits:
         n = ds.trajectories(split) if not style.trajectories else min(style.trajectories, ds.trajectories(split))
         a = ds.read(split, ["q_obs", "ctrl_obs"], trajectories=slice(0, n))
@@ -101,7 +102,7 @@ def episodes(ds: Dataset, style: LoggerStyle) -> Iterator[LoggedEpisode]:
             stamps = t + rng.uniform(-style.jitter, style.jitter, len(t)) if style.jitter else t.copy()
             columns = {j: a["q_obs"][i, :, k] * scale[k] for k, j in enumerate(joints)}
             columns |= {u: a["ctrl_obs"][i, :, k] for k, u in enumerate(actuators)}
-            yield LoggedEpisode(split=split, index=i, time=stamps, columns=columns, units=units)
+            yield LoggedEpisode(split=split, index=i, span=float(t[-1]), time=stamps, columns=columns, units=units)
 
 
 def write_table(data: Path, out: Path, fmt: str, style: LoggerStyle, *, overwrite: bool = False) -> dict:
@@ -126,7 +127,7 @@ def write_table(data: Path, out: Path, fmt: str, style: LoggerStyle, *, overwrit
         pieces, start, counts = [], 0.0, {}
         for e in episodes(ds, style):
             pieces.append({TIME_COLUMN: start + e.time, **e.columns})
-            start = float(start + e.time[-1] + style.gap)  # the next trajectory's first stamp
+            start = float(start + e.span + style.gap)  # the next trajectory's first grid time
             counts[e.split] = counts.get(e.split, 0) + 1
             units = e.units
         source = ds.provenance()
