@@ -172,6 +172,8 @@ def test_evaluate_and_replay_run_on_the_imported_file(logs, sysid_runs, tmp_path
         held_out = np.concatenate([ds.read(s, ["q_obs_ind"])["q_obs_ind"][:, 50:] for s in ("test", "test_ood")])
     sigma = noise_sigma(held_out)
     np.testing.assert_allclose(sigma, SIGMA, rtol=0.3)  # the estimate finds the encoders' noise
+    assert record.dataset.truth == "none"
+    assert "| observed (recorded logs) | 0 |" in (runs / "results.md").read_text()
     note = next(n for n in record.notes if n.startswith("recorded logs (truth: none)"))
     assert "judged against the observed q" in note and f"mcp_abd {sigma[0]:.2g}" in note
     out = replay_runs(runs, 0, tmp_path / "mine.rrd", horizon_s=1.0)

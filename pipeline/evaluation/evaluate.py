@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.data.dataset import TRUTH_NONE
 from pipeline.evaluation.compare import Compared, Rolled, compare_split, roll_out, split_inputs
 from pipeline.evaluation.drawn import FIGURES_DIR, drawn, write_figures
 from pipeline.evaluation.identification import parameter_comparison
@@ -179,7 +180,8 @@ def _dataset_info(folder: RunsFolder) -> DatasetInfo:
     return DatasetInfo(path=str(ds.path), sha256=trained_on.sha256, model_name=trained_on.model_name,
                        coordinates=folder.coordinates.keys(), dt=ds.dt, record_every=int(attrs["record_every"]),
                        integrator=str(attrs["integrator"]), joints=folder.coordinates.joints,
-                       all_joints=tuple(attrs["joint_names"]), independent_joints=tuple(attrs["independent_joints"]))
+                       all_joints=tuple(attrs["joint_names"]), independent_joints=tuple(attrs["independent_joints"]),
+                       truth=TRUTH_NONE if ds.observation_only else None)
 
 
 def _rollout_seconds(rolled: Mapping[str, Rolled]) -> dict[str, float]:

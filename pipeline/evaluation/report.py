@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.data.dataset import TRUTH_NONE
 from pipeline.evaluation.targets import (
     ENERGY_LEARNER,
     NN_NODE,
@@ -75,7 +76,9 @@ def _horizon_head(h: Horizon) -> str:
     return f"{h.requested_s:g} s" + (f" [{h.seconds:g} s]" if h.clipped else "")
 
 
-def _split_table(split: str, rec: SplitResults, models: Mapping[str, ModelInfo]) -> list[str]:
+def _split_table(split: str, rec: SplitResults, models: Mapping[str, ModelInfo],
+                 reference: str = "MuJoCo (truth)") -> list[str]:
+    """One split's table; ``reference`` names the row every error is measured against."""
     horizons = rec.horizons
     ref = next((h for h in horizons if h.requested_s == REFERENCE_HORIZON_S), horizons[-1])  # as _reference
     rl = ref.label
@@ -105,7 +108,7 @@ def _split_table(split: str, rec: SplitResults, models: Mapping[str, ModelInfo])
             cells.append("n/a" if best[1] in (None, 0) else _g(None if value is None else value / best[1]))
         lines.append("| " + " | ".join(cells) + " |")
     truth = rec.truth.horizons.get(rl)
-    cells = (["MuJoCo (truth)"] + ["0"] * (len(horizons) + 4)
+    cells = ([reference] + ["0"] * (len(horizons) + 4)
              + ["n/a", _median(None if truth is None else truth.power_residual), "n/a"])
     if best is not None:
         cells.append("0")
@@ -184,6 +187,8 @@ def results_markdown(results: EvaluationResults) -> str:
         The text of results.md.
     """
     ds, proto = results.dataset, results.protocol
+    logged = ds.truth == TRUTH_NONE
+    reference = "observed (recorded logs)" if logged else "MuJoCo (truth)"
     excitation = ", ".join(proto.excitation) if proto.excitation else "all kinds"
     splits = ", ".join(f"{s} ({r.trajectories} trajectories)" for s, r in results.splits.items())
     first = next(iter(results.splits.values()))
@@ -204,9 +209,11 @@ def results_markdown(results: EvaluationResults) -> str:
              "exchange power sqrt(dK/dt^2 + dV/dt^2), which is not ~0 when the truth conserves energy; the truth's "
              "own row is what soft constraints and finite differences leave. "
              "One-step is the RMSE of q' and p' over their standard deviation. Floors are MuJoCo itself with another "
-             "integrator or a 1e-6 perturbed initial state. ∞: a diverged rollout.", ""]
+             "integrator or a 1e-6 perturbed initial state. ∞: a diverged rollout."
+             + (" Recorded logs: the truth is the observed q (with q' and p from it, see the notes), and there is no "
+                "floor." if logged else ""), ""]
     for split, rec in results.splits.items():
-        lines += _split_table(split, rec, results.models)
+        lines += _split_table(split, rec, results.models, reference)
     if results.identified:
         lines += _identified_table(results.identified)
     lines += ["## Targets", ""] + [_target_line(t) for t in results.targets] + [""]

@@ -143,6 +143,8 @@ class DatasetInfo(Record):
     joints: tuple[str, ...]
     all_joints: tuple[str, ...]
     independent_joints: tuple[str, ...]
+    # "none" for recorded logs (the dataset's truth attribute): judged against the observed q; absent when simulated.
+    truth: str | None = absent()
 
 
 @dataclasses.dataclass(frozen=True)
