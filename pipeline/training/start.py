@@ -41,8 +41,6 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
         raise ValueError(f"the paper table holds [q, p, q', p']: {cfg.kind}'s state is (q, q'), train it on the "
                          f"trajectories instead")
     coords = coordinates(ds, cfg.coordinates)
-    if ds.observation_only and cfg.observations != "q":
-        ds.refuse_truth(coords.keys(state))  # recorded logs: exact labels are asked of a file that has none
     if cfg.train_trajectories > ds.trajectories("train"):
         raise ValueError(f"train_trajectories {cfg.train_trajectories}: {data_path} has {ds.trajectories('train')} "
                          f"training trajectories")
@@ -53,7 +51,7 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
         train = observed_split(ds, "train", q_key, dtype, device, trajectories=subset)
         val = observed_split(ds, "val", q_key, dtype, device, trajectories=val_subset)
         keys = (q_key, "ctrl_obs")
-    else:
+    else:  # exact labels: refused in one line by a file of recorded logs, which has none
         keys = coordinate_keys(ds, cfg.coordinates, state)
         train = (paper_split(ds, dtype, device) if cfg.paper_table
                  else load_split(ds, "train", keys, dtype, device, trajectories=subset))
