@@ -507,3 +507,19 @@ def test_the_hands_joint_plots_are_a_tab_per_finger_without_legends(tmp_path: Pa
     content = RecordingContent(finger, time, q, {"nn": q})
     names, hidden = _blueprint_parts(write_recording(content, tmp_path / "finger.rrd"))
     assert not set(names) & {"proximal"} and hidden == 0  # one grid, four plots with their legends
+
+
+def test_observed_angles_are_measured_points_beside_each_models_line(tmp_path: Path) -> None:
+    mj = load("finger").mj
+    time, truth, truth_v = rollout(mj)
+    observed = truth + 1e-3 * np.random.default_rng(0).standard_normal(truth.shape)
+    out = tmp_path / "observed.rrd"
+    write_recording(RecordingContent(mj, time, observed, {"sysid": truth}, truth_qvel=truth_v, measured=True), out)
+    chunks = read_recording(out)
+    for label in qpos_labels(mj):
+        joint = f"/plots/joints/{rr.escape_entity_path_part(label)}"
+        points, lines = chunks[f"{joint}/observed"], chunks[joint]
+        assert static_column(points, "SeriesPoints:names") == ["observed"]
+        assert static_column(lines, "SeriesLines:names") == ["sysid"]  # the model alone: a line through the points
+        assert temporal_rows(points) == STEPS
+    assert "3D" in blueprint_views(out).values()
