@@ -124,7 +124,7 @@ lerobot-check: setup $(LEROBOT_STAMP)
 # evaluated and replayed. Not part of all.
 IMPORT_DEMO := imports/plant
 IMPORT_DEMO_TRAJECTORIES := 4
-IMPORT_DEMO_SYSID := --sysid-trajectories 4 --sysid-iters 10
+IMPORT_DEMO_SYSID := --sysid-trajectories 2 --sysid-iters 8
 import-demo: data/finger_plant.h5 | setup
 	@mkdir -p $(IMPORT_DEMO)
 	$(PY) -m pipeline export --data $< --format csv --strip-truth --units deg --jitter 0.0002 \
