@@ -178,3 +178,39 @@ def test_evaluate_and_replay_run_on_the_imported_file(logs, sysid_runs, tmp_path
     assert "judged against the observed q" in note and f"mcp_abd {sigma[0]:.2g}" in note
     out = replay_runs(runs, 0, tmp_path / "mine.rrd", horizon_s=1.0)
     assert out.is_file() and out.stat().st_size > 0
+
+
+def test_the_ladder_runs_on_the_imported_file(logs, tmp_path, capsys):
+    """``ladder --data``: every rung asked for from the logs' noisy q, judged against the observed q, and the residual
+    against its prior there; the nominal finger's and plant's targets do not apply."""
+    from pipeline.benchmarks import ladder
+    from pipeline.records.ladder import load_ladder
+
+    budget = ["--set", "sysid:trajectories=1", "--set", "sysid:max_iters=1", "--set", "sysid:threads=1",
+              "--set", "residual:steps=2", "--set", "residual:windows=2", "--set", "residual:window_s=0.1",
+              "--set", "residual:validate_every=2", "--set", "residual:threads=1"]
+    argv = ["ladder", "--data", str(logs["csv"]), "--prior", str(PRIOR), "--out", str(tmp_path / "ladder"),
+            "--learners", "accel,sysid,residual", "--seeds", "1", "--lr-factors", "1", "--rollout-steps", "2",
+            "--search-epochs", "1", "--epochs", "1", "--steps-per-epoch", "2", "--patience", "1", "--workers", "1",
+            "--horizons", "1", "--max-trajectories", "2", *budget]
+    assert main(argv) == 0
+    record = load_ladder(tmp_path / "ladder" / ladder.LADDER_JSON)
+    assert [c.name for c in record.conditions] == ["q_data", "q_data_smoothed"]
+    assert record.reference == ladder.OBSERVED and "against the observed q" in ladder.ladder_block(record)
+    cells = record.cells["q_data"]["test"]
+    assert all(cells[k].median > 0 for k in ("accel", "sysid", "residual"))
+    smoothed = record.cells["q_data_smoothed"]["test"]
+    assert smoothed["accel"].median > 0 and smoothed["sysid"] is None  # the ablation: the learners with windows
+    assert record.floors["q_data"]["test"] is None  # no truth: no floor
+    assert {t.name for t in record.targets} == {"residual_vs_sysid q_data"}
+    verdict = next(t for t in record.targets if t.split == "test")
+    assert verdict.value == pytest.approx(cells["residual"].median / cells["sysid"].median)
+    assert "--nominal, --plant or --full" in _refused(["ladder", "--data", str(logs["csv"]), "--nominal",
+                                                       str(logs["plant"])], capsys)
+
+
+def _refused(argv: list[str], capsys) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err
+    return err

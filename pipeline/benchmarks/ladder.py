@@ -60,6 +60,14 @@ CONDITIONS = (
 )
 EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED = (c.name for c in CONDITIONS)
 ABLATION = {NOMINAL_SMOOTHED: NOMINAL, PLANT_SMOOTHED: PLANT}  # each smoothed column and its free one
+TRUTH, OBSERVED = "the exact truth", "the observed q"  # what the cells are judged against
+# A ladder on one dataset of observations (``ladder --data``: a user's own logs, imported): its noisy q, and the
+# same from the smoother's window starts.
+DATA_CONDITIONS = (
+    Condition("q_data", "noisy q only, the data", "data", "q"),
+    Condition("q_data_smoothed", "noisy q only, the data, smoother's window starts", "data", "q",
+              window_starts="smoothed"),
+)
 # The learners the ladder's own targets compare: the fitted MJCF and the residual on top of it.
 FIT, RESIDUAL = RUNGS[-1].learners
 
@@ -187,6 +195,14 @@ def _target(name: str, split: str, what: str, value: float | None, threshold: fl
     return Target(name, split, threshold, "value", value=_finite(value), details=details)
 
 
+def _residual_vs_sysid(cells: Mapping[str, Any], cond: Condition, split: str) -> Target:
+    """The residual never worse than its prior, in one column."""
+    here = cells[cond.name][split]
+    ran = here[RESIDUAL] is not None and here[FIT] is not None
+    return _target(f"residual_vs_sysid {cond.name}", split, f"residual over sysid alone, {cond.label}",
+                   _ratio(here[RESIDUAL].median, here[FIT].median) if ran else None, 1.0, ran)
+
+
 def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | None]],
             fit_errors: Mapping[str, float],
             smoother_floors: Mapping[str, Mapping[str, float | None]] | None = None) -> list[Target]:
@@ -210,10 +226,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
         out.append(_target("residual_vs_floor", split, "residual on the plant over MuJoCo with the plant itself, "
                            "from the same start estimator", _ratio(res, floor), 1.5, ran))
         for cond in (c for c in CONDITIONS if c.window_starts is None):
-            here = cells[cond.name][split]
-            out.append(_target(f"residual_vs_sysid {cond.name}", split, f"residual over sysid alone, "
-                               f"{cond.label}", _ratio(median(here[RESIDUAL]), median(here[FIT])), 1.0,
-                               here[RESIDUAL] is not None and here[FIT] is not None))
+            out.append(_residual_vs_sysid(cells, cond, split))
         for cond in (NOMINAL, PLANT):
             smoother = (smoother_floors or {}).get(cond, {}).get(split)
             out.append(_target(f"start_estimate_floor {cond}", split, "MuJoCo's floor from the start each model "
@@ -242,13 +255,43 @@ def run_ladder(nominal: Path, plant: Path, prior: Path, out: Path, protocol: Pro
             prior's fitting kind's budget comes through its ``overrides``).
         full: the benchmark's folder, whose ``<dataset>/`` holds the exact-label learners (None: trained here).
     """
+    data = {"nominal": Path(nominal), "plant": Path(plant)}
+
+    def judged(cells, floors, smoother, fitter, out):
+        errors: dict[str, float] = {}
+        if fitter is not None:
+            with Dataset(data["nominal"]) as ds:
+                errors = _parameter_errors(out / NOMINAL / "seed0" / fitter, ds.model_xml)
+        return errors, targets(cells, floors, errors, smoother)
+
+    return _run(data, CONDITIONS, prior, out, protocol, judged, full=full, progress=progress, mapper=mapper)
+
+
+def run_data_ladder(data: Path, prior: Path, out: Path, protocol: Protocol, *,
+                    progress: Callable[[str], None] | None = None, mapper: Mapper = local_map) -> LadderRecord:
+    """The ladder on one dataset of observations, such as an imported log (``DATA_CONDITIONS``): every rung from
+    its noisy q, judged as the evaluation judges that file (against the observed q where it holds no truth),
+    and whether the residual beats its prior there; the targets made for the nominal finger and its plant
+    need their datasets and do not apply."""
+    def judged(cells, floors, smoother, fitter, out):
+        return {}, [_residual_vs_sysid(cells, cond, split) for split in JUDGED_SPLITS for cond in DATA_CONDITIONS
+                    if cond.window_starts is None]
+
+    with Dataset(Path(data)) as ds:
+        reference = OBSERVED if ds.observation_only else TRUTH
+    return _run({"data": Path(data)}, DATA_CONDITIONS, prior, out, protocol, judged, full=None, progress=progress,
+                mapper=mapper, reference=reference)
+
+
+def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path, out: Path, protocol: Protocol,
+         judged: Callable[..., tuple[dict[str, float], list[Target]]], *, full: Path | None,
+         progress: Callable[[str], None] | None, mapper: Mapper, reference: str = TRUTH) -> LadderRecord:
     say = progress or (lambda _: None)
     t0 = time.perf_counter()
-    data = {"nominal": Path(nominal), "plant": Path(plant)}
     protocol = dataclasses.replace(protocol, learners=tuple(k for k in KINDS if k in protocol.learners),
                                    prior=str(prior))
     results, seconds = {}, {}
-    for cond in CONDITIONS:
+    for cond in conditions:
         start = time.perf_counter()
         shared = None if full is None else Path(full) / data[cond.dataset].stem
         results[cond.name] = run_condition(cond, data[cond.dataset], out / cond.name, protocol, full=shared,
@@ -256,26 +299,24 @@ def run_ladder(nominal: Path, plant: Path, prior: Path, out: Path, protocol: Pro
         seconds[cond.name] = time.perf_counter() - start
     fitter = next((k for k in protocol.learners if REGISTRY[k].fits_prior), None)
     fits: dict[str, Fitted] = {}
-    errors: dict[str, float] = {}
     if fitter is not None:
         for name, records in results.items():
             model = next((r.models[fitter] for r in records if fitter in r.models), None)
             if model is not None:  # not in the ablation's columns
                 fits[name] = Fitted(stopped=model.stopped[0], seconds=model.seconds[0])
-        with Dataset(data["nominal"]) as ds:
-            errors = _parameter_errors(out / NOMINAL / "seed0" / fitter, ds.model_xml)
     cells = table(results)
     floors = {name: {split: _floor(r, split) for split in JUDGED_SPLITS} for name, r in results.items()}
     smoother = {name: {split: _floor(r, split, FROM_SMOOTHER) for split in JUDGED_SPLITS}
                 for name, r in results.items()}
+    errors, verdicts = judged(cells, floors, smoother, fitter, out)
     record = LadderRecord(
         schema_version=LADDER_SCHEMA, created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        conditions=CONDITIONS, datasets={k: str(v) for k, v in data.items()}, prior=str(prior), rungs=RUNGS,
+        conditions=tuple(conditions), datasets={k: str(v) for k, v in data.items()}, prior=str(prior), rungs=RUNGS,
         protocol=BenchmarkProtocol(**protocol.to_dict()),
         sysid=dict(dict(protocol.overrides).get(fitter, ())) if fitter else {}, horizon=HORIZON, cells=cells,
         floors=floors, sysid_parameter_errors_pct=errors, sysid_fits=fits,
         seconds=Seconds(conditions=seconds, total=time.perf_counter() - t0),
-        targets=tuple(targets(cells, floors, errors, smoother)), smoother_floors=smoother)
+        targets=tuple(verdicts), smoother_floors=smoother, reference=reference)
     out.mkdir(parents=True, exist_ok=True)
     record.write(out / LADDER_JSON)
     return record
@@ -305,7 +346,8 @@ def ladder_block(record: LadderRecord, split: str = "test") -> str:
         lines.append(f"| {label} | floor | " + " | ".join(
             "-" if (f := floors[c.name][split]) is None else f"{f:.3g}" for c in conditions) + " |")
     lines.append("")
-    lines.append(f"{split}, {record.horizon.removesuffix('s')} s q RMSE (rad) against the exact truth: median "
+    against = record.reference or TRUTH
+    lines.append(f"{split}, {record.horizon.removesuffix('s')} s q RMSE (rad) against {against}: median "
                  f"[range] over {record.protocol.seeds} seeds, and the ratio to the best plain learner's "
                  f"median in the same column. `make ladder` took {record.seconds.total / 60:.0f} min on this "
                  f"machine's cores.")
@@ -342,7 +384,8 @@ def conclusion_block(record: LadderRecord, split: str = "test") -> str:
             parts.append(f"MuJoCo from the estimated state {floor:.3g} rad "
                          f"({best} {cells[best].median / floor:.2g}x it)")
         lines.append(f"- {c.label}: " + "; ".join(parts) + ".")
-    lines += ["", f"{split}, {record.horizon.removesuffix('s')} s q RMSE against the exact truth, median over "
+    against = record.reference or TRUTH
+    lines += ["", f"{split}, {record.horizon.removesuffix('s')} s q RMSE against {against}, median over "
                   f"{record.protocol.seeds} seeds, and its ratio to the best plain learner's in the same condition."]
     return "\n".join(lines) + "\n"
 

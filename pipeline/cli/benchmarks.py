@@ -149,8 +149,9 @@ def _ladder(args: argparse.Namespace) -> int:
     from pipeline.records.ladder import load_ladder
 
     if args.record is not None:
-        if args.nominal or args.plant:
-            raise UsageError("--record rewrites the blocks from a finished ladder: give no --nominal or --plant")
+        if args.nominal or args.plant or args.data:
+            raise UsageError("--record rewrites the blocks from a finished ladder: give no --nominal, --plant or "
+                             "--data")
         record = load_ladder(args.record)
         LADDER_BLOCK.emit(ladder.ladder_block(record, "test"), args.readme)
         for block, text in ((LADDER_OOD_BLOCK, ladder.ladder_block(record, "test_ood")),
@@ -161,14 +162,21 @@ def _ladder(args: argparse.Namespace) -> int:
             elif block.begin in args.readme.read_text():  # the README holds the table; docs/ladder.md every block
                 block.write(args.readme, text)
         return 0
-    if not (args.nominal and args.plant):
-        raise UsageError("give --nominal and --plant (a ladder to run) or --record (a finished one to summarise)")
+    if args.data is not None and (args.nominal or args.plant or args.full):
+        raise UsageError("--data runs the ladder on one dataset of observations: give no --nominal, --plant or --full")
+    if args.data is None and not (args.nominal and args.plant):
+        raise UsageError("give --nominal and --plant, or --data (a ladder to run), or --record (a finished one to "
+                         "summarise)")
     protocol = _protocol(args)
     if args.learners is None:  # every rung, the white-box one included
         protocol = dataclasses.replace(protocol, learners=ladder.KINDS)
+    say = lambda text: print(text, flush=True)  # noqa: E731
     with _mapper(args) as kwargs:
-        record = ladder.run_ladder(args.nominal, args.plant, args.prior, args.out, protocol, full=args.full,
-                                   progress=lambda text: print(text, flush=True), **kwargs)
+        if args.data is not None:
+            record = ladder.run_data_ladder(args.data, args.prior, args.out, protocol, progress=say, **kwargs)
+        else:
+            record = ladder.run_ladder(args.nominal, args.plant, args.prior, args.out, protocol, full=args.full,
+                                       progress=say, **kwargs)
     print(f"wrote {args.out / ladder.LADDER_JSON} ({record.seconds.total:.0f} s)", flush=True)
     print(ladder.ladder_block(record), end="", flush=True)
     print(ladder.targets_block(record), end="", flush=True)
@@ -180,6 +188,8 @@ def add_ladder(sub: argparse._SubParsersAction) -> None:
                                       "noisy q on the nominal model and noisy q on the plant")
     p.add_argument("--nominal", type=Path, help="the nominal model's dataset, with observations (data/finger.h5)")
     p.add_argument("--plant", type=Path, help="the plant's dataset, with observations (data/finger_plant.h5)")
+    p.add_argument("--data", type=Path, help="instead of --nominal and --plant: one dataset of observations, such as "
+                                             "your own logs imported (tendon-finger import), with --prior your MJCF")
     p.add_argument("--out", type=Path, default=Path("benchmark/ladder"), help="folder for one folder per condition "
                                                                            "and ladder.json")
     p.add_argument("--full", type=Path, help="the benchmark's folder: its <dataset>/ holds the exact-label runs of "

@@ -82,6 +82,8 @@ class LadderRecord(Record):
     targets: tuple[Target, ...]
     # [condition][split]: MuJoCo from the smoother's estimate at the judged start (absent before)
     smoother_floors: Mapping[str, Mapping[str, float | None]] | None = absent()
+    # What every cell is judged against: the exact truth, or, on recorded logs, the observed q (absent before)
+    reference: str | None = absent()
 
     def cell(self, condition: str, split: str, kind: str) -> Cell | None:
         return self.cells[condition][split].get(kind)
