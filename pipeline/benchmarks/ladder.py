@@ -57,8 +57,12 @@ CONDITIONS = (
               window_starts="smoothed"),
     Condition("q_plant_smoothed", "noisy q only, the plant, smoother's window starts", "plant", "q",
               window_starts="smoothed"),
+    # What a researcher who knows the finger's tendons can go slack declares (the plant's slack, not its value):
+    # does it move the fit toward the floor?
+    Condition("q_plant_slack", "noisy q only, the plant, its tendons' slack declared to sysid", "plant", "q",
+              declared={"sysid": {"slack": "flexor,extensor"}}),
 )
-EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED = (c.name for c in CONDITIONS)
+EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED, PLANT_SLACK = (c.name for c in CONDITIONS)
 ABLATION = {NOMINAL_SMOOTHED: NOMINAL, PLANT_SMOOTHED: PLANT}  # each smoothed column and its free one
 TRUTH, OBSERVED = "the exact truth", "the observed q"  # what the cells are judged against
 # A ladder on one dataset of observations (``ladder --data``: a user's own logs, imported): its noisy q, and the
@@ -90,6 +94,13 @@ def run_condition(cond: Condition, data: Path, root: Path, protocol: Protocol, *
             out.append(run_dataset(data, root, _with(protocol, mine, observations=cond.observations, judged_on=()),
                                    progress=say, mapper=mapper))
         return out
+    if cond.declared is not None:
+        kinds = tuple(k for k in kinds if k in cond.declared)
+        if not kinds:
+            return []
+        fixed = tuple((k, (*dict(protocol.overrides).get(k, ()), *cond.declared[k].items())) for k in kinds)
+        protocol = dataclasses.replace(protocol, overrides=tuple((k, v) for k, v in protocol.overrides
+                                                                 if k not in kinds) + fixed)
     if cond.window_starts is not None:
         kinds = tuple(k for k in kinds if _starts_windows(k))
         if not kinds:
@@ -225,8 +236,12 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                            "sysid's", gap, 0.5, ran))
         out.append(_target("residual_vs_floor", split, "residual on the plant over MuJoCo with the plant itself, "
                            "from the same start estimator", _ratio(res, floor), 1.5, ran))
-        for cond in (c for c in CONDITIONS if c.window_starts is None):
+        for cond in (c for c in CONDITIONS if c.window_starts is None and c.declared is None):
             out.append(_residual_vs_sysid(cells, cond, split))
+        declared = cells[PLANT_SLACK][split][FIT] if PLANT_SLACK in cells else None
+        out.append(_target("declared_slack_vs_floor", split, "sysid on the plant with its tendons' slack declared "
+                           "over MuJoCo with the plant itself, from the same start estimator",
+                           _ratio(median(declared), floors[PLANT][split]), 1.2, declared is not None))
         for cond in (NOMINAL, PLANT):
             smoother = (smoother_floors or {}).get(cond, {}).get(split)
             out.append(_target(f"start_estimate_floor {cond}", split, "MuJoCo's floor from the start each model "

@@ -31,6 +31,9 @@ class Condition(Record):
     # Where every torch learner's training windows start (the ablation's smoothed columns); None: each kind's
     # default (free from observations). Absent before.
     window_starts: str | None = absent()
+    # Options only this column trains with, per kind; the column runs those kinds alone (the plant's structure
+    # declared to sysid). Absent before.
+    declared: Mapping[str, Mapping[str, Any]] | None = absent()
 
 
 @dataclasses.dataclass(frozen=True)

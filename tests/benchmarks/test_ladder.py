@@ -55,6 +55,12 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
                 ("smoothed", "free")
             assert run["train_config"]["observations"] == "q"
             continue
+        if cond.declared is not None:  # the plant's slack declared: sysid alone
+            assert cells["accel"] is None and cells["residual"] is None and cells["sysid"].median > 0
+            fit = json.loads((tmp_path / "ladder" / cond.name / "seed0" / "sysid" / "run.json").read_text())
+            assert fit["train_config"]["slack"] == ["flexor", "extensor"]
+            assert {p["element"] for p in fit["fit"]["parameters"]} >= {"tendon"}
+            continue
         for seed in range(2):
             assert (tmp_path / "ladder" / cond.name / f"seed{seed}" / "sysid" / "run.json").is_file()
         assert set(cells) == set(ladder.KINDS)
@@ -71,6 +77,8 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     assert floors["exact_nominal"]["test"] is None and floors["q_nominal"]["test"] > 0  # only from estimates
     by_name = {(t.name, t.split): t for t in record.targets}
     assert not [t for t in record.targets if "smoothed" in t.name]  # the residual's targets are on its columns
+    t = by_name[("declared_slack_vs_floor", "test")]
+    assert t.value == pytest.approx(record.cells["q_plant_slack"]["test"]["sysid"].median / floors["q_plant"]["test"])
     t = by_name[("sysid_vs_floor", "test")]
     assert t.value == pytest.approx(record.cells["q_nominal"]["test"]["sysid"].median / floors["q_nominal"]["test"])
     assert t.status == ("MET" if t.value <= 3 else "MISSED")
