@@ -2,7 +2,10 @@
 
 Rows (``RUNGS``): nothing (nn, node, accel); energy structure (hnn, phnn, structured); the topology
 (physical); the nominal MJCF (sysid, residual). Columns (``CONDITIONS``): exact labels on the nominal
-model, noisy q only on the nominal model, noisy q only on a plant that is not its nominal model.
+model, noisy q only on the nominal model, noisy q only on a plant that is not its nominal model; then the
+ablation of free window starts (both noisy columns again from the smoother's starts) and the plant with its
+tendons' slack declared to sysid. ``run_data_ladder`` runs the noisy column and its ablation on one dataset of
+observations instead (``DATA_CONDITIONS``: a user's imported logs).
 
 Each condition is the benchmark's protocol (``protocol.run_dataset``: the same learning-rate search on val
 and budget for every torch learner, several seeds) run on its dataset with its observations, the nominal
