@@ -33,9 +33,11 @@ def observed_pair(tmp_path_factory):
 def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, tmp_path):
     nominal, plant = observed_pair
     fit_budget = (("trajectories", 1), ("max_iters", 1), ("threads", 1))
-    residual_budget = (("steps", 2), ("windows", 2), ("window_s", 0.1), ("validate_every", 2), ("threads", 1))
+    residual_budget = (("steps", 2), ("windows", 2), ("window_s", 0.1), ("validate_every", 2), ("threads", 1),
+                       ("train_trajectories", 2), ("val_trajectories", 1))
     protocol = Protocol(learners=("accel", "sysid", "residual"), seeds=2, lr_factors=(1.0,), rollout_steps=2,
                         search_epochs=1, epochs=1, steps_per_epoch=2, patience=1, workers=1,
+                        evaluate_kwargs=(("max_trajectories", 2),),
                         overrides=(("sysid", fit_budget), ("residual", residual_budget)))
     full = tmp_path / "benchmark"
     record = ladder.run_ladder(nominal, plant, MODELS / "finger.xml", tmp_path / "ladder", protocol, full=full)
