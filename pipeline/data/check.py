@@ -121,12 +121,11 @@ def _check_split(ds: Dataset, mj: mujoco.MjModel, red: constraints.Reduction, sp
         raise _fail(ds, f"split {split!r} lacks the arrays {missing}")
     if len(ds.excitation(split)) != n:
         raise _fail(ds, f"{split}/excitation holds {len(ds.excitation(split))} entries for {n} trajectories")
-    if ds.observation_only:
-        return _check_arrays(ds, mj, red, split, expected, n, steps)
-    initial = ds.initial_state(split)
-    if initial.shape != (n, mujoco.mj_stateSize(mj, schema.STATE_SPEC)):
-        raise _fail(ds, f"{split}/initial_state has shape {initial.shape}, expected "
-                        f"({n}, {mujoco.mj_stateSize(mj, schema.STATE_SPEC)})")
+    if not ds.observation_only:  # recorded logs have no exact state to start from
+        initial = ds.initial_state(split)
+        if initial.shape != (n, mujoco.mj_stateSize(mj, schema.STATE_SPEC)):
+            raise _fail(ds, f"{split}/initial_state has shape {initial.shape}, expected "
+                            f"({n}, {mujoco.mj_stateSize(mj, schema.STATE_SPEC)})")
     return _check_arrays(ds, mj, red, split, expected, n, steps)
 
 

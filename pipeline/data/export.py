@@ -440,9 +440,10 @@ def _write_frames(pa, ds: Dataset, layout: _Layout, files: _DataFiles, frames=No
     episodes = _Episodes()
     if frames is not None:
         first: dict[str, int] = {}
+        excitation = {split: ds.excitation(split) for split in ds.splits}  # read once, not per episode
         for split, index, values, stamps in frames:
             first.setdefault(split, len(episodes.rows))
-            kind = ds.excitation(split)[index]["kind"]
+            kind = excitation[split][index]["kind"]
             columns = _episode_frames(values, stamps.astype(np.float32), layout.dtype, episode=len(episodes.rows),
                                       frame=episodes.frames, task=layout.task_index(kind))
             files.write(_frames_table(pa, columns, layout.schema))

@@ -101,6 +101,12 @@ def output_error_loss(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_s
     Returns:
         () mean of ((q_pred - q_obs) / q_scale)^2 over the k predicted records.
     """
+    return _output_error(model, x0, u_seq, q_seq, dt, integrator)[0]
+
+
+def _output_error(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_seq: torch.Tensor, dt: float,
+                  integrator: str | None) -> tuple[torch.Tensor, torch.Tensor, Learner]:
+    """(the output error, the (B, k + 1, 2n) rollout, the checked learner) of ``output_error_loss``."""
     model = check_learner(model)
     q_seq = check_tensor(q_seq, "q_seq", model.q_scale)
     u_seq = check_tensor(u_seq, "u_seq", model.q_scale)
@@ -108,7 +114,7 @@ def output_error_loss(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_s
         raise ValueError(f"expected q_seq of shape ({u_seq.shape[0]}, {u_seq.shape[1]}, {model.n}) (one observation "
                          f"per control step), got {tuple(q_seq.shape)}")
     predicted = rollout(model, x0, u_seq, dt, integrator=integrator)
-    return _normalised_mse(predicted[:, 1:, : model.n] - q_seq, model.q_scale)
+    return _normalised_mse(predicted[:, 1:, : model.n] - q_seq, model.q_scale), predicted, model
 
 
 def shooting_loss(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_seq: torch.Tensor, dt: float,
@@ -137,14 +143,7 @@ def shooting_loss(model: Learner, x0: torch.Tensor, u_seq: torch.Tensor, q_seq: 
         and () mean of ((x_k - x_next) / (q_scale, p_scale))^2 over the windows and the 2n components (None
         without ``x_next``).
     """
-    model = check_learner(model)
-    q_seq = check_tensor(q_seq, "q_seq", model.q_scale)
-    u_seq = check_tensor(u_seq, "u_seq", model.q_scale)
-    if q_seq.ndim != 3 or q_seq.shape[-1] != model.n or q_seq.shape[:2] != u_seq.shape[:2]:
-        raise ValueError(f"expected q_seq of shape ({u_seq.shape[0]}, {u_seq.shape[1]}, {model.n}) (one observation "
-                         f"per control step), got {tuple(q_seq.shape)}")
-    predicted = rollout(model, x0, u_seq, dt, integrator=integrator)
-    output = _normalised_mse(predicted[:, 1:, : model.n] - q_seq, model.q_scale)
+    output, predicted, model = _output_error(model, x0, u_seq, q_seq, dt, integrator)
     if x_next is None:
         return output, None
     x_next = check_same_shape(x_next, "x_next", predicted[:, -1], model.q_scale)

@@ -19,7 +19,7 @@ def _joint_grid(labels: Sequence[str], name: str, legend: bool) -> rrb.Grid:
 
 def build_blueprint(
     model_names: Sequence[str], joint_labels: Sequence[str], energy_terms: Sequence[str] = ("potential",),
-    joint_groups: Sequence[str] | None = None, reference: str = "MuJoCo (truth)",
+    joint_groups: Sequence[str] | None = None, measured: bool = False,
 ) -> rrb.Blueprint:
     """The default layout: one 3D view per copy in a row above the plots.
 
@@ -29,9 +29,9 @@ def build_blueprint(
         energy_terms: the energy plots present, a subset of ``pipeline.replay.plots.ENERGY_TERMS``.
         joint_groups: ``qpos_branches(mj)``: with more than one branch (a hand's fingers), a tab
             of joint plots per branch instead of one grid.
-        reference: the reference copy's view name (MuJoCo's truth, or a real finger's observed angles).
+        measured: the reference copy is a real finger's observed angles (recorded logs), not MuJoCo's truth.
     """
-    ghost = "truth" if reference == "MuJoCo (truth)" else "observed"
+    reference, ghost = ("observed angles", "observed") if measured else ("MuJoCo (truth)", "truth")
     views_3d = [rrb.Spatial3DView(origin=entity_root(TRUTH), name=reference)]
     views_3d += [rrb.Spatial3DView(origin=entity_root(m), name=f"{m} (ghost: {ghost})") for m in model_names]
     groups = list(dict.fromkeys(joint_groups or []))

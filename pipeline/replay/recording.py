@@ -83,7 +83,7 @@ def write_recording(
     kins = kinematics(content)
     energy = energies(content)
     blueprint = build_blueprint(list(content.predictions), qpos_labels(mj), energy_terms(energy), qpos_branches(mj),
-                                reference="observed angles" if content.measured else "MuJoCo (truth)")
+                                measured=content.measured)
 
     with open_stream(out_path, spawn=spawn, app_id=app_id, blueprint=blueprint, port=port) as rec:
         _log_properties(rec, content)

@@ -244,7 +244,7 @@ class RunsFolder:
 
     def observed_truth(self, split: str, indices: np.ndarray) -> dict[str, np.ndarray]:
         """What a file without truth (recorded logs) judges against, in ``read``'s keys, from the judged start on:
-        q is the observed q itself, so that every error includes the sensors' noise (``sensors.noise_sigma``
+        q is the observed q itself, so that every error includes the sensors' noise (``least_squares.noise_sigma``
         estimates it); q' is the smoother's (``sensors.smoothed_states``), p MuJoCo's M(q) q' of the observed q
         and that q', their rates its differences; the energies MuJoCo's at those states; the controls as
         observed."""
@@ -252,11 +252,12 @@ class RunsFolder:
         a = self.ds.read(split, list(dict.fromkeys(["q_obs", q_key, "ctrl_obs"])), trajectories=indices)
         dt = self.ds.dt
         q, v = a[q_key], sensors.smoothed_states(a[q_key], dt)[1]
+        v_all = v if q_key == "q_obs" else sensors.smoothed_states(a["q_obs"], dt)[1]
         p = self.frame.momenta(q, v)
         motion = self.mechanics.motion(q, p, a["ctrl_obs"])
         qk, pk, qdk, pdk = self.coordinates.keys()
         out = {qk: q, pk: p, qdk: v, pdk: np.gradient(p, dt, axis=1), "ctrl": a["ctrl_obs"], "q": a["q_obs"],
-               "qdot": sensors.smoothed_states(a["q_obs"], dt)[1], "energy_kinetic": motion.kinetic,
+               "qdot": v_all, "energy_kinetic": motion.kinetic,
                "energy_potential": motion.potential}
         return {k: v[:, self.start_record:] for k, v in out.items()}
 

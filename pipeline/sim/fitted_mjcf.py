@@ -27,7 +27,6 @@ TAGS = {
                  "adhesion"),
 }
 # Each element kind's MjSpec accessor.
-_ACCESSOR = {"joint": "joint", "tendon": "tendon", "actuator": "actuator"}
 NOTE = "fitted by sysid"  # every note's first words, so that a reader (or a second annotation) can find them
 
 
@@ -53,7 +52,7 @@ def _number(x: float) -> str:
 
 def _attribute_text(fitted: mujoco.MjSpec, kind: str, name: str, attribute: str) -> str:
     """The fitted spec's whole value of an attribute, as MJCF text (a vector's trailing zeros left out)."""
-    value = np.atleast_1d(np.asarray(getattr(getattr(fitted, _ACCESSOR[kind])(name), attribute), dtype=float))
+    value = np.atleast_1d(np.asarray(getattr(getattr(fitted, kind)(name), attribute), dtype=float))
     keep = max(1, len(np.trim_zeros(value, "b")))
     if attribute == "springlength":  # lo and hi both: a single number would set lo = hi
         keep = 2
@@ -135,8 +134,8 @@ def _check(text: str, fitted_xml: str, elements: dict[tuple[str, str], list[Fitt
     theirs = mujoco.MjSpec.from_string(fitted_xml)
     for (kind, name), ps in elements.items():
         for p in ps:
-            a = np.asarray(getattr(getattr(ours, _ACCESSOR[kind])(name), p.attribute), dtype=float)
-            b = np.asarray(getattr(getattr(theirs, _ACCESSOR[kind])(name), p.attribute), dtype=float)
+            a = np.asarray(getattr(getattr(ours, kind)(name), p.attribute), dtype=float)
+            b = np.asarray(getattr(getattr(theirs, kind)(name), p.attribute), dtype=float)
             if not np.array_equal(a, b):
                 raise MjcfEditError(f"the annotated MJCF gives {kind} {name}'s {p.attribute} {a.tolist()}, the fit "
                                     f"{b.tolist()}")

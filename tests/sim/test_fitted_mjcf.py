@@ -3,12 +3,11 @@ moved, and the result compiling to the fitted numbers."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import mujoco
 import numpy as np
 import pytest
 
+from pipeline.records.run import FittedParameter
 from pipeline.sim.fitted_mjcf import NOTE, MjcfEditError, annotate
 
 PRIOR = """<mujoco model="corded">
@@ -36,18 +35,7 @@ PRIOR = """<mujoco model="corded">
 """
 
 
-@dataclasses.dataclass(frozen=True)
-class Fitted:
-    element: str
-    of: str
-    attribute: str
-    prior: float
-    value: float
-    interval: float
-    flags: tuple[str, ...] = ()
-
-
-def _fit(changes: dict[tuple[str, str, str, int | None], float]) -> tuple[str, list[Fitted]]:
+def _fit(changes: dict[tuple[str, str, str, int | None], float]) -> tuple[str, list[FittedParameter]]:
     spec = mujoco.MjSpec.from_string(PRIOR)
     out = []
     for (kind, name, attribute, entry), value in changes.items():
@@ -59,7 +47,9 @@ def _fit(changes: dict[tuple[str, str, str, int | None], float]) -> tuple[str, l
         else:
             before = float(prior[entry])
             prior[entry] = value
-        out.append(Fitted(kind, name, attribute, before, value, 0.01 * abs(value), ("wide",) if entry == 1 else ()))
+        out.append(FittedParameter(name=f"{name}.{attribute}", element=kind, of=name, attribute=attribute, prior=before,
+                                   value=value, interval=0.01 * abs(value), flags=("wide",) if entry == 1 else (),
+                                   correlated_with=(), entry=entry))
     return spec.to_xml(), out
 
 
