@@ -66,7 +66,6 @@ CONDITIONS = (
               declared={"sysid": {"slack": "flexor,extensor"}}),
 )
 EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED, PLANT_SLACK = (c.name for c in CONDITIONS)
-ABLATION = {NOMINAL_SMOOTHED: NOMINAL, PLANT_SMOOTHED: PLANT}  # each smoothed column and its free one
 TRUTH, OBSERVED = "the exact truth", "the observed q"  # what the cells are judged against
 # A ladder on one dataset of observations (``ladder --data``: a user's own logs, imported): its noisy q, and the
 # same from the smoother's window starts.
@@ -84,9 +83,15 @@ def _with(protocol: Protocol, kinds: Sequence[str], **fields: Any) -> Protocol:
 
 
 def run_condition(cond: Condition, data: Path, root: Path, protocol: Protocol, *, full: Path | None,
-                  progress: Callable[[str], None], mapper: Mapper = local_map) -> list[BenchmarkResults]:
+                  progress: Callable[[str], None], mapper: Mapper = local_map,
+                  settings: Mapping[str, str] | None = None) -> list[BenchmarkResults]:
     """One column: the benchmark's protocol on its dataset, its observations and the prior; on exact labels the
-    learners that take no prior in the benchmark's own folder ``full``. Returns each folder's record."""
+    learners that take no prior in the benchmark's own folder ``full``. Returns each folder's record.
+
+    Args:
+        settings: each learner's setting chosen by another column (an ablation's free one): those learners are
+            trained at it, not searched again.
+    """
     say = lambda text: progress(f"{cond.name}: {text}")  # noqa: E731
     kinds = protocol.learners
     if cond.observations == "exact" and full is not None:
@@ -112,8 +117,18 @@ def run_condition(cond: Condition, data: Path, root: Path, protocol: Protocol, *
                       for k in kinds)
         protocol = dataclasses.replace(protocol, overrides=tuple((k, v) for k, v in protocol.overrides
                                                                  if k not in kinds) + fixed)
-    proto = _with(protocol, kinds, observations=cond.observations, judged_on=())
+    given = tuple((k, v) for k, v in (settings or {}).items() if k in kinds and REGISTRY[k].tunable)
+    proto = _with(protocol, kinds, observations=cond.observations, judged_on=(), settings=given)
     return [run_dataset(data, root, proto, progress=say, mapper=mapper)]
+
+
+def free_column(cond: Condition, conditions: Sequence[Condition]) -> Condition | None:
+    """The column an ablation of the window starts is measured against: the same dataset and observations from
+    free starts, before it in ``conditions``; None for a column that ablates nothing."""
+    if cond.window_starts is None:
+        return None
+    return next(c for c in conditions if c.dataset == cond.dataset and c.observations == cond.observations
+                and c.window_starts is None and c.declared is None)
 
 
 def _starts_windows(kind: str) -> bool:
@@ -312,8 +327,10 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
     for cond in conditions:
         start = time.perf_counter()
         shared = None if full is None else Path(full) / data[cond.dataset].stem
+        free = free_column(cond, conditions)
+        settings = None if free is None else {k: m.setting for r in results[free.name] for k, m in r.models.items()}
         results[cond.name] = run_condition(cond, data[cond.dataset], out / cond.name, protocol, full=shared,
-                                           progress=say, mapper=mapper)
+                                           progress=say, mapper=mapper, settings=settings)
         seconds[cond.name] = time.perf_counter() - start
     fitter = next((k for k in protocol.learners if REGISTRY[k].fits_prior), None)
     fits: dict[str, Fitted] = {}

@@ -93,6 +93,9 @@ class Protocol:
     observations: str = option_from(TrainConfig, "observations", "exact")
     prior: str | None = option(None, help="the MJCF the kinds that take a prior fit or start from (a file, or a "
                                           "sysid run folder)")
+    # Settings chosen elsewhere, e.g. (("nn", "lr1x_roll8"),): such a kind is not searched again (the ladder's
+    # ablation trains the setting its own column chose, so that only the ablated option differs).
+    settings: tuple[tuple[str, str], ...] = option((), help="LEARNER=SETTING", cli=False)
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in REGISTRY]
@@ -113,12 +116,23 @@ class Protocol:
                              f"{list(BENCHMARK_TARGET_SETS)}")
         for name, fields in self.overrides:  # refused here, not in a worker halfway through the search
             REGISTRY[name].check_options(dict(fields))
+        for name, setting in self.settings:
+            if name not in REGISTRY or not REGISTRY[name].tunable:
+                raise ValueError(f"settings: {name!r} is not a learner with a learning rate to search")
+            try:
+                _parse_setting(setting)
+            except ValueError:
+                raise ValueError(f"settings: {name}={setting!r} is not a setting such as "
+                                 f"{_setting_name(1.0, 8)}") from None
 
     def to_dict(self) -> dict[str, Any]:
         out = {**dataclasses.asdict(self), "evaluate_kwargs": dict(self.evaluate_kwargs),
                "overrides": {k: dict(v) for k, v in self.overrides}}
         if self.prior is None:  # as the record of a protocol without one holds it
             del out["prior"]
+        out["settings"] = dict(self.settings)
+        if not self.settings:
+            del out["settings"]
         return out
 
     @property
@@ -200,14 +214,16 @@ class Searched:
 
 def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *, priors: Mapping[str, str | None],
            mapper: Mapper = local_map) -> dict[str, Searched]:
-    """The search for each kind with a learning rate; the others keep their own setting."""
+    """The search for each kind with a learning rate and no setting given (``Protocol.settings``); the others keep
+    their own setting."""
     def job(kind: Kind, lr_factor: float, rollout: int) -> Job:
         setting = _setting_name(lr_factor, rollout)
         options = _options(kind, protocol, setting=setting, seed=0, epochs=protocol.search_epochs,
                            prior=priors[kind.name])
         return Job(data, root / "search" / kind.name / setting, kind.name, options)
 
-    tunable = [k for k in kinds if k.tunable]
+    given = dict(protocol.settings)
+    tunable = [k for k in kinds if k.tunable and k.name not in given]
     # From observations every run trains on the multi-step loss: the learning rate is the whole search.
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
@@ -228,7 +244,7 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
     for kind in kinds:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind.name}
         if not candidates:
-            out[kind.name] = Searched(DEFAULT_SETTING, {}, {})
+            out[kind.name] = Searched(given.get(kind.name, DEFAULT_SETTING), {}, {})
             continue
         out[kind.name] = Searched(chosen=min(candidates, key=candidates.get),
                                   candidates={name: _finite(v) for name, v in candidates.items()},

@@ -335,6 +335,7 @@ class BenchmarkProtocol(Record):
     train_trajectories: int | None = absent()  # of the train split (0: all); absent from older records
     observations: str | None = absent()  # exact or q (TrainConfig.observations); absent from older records
     prior: str | None = absent()  # the MJCF the kinds that take a prior fit or start from; absent without one
+    settings: Mapping[str, str] | None = absent()  # the kinds' settings chosen elsewhere, not searched; absent if none
 
 
 @dataclasses.dataclass(frozen=True)

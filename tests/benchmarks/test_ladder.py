@@ -51,11 +51,17 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
         if cond.window_starts is not None:  # the ablation: the learners that take no prior, from the smoother
             assert cells["sysid"] is None and cells["residual"] is None and cells["accel"].ratio == 1.0
             run = json.loads((tmp_path / "ladder" / cond.name / "seed1" / "accel" / "run.json").read_text())
-            free = json.loads((tmp_path / "ladder" / ladder.ABLATION[cond.name] / "seed1" / "accel" /
-                               "run.json").read_text())
+            free_column = ladder.free_column(cond, ladder.CONDITIONS)
+            free = json.loads((tmp_path / "ladder" / free_column.name / "seed1" / "accel" / "run.json").read_text())
             assert (run["train_config"]["window_starts"], free["train_config"]["window_starts"]) == \
                 ("smoothed", "free")
             assert run["train_config"]["observations"] == "q"
+            assert run["train_config"]["lr"] == free["train_config"]["lr"]
+            # trained at the setting its free column chose, not searched again
+            assert not (tmp_path / "ladder" / cond.name / "search").exists()
+            column = json.loads((tmp_path / "ladder" / cond.name / "results.json").read_text())
+            chosen = json.loads((tmp_path / "ladder" / free_column.name / "results.json").read_text())
+            assert column["protocol"]["settings"] == {"accel": chosen["models"]["accel"]["setting"]}
             continue
         if cond.declared is not None:  # the plant's slack declared: sysid alone
             assert cells["accel"] is None and cells["residual"] is None and cells["sysid"].median > 0

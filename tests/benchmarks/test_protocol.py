@@ -74,12 +74,18 @@ def test_bad_protocols_are_rejected():
         Protocol(judged_on=("vs_plain", "hand"))
     with pytest.raises(ValueError, match=r"nn has no option\(s\) \['epoch'\]"):  # refused before any run
         Protocol(overrides=(("nn", (("epoch", 5),)),))
+    with pytest.raises(ValueError, match="settings: 'sysid' is not a learner with a learning rate to search"):
+        Protocol(settings=(("sysid", "lr1x_roll8"),))
+    with pytest.raises(ValueError, match=r"settings: nn='fast' is not a setting such as lr1x_roll8"):
+        Protocol(settings=(("nn", "fast"),))
 
 
 def test_results_json_records_every_field_of_the_protocol():
     assert [f.name for f in dataclasses.fields(BenchmarkProtocol)] == [f.name for f in dataclasses.fields(Protocol)]
-    protocol = Protocol(judged_on=("hnn_energy",), overrides=(("hnn", (("integrator", "midpoint"),)),))
+    protocol = Protocol(judged_on=("hnn_energy",), overrides=(("hnn", (("integrator", "midpoint"),)),),
+                        settings=(("nn", "lr3x_roll8"),))
     assert BenchmarkProtocol(**protocol.to_dict()).to_dict() == json.loads(json.dumps(protocol.to_dict()))
+    assert "settings" not in Protocol().to_dict()  # as a record written before settings were recorded holds it
 
 
 def test_cli_benchmark_and_its_readme_headline(joint_h5, tmp_path, capsys):
