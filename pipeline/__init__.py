@@ -21,7 +21,7 @@ from pipeline.codepaths import pin
 
 __version__ = "0.1.0"
 
-pin()  # before torch's first matrix product: the same bits on any x86 CPU with AVX2 (pipeline.codepaths)
+pin()  # before torch's or numpy's first product: one code path per library wherever it allows (pipeline.codepaths)
 
 _API = {
     "Model": "pipeline.sim.models", "ModelError": "pipeline.sim.models", "load": "pipeline.sim.models",

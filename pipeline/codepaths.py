@@ -1,23 +1,34 @@
-"""The CPU code paths of torch's numerical libraries, pinned so that a run gives the same bits on any x86 CPU
-with AVX2.
+"""The CPU code paths of the numerical libraries, pinned so that a run gives the same bits on as many x86 CPUs
+as each library allows, and the machine a time or a number was measured on.
 
-MKL (torch's matrix products) and ATen (its elementwise kernels and reductions) pick their kernels by the
-CPU they run on: an AVX-512 machine and an AVX2 one sum in different orders, the last bits of a training
-step differ, and training through an energy's derivatives amplifies them to several-fold differences of
-a single run. MKL's conditional numerical reproducibility (``MKL_CBWR``) and ATen's capability
-(``ATEN_CPU_CAPABILITY``) select one path whatever the CPU; AVX2 is the widest both share on every x86
-CPU made since 2015, at a cost ``make bench`` measures. They are read when torch first uses them, so
-``import pipeline`` sets them (``pin``) before anything of torch runs; a value set beforehand is kept,
-and ``MKL_CBWR=COMPATIBLE ATEN_CPU_CAPABILITY=default`` gives one path on any x86 CPU at all, at over
-twice the time (docs/reliability.md).
+The libraries pick their kernels by the CPU they run on: an AVX-512 machine and an AVX2 one sum in different
+orders, the last bits of a training step differ, and training through an energy's derivatives amplifies them to
+several-fold differences of a single run. So ``import pipeline`` sets, before anything of torch or numpy runs
+(``pin``; a value set beforehand is kept):
+
+- ``ATEN_CPU_CAPABILITY=avx2``: torch's elementwise kernels and reductions (ATen's own dispatch), the same on
+  every x86 CPU with AVX2;
+- ``OPENBLAS_CORETYPE=Haswell``: numpy's linear algebra (OpenBLAS, which dispatches by CPU model: its Zen
+  kernels are its Haswell ones, its SkylakeX ones sum otherwise), the same on every x86 CPU with AVX2;
+- ``MKL_CBWR=AVX2``: torch's matrix products and its LAPACK (MKL's conditional numerical reproducibility). MKL
+  honours a named branch on Intel CPUs only: on any other CPU it falls back to its own choice for that CPU
+  (Intel's documentation says so, and ``tests/test_codepaths.py`` measures it). ``MKL_CBWR=COMPATIBLE`` is the
+  one branch MKL keeps on every x86 CPU, at a step time ``make bench`` states.
+
+``machine`` says which case a process is in; every run and every benchmark record keeps it beside its times.
 """
 
 from __future__ import annotations
 
 import os
+import platform
 from collections.abc import MutableMapping
+from pathlib import Path
+from typing import Any
 
-CODE_PATHS = {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
+CODE_PATHS = {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORETYPE": "Haswell"}
+# The branch MKL keeps whatever the CPU's maker (at its own step time).
+MKL_ANY_CPU = "COMPATIBLE"
 
 
 def pin(environ: MutableMapping[str, str] = os.environ) -> None:
@@ -29,3 +40,41 @@ def pin(environ: MutableMapping[str, str] = os.environ) -> None:
 def code_paths(environ: MutableMapping[str, str] = os.environ) -> dict[str, str | None]:
     """The code paths this process runs under, as run.json records them (None: the CPU's own choice)."""
     return {name: environ.get(name) for name in CODE_PATHS}
+
+
+def cpu_info(text: str | None = None) -> dict[str, Any]:
+    """The CPU's model, maker and instruction sets as ``/proc/cpuinfo`` gives them (its first processor); empty
+    strings and no flags where it cannot be read (not Linux)."""
+    if text is None:
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            text = ""
+    fields: dict[str, str] = {}
+    for line in text.split("\n\n", 1)[0].splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return {"model": fields.get("model name") or platform.processor() or platform.machine(),
+            "vendor": fields.get("vendor_id", ""), "flags": frozenset(fields.get("flags", "").split())}
+
+
+def mkl_branch(environ: MutableMapping[str, str] = os.environ, cpu: dict[str, Any] | None = None) -> str:
+    """The MKL branch this process's products run on: the one named in ``MKL_CBWR`` where MKL honours it (on an
+    Intel CPU with the instructions it names, or ``COMPATIBLE`` on any), otherwise ``own``: MKL's choice for
+    this CPU, which another CPU need not share."""
+    cpu = cpu or cpu_info()
+    named = (environ.get("MKL_CBWR") or "AUTO").split(",")[0].removeprefix("BRANCH=").upper()
+    if named == MKL_ANY_CPU:
+        return named
+    needs = {"AVX2": "avx2", "AVX512": "avx512f", "AVX": "avx", "SSE4_2": "sse4_2", "SSE2": "sse2"}.get(named)
+    if cpu["vendor"] == "GenuineIntel" and needs is not None and needs in cpu["flags"]:
+        return named
+    return "own"
+
+
+def machine(environ: MutableMapping[str, str] = os.environ) -> dict[str, Any]:
+    """What a time or a number was measured on: the CPU's model and maker, this machine's cores, and the MKL
+    branch in use (``mkl_branch``)."""
+    cpu = cpu_info()
+    return {"cpu": cpu["model"], "vendor": cpu["vendor"], "cores": os.cpu_count() or 1,
+            "mkl_branch": mkl_branch(environ, cpu)}

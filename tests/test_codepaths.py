@@ -1,5 +1,6 @@
 """The pinned CPU code paths (pipeline.codepaths): the same run trained under another CPU's dispatch gives
-the same bits."""
+the same bits; numpy's linear algebra is one path on every AVX2 CPU; MKL keeps a named branch on Intel CPUs only,
+and the machine record says which."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from pipeline.codepaths import CODE_PATHS, code_paths, pin
+from pipeline.codepaths import CODE_PATHS, code_paths, cpu_info, machine, mkl_branch, pin
 from pipeline.runs.checkpoint import CHECKPOINT
 
 
@@ -41,7 +42,7 @@ def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
 def test_pin_keeps_a_value_already_set():
     environ = {"MKL_CBWR": "COMPATIBLE"}
     pin(environ)
-    assert environ == {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2"}
+    assert environ == {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORETYPE": "Haswell"}
     assert code_paths(environ) == environ
     if _has("avx2"):  # this test process too: conftest imports pipeline
         assert torch.backends.cpu.get_cpu_capability() == "AVX2"
@@ -54,6 +55,7 @@ def test_the_same_run_under_an_avx2_cpus_dispatch_gives_the_same_bits(joint_h5, 
     assert _same(pinned, as_avx2)
     record = (tmp_path / "pinned" / "structured" / "run.json").read_text()
     assert '"MKL_CBWR": "AVX2"' in record and '"ATEN_CPU_CAPABILITY": "avx2"' in record
+    assert '"OPENBLAS_CORETYPE": "Haswell"' in record and f'"cores": {os.cpu_count()}' in record
 
 
 # MKL dispatches its AVX-512 kernels on Intel CPUs only: on others (AMD's Zen 4 has avx512f too) its own
@@ -66,3 +68,57 @@ def test_without_the_pin_the_dispatch_changes_the_run(joint_h5, fast, tmp_path):
     own = _train(joint_h5, tmp_path / "own", fast, **free)
     as_avx2 = _train(joint_h5, tmp_path / "avx2", fast, **free, MKL_ENABLE_INSTRUCTIONS="AVX2")
     assert not _same(own, as_avx2)
+
+
+INTEL = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R)\nflags\t\t: sse2 avx avx2 fma\n\n" \
+        "processor\t: 1\nvendor_id\t: GenuineIntel\n"
+
+
+def test_mkl_keeps_a_named_branch_on_intel_cpus_with_its_instructions_and_compatible_on_any():
+    intel, amd = cpu_info(INTEL), cpu_info(INTEL.replace("GenuineIntel", "AuthenticAMD"))
+    assert intel["model"] == "Intel(R) Xeon(R)" and intel["vendor"] == "GenuineIntel" and "avx2" in intel["flags"]
+    assert mkl_branch({"MKL_CBWR": "AVX2"}, intel) == "AVX2"
+    assert mkl_branch({"MKL_CBWR": "BRANCH=AVX2,STRICT"}, intel) == "AVX2"
+    assert mkl_branch({"MKL_CBWR": "AVX512"}, intel) == "own"  # the instructions it names are missing
+    assert mkl_branch({"MKL_CBWR": "AVX2"}, amd) == "own"
+    assert mkl_branch({"MKL_CBWR": "COMPATIBLE"}, amd) == "COMPATIBLE"
+    assert mkl_branch({}, intel) == "own"
+    record = machine()
+    assert record["cores"] == os.cpu_count() and record["cpu"] and set(record) == {"cpu", "vendor", "cores",
+                                                                                   "mkl_branch"}
+
+
+def _digest(script: str, **env: str) -> str:
+    """What ``script`` prints in a fresh process that imports pipeline first, under ``env`` and no other pin."""
+    clean = {k: v for k, v in os.environ.items() if k not in CODE_PATHS}
+    done = subprocess.run([sys.executable, "-c", "import pipeline, hashlib, numpy as np, torch\n" + script],
+                          env={**clean, **env}, check=True, capture_output=True, text=True)
+    return done.stdout.strip()
+
+
+LINALG = ("rng = np.random.default_rng(0); a = rng.standard_normal((400, 37)); b = rng.standard_normal((400, 5))\n"
+          "x = np.linalg.lstsq(a, b, rcond=None)[0]; e = np.linalg.eigh(a.T @ a)[0]\n"
+          "print(hashlib.sha256(x.tobytes() + e.tobytes()).hexdigest())")
+
+
+@pytest.mark.skipif(not _has("avx2"), reason="OpenBLAS's Haswell kernels need AVX2")
+def test_numpy_linear_algebra_under_the_pin_is_an_avx2_cpus_whatever_this_cpu():
+    pinned = _digest(LINALG)
+    assert pinned == _digest(LINALG, OPENBLAS_CORETYPE="Zen")  # what OpenBLAS picks on AMD's AVX2 CPUs
+    if _has("avx512f"):  # the control: what it picks on an AVX-512 CPU sums otherwise
+        assert _digest(LINALG, OPENBLAS_CORETYPE="SkylakeX") != pinned
+
+
+PRODUCT = ("torch.set_num_threads(1); g = torch.Generator().manual_seed(0)\n"
+           "a = torch.randn(512, 67, generator=g, dtype=torch.float64); b = torch.randn(67, 129, generator=g, "
+           "dtype=torch.float64)\nprint(hashlib.sha256((a @ b).numpy().tobytes()).hexdigest())")
+
+
+@pytest.mark.skipif(not _has("avx2") or _has("GenuineIntel"), reason="needs a CPU not made by Intel")
+def test_on_a_cpu_not_made_by_intel_mkl_ignores_the_branch_named_except_compatible():
+    """What the machine record's ``mkl_branch: own`` says: here every named branch but COMPATIBLE gives MKL's own
+    choice, so the products are this CPU's, and COMPATIBLE is the one path MKL keeps."""
+    own = _digest(PRODUCT, MKL_CBWR="AUTO")
+    assert _digest(PRODUCT, MKL_CBWR="AVX2") == own == _digest(PRODUCT, MKL_CBWR="SSE4_2")
+    assert _digest(PRODUCT, MKL_CBWR="COMPATIBLE") != own
+    assert machine({"MKL_CBWR": "AVX2"})["mkl_branch"] == "own"

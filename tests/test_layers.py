@@ -16,10 +16,10 @@ STAGES = [
     ("codepaths", [{"codepaths"}]),  # the CPU code paths, pinned when the package is imported
     ("files", [{"files"}]),  # atomic writes: every stage's files
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
-    ("records", [{"codec"}, {"results", "run"}, {"sweep", "ladder"}]),  # every JSON file as typed records
+    ("records", [{"codec"}, {"run"}, {"results"}, {"sweep", "ladder"}]),  # every JSON file as typed records
     ("sim", [{"models"}, {"constraints", "priors", "fitted_mjcf"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate"}, {"floors", "stepping"}]),
-    ("execution", [{"local", "distributed"}]),  # where batches of jobs run: the data stage's and the benchmarks'
+    ("execution", [{"local", "distributed", "progress"}]),  # where batches of jobs run, and their progress lines
     # logs are read, imported, and written as a logger would (which the LeRobot export reuses)
     ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"}, {"logger"},
               {"export"}]),

@@ -38,7 +38,7 @@ from pipeline.execution.local import Mapper, local_map
 from pipeline.kinds import REGISTRY
 from pipeline.records.ladder import LADDER_SCHEMA, Cell, Condition, Fitted, LadderRecord, Rung, Seconds
 from pipeline.records.results import BenchmarkProtocol, BenchmarkResults, Target, load
-from pipeline.records.run import read_run
+from pipeline.records.run import Machine, read_run
 from pipeline.sim.floors import FROM_ESTIMATE, FROM_SMOOTHER
 
 LADDER_JSON = "ladder.json"
@@ -324,13 +324,15 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
     protocol = dataclasses.replace(protocol, learners=tuple(k for k in KINDS if k in protocol.learners),
                                    prior=str(prior))
     results, seconds = {}, {}
-    for cond in conditions:
+    for k, cond in enumerate(conditions):
         start = time.perf_counter()
+        column = f"column {k + 1}/{len(conditions)} "
         shared = None if full is None else Path(full) / data[cond.dataset].stem
         free = free_column(cond, conditions)
         settings = None if free is None else {k: m.setting for r in results[free.name] for k, m in r.models.items()}
         results[cond.name] = run_condition(cond, data[cond.dataset], out / cond.name, protocol, full=shared,
-                                           progress=say, mapper=mapper, settings=settings)
+                                           progress=lambda text, c=column: say(c + text), mapper=mapper,
+                                           settings=settings)
         seconds[cond.name] = time.perf_counter() - start
     fitter = next((k for k in protocol.learners if REGISTRY[k].fits_prior), None)
     fits: dict[str, Fitted] = {}
@@ -351,7 +353,7 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
         sysid=dict(dict(protocol.overrides).get(fitter, ())) if fitter else {}, horizon=HORIZON, cells=cells,
         floors=floors, sysid_parameter_errors_pct=errors, sysid_fits=fits,
         seconds=Seconds(conditions=seconds, total=time.perf_counter() - t0),
-        targets=tuple(verdicts), smoother_floors=smoother, reference=reference)
+        targets=tuple(verdicts), smoother_floors=smoother, reference=reference, machine=Machine.here())
     out.mkdir(parents=True, exist_ok=True)
     record.write(out / LADDER_JSON)
     return record
@@ -382,10 +384,10 @@ def ladder_block(record: LadderRecord, split: str = "test") -> str:
             "-" if (f := floors[c.name][split]) is None else f"{f:.3g}" for c in conditions) + " |")
     lines.append("")
     against = record.reference or TRUTH
+    where = record.machine.describe() if record.machine else "this machine's cores"
     lines.append(f"{split}, {record.horizon.removesuffix('s')} s q RMSE (rad) against {against}: median "
                  f"[range] over {record.protocol.seeds} seeds, and the ratio to the best plain learner's "
-                 f"median in the same column. `make ladder` took {record.seconds.total / 60:.0f} min on this "
-                 f"machine's cores.")
+                 f"median in the same column. `make ladder` took {record.seconds.total / 60:.0f} min on {where}.")
     return "\n".join(lines) + "\n"
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.execution.local import Mapper, local_map, longest_first
+from pipeline.execution.progress import Countdown
 from pipeline.kinds import REGISTRY
 from pipeline.options import option, option_from
 from pipeline.records.results import (
@@ -49,7 +50,7 @@ from pipeline.records.results import (
     Spread,
     load,
 )
-from pipeline.records.run import RUN_JSON, RunRecord, read_run
+from pipeline.records.run import RUN_JSON, Machine, RunRecord, read_run
 from pipeline.runs.kind import Kind, RunFailed
 from pipeline.training.config import TrainConfig
 
@@ -127,13 +128,10 @@ class Protocol:
 
     def to_dict(self) -> dict[str, Any]:
         out = {**dataclasses.asdict(self), "evaluate_kwargs": dict(self.evaluate_kwargs),
-               "overrides": {k: dict(v) for k, v in self.overrides}}
-        if self.prior is None:  # as the record of a protocol without one holds it
-            del out["prior"]
-        out["settings"] = dict(self.settings)
-        if not self.settings:
-            del out["settings"]
-        return out
+               "overrides": {k: dict(v) for k, v in self.overrides}, "settings": dict(self.settings)}
+        # As the record of a protocol without them holds it (and as older records were written).
+        unset = {"prior": self.prior is None, "settings": not self.settings}
+        return {k: v for k, v in out.items() if not unset.get(k, False)}
 
     @property
     def pool_size(self) -> int:
@@ -212,8 +210,16 @@ class Searched:
     seconds: Mapping[str, float]
 
 
+def _countdown(say: Callable[[str], None] | None, what: str, jobs: Sequence[Job],
+               expected: Sequence[float] | None = None) -> Countdown | None:
+    """A progress line per finished job of the batch (none without ``say``); the runs already there count as done."""
+    if say is None:
+        return None
+    return Countdown(say, what, expected or [0.0] * len(jobs), already=[(j.out / RUN_JSON).is_file() for j in jobs])
+
+
 def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *, priors: Mapping[str, str | None],
-           mapper: Mapper = local_map) -> dict[str, Searched]:
+           mapper: Mapper = local_map, progress: Callable[[str], None] | None = None) -> dict[str, Searched]:
     """The search for each kind with a learning rate and no setting given (``Protocol.settings``); the others keep
     their own setting."""
     def job(kind: Kind, lr_factor: float, rollout: int) -> Job:
@@ -228,8 +234,9 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
     first = [job(k, f, first_rollout) for k in tunable for f in protocol.lr_factors]
-    records = dict(zip([(j.kind, j.out.name) for j in first], mapper(_train_job, first, protocol.pool_size),
-                       strict=True))
+    records = dict(zip([(j.kind, j.out.name) for j in first],
+                       mapper(_train_job, first, protocol.pool_size,
+                              _countdown(progress, f"{Path(data).stem}: search runs", first)), strict=True))
     best_lr = {k.name: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k.name,
                                                                                    _setting_name(f, first_rollout))]))
                for k in tunable}
@@ -239,7 +246,9 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
     expected = [max(records[(k.name, _setting_name(f, first_rollout))].seconds for f in protocol.lr_factors)
                 for k in rollout_kinds]
     records.update(zip([(j.kind, j.out.name) for j in second],
-                       longest_first(mapper, _train_job, second, protocol.pool_size, expected), strict=True))
+                       longest_first(mapper, _train_job, second, protocol.pool_size, expected,
+                                     _countdown(progress, f"{Path(data).stem}: multi-step search runs", second,
+                                                expected)), strict=True))
     out = {}
     for kind in kinds:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind.name}
@@ -254,7 +263,8 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
 
 def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str, str], *,
                 priors: Mapping[str, str | None], mapper: Mapper = local_map,
-                expected: Mapping[str, float] | None = None) -> dict[str, list[RunRecord]]:
+                expected: Mapping[str, float] | None = None,
+                progress: Callable[[str], None] | None = None) -> dict[str, list[RunRecord]]:
     """Every kind at its chosen setting from each seed into ``root/seed<k>/<kind>``, the kinds with the most
     ``expected`` seconds (their search run's, say) started first; a deterministic kind once, in every folder."""
     jobs = []
@@ -265,7 +275,8 @@ def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str,
                                prior=priors[name])
             jobs.append(Job(data, root / f"seed{seed}" / name, name, options))
     cost = [(expected or {}).get(j.kind, 0.0) for j in jobs]
-    records = longest_first(mapper, _train_job, jobs, protocol.pool_size, cost)
+    records = longest_first(mapper, _train_job, jobs, protocol.pool_size, cost,
+                            _countdown(progress, f"{Path(data).stem}: seed runs", jobs, cost))
     out: dict[str, list[RunRecord]] = {name: [] for name in chosen}
     for j, r in zip(jobs, records, strict=True):
         out[j.kind].append(r)
@@ -372,7 +383,8 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Searched]
         schema_version=BENCHMARK_SCHEMA, dataset=dataset, protocol=BenchmarkProtocol(**protocol.to_dict()),
         created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), seconds=seconds,
         splits=tuple(splits), horizons=tuple(h.label for h in evaluations[0].splits[splits[0]].horizons),
-        models=models, seed_results=tuple(str(Path(e.runs_dir) / RESULTS_JSON) for e in evaluations))
+        models=models, seed_results=tuple(str(Path(e.runs_dir) / RESULTS_JSON) for e in evaluations),
+        machine=Machine.here())
 
 
 def run_dataset(data: Path, out: Path, protocol: Protocol, *, progress: Callable[[str], None] | None = None,
@@ -387,14 +399,17 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *, progress: Callable
     kinds = protocol.kinds()
     priors = fit_priors(data, out, protocol, mapper=mapper)
     say(f"{data}: search for {', '.join(k.name for k in kinds)}")
-    searched = search(data, out, protocol, kinds, priors=priors, mapper=mapper)
+    searched = search(data, out, protocol, kinds, priors=priors, mapper=mapper, progress=progress)
     say(f"{data}: {protocol.seeds} seeds at " + ", ".join(f"{k} {s.chosen}" for k, s in searched.items()))
     seeds = train_seeds(data, out, protocol, {k: s.chosen for k, s in searched.items()}, priors=priors,
-                        mapper=mapper, expected={k: s.seconds.get(s.chosen, 0.0) for k, s in searched.items()})
+                        mapper=mapper, expected={k: s.seconds.get(s.chosen, 0.0) for k, s in searched.items()},
+                        progress=progress)
     folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
                for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")
-    evaluations = mapper(_evaluate_seed, folders, protocol.pool_size)
+    evaluations = mapper(_evaluate_seed, folders, protocol.pool_size,
+                         None if progress is None else Countdown(say, f"{Path(data).stem}: seed folders evaluated",
+                                                                 [0.0] * len(folders)))
     record = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
     record.write(out / RESULTS_JSON)
     return record

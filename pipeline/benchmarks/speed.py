@@ -121,14 +121,16 @@ def training_step_ratios(n: int, m: int, *, reference: str = "nn", **kwargs) -> 
     return {kind: {k: v / seconds[reference][k] for k, v in s.items()} for kind, s in seconds.items()}
 
 
-def code_path_cost(n: int, m: int, kinds: tuple[str, ...] = ("nn", "structured")) -> dict[str, dict[str, float]]:
-    """Step time under the pinned code paths (``pipeline.codepaths``) over each library's own choice for this
-    CPU, per kind and objective: each side in a fresh process, since the paths are fixed at torch's first use."""
+def code_path_cost(n: int, m: int,
+                   kinds: tuple[str, ...] = ("nn", "structured")) -> dict[str, dict[str, dict[str, float]]]:
+    """Step time under the pinned code paths (``pipeline.codepaths``), and under MKL's one branch for every x86
+    CPU (``MKL_ANY_CPU``), over each library's own choice for this CPU: {"pinned" | "any_cpu": {kind: {objective:
+    ratio}}}. Each side in a fresh process, since the paths are fixed at torch's first use."""
     import json
     import subprocess
     import sys
 
-    from pipeline.codepaths import CODE_PATHS
+    from pipeline.codepaths import CODE_PATHS, MKL_ANY_CPU
 
     script = ("import json, sys, torch; torch.set_num_threads(1); import pipeline; "
               "from pipeline.benchmarks.speed import training_step_seconds; "
@@ -139,11 +141,12 @@ def code_path_cost(n: int, m: int, kinds: tuple[str, ...] = ("nn", "structured")
     own_aten = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
                               env=free, check=True, capture_output=True, text=True).stdout.strip().lower()
     runs = {}
-    for side, env in (("pinned", {**free, **CODE_PATHS}),
+    for side, env in (("pinned", {**free, **CODE_PATHS}), ("any_cpu", {**free, **CODE_PATHS, "MKL_CBWR": MKL_ANY_CPU}),
                       ("own", {**free, "MKL_CBWR": "AUTO", "ATEN_CPU_CAPABILITY": own_aten})):
         done = subprocess.run([sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True)
         runs[side] = json.loads(done.stdout.strip().splitlines()[-1])
-    return {k: {o: runs["pinned"][k][o] / runs["own"][k][o] for o in runs["own"][k]} for k in kinds}
+    return {side: {k: {o: runs[side][k][o] / runs["own"][k][o] for o in runs["own"][k]} for k in kinds}
+            for side in ("pinned", "any_cpu")}
 
 
 def rollout_throughput_ratios(model: Model, *, trajectories: int = 64, records: int = 200,

@@ -28,6 +28,7 @@ from pipeline.evaluation.targets import JUDGED_SPLITS, REFERENCE_HORIZON_S, best
 from pipeline.execution.local import Mapper, local_map
 from pipeline.files import atomic_path
 from pipeline.records.results import BenchmarkProtocol, Target, load
+from pipeline.records.run import Machine
 from pipeline.records.sweep import SWEEP_SCHEMA, Best, SweepModel, SweepRecord, SweepSize
 
 FRACTIONS = (1 / 16, 1 / 4, 1.0)
@@ -97,7 +98,7 @@ def aggregate(dataset: str, total: int, protocol: Protocol, done: Sequence[Sweep
         schema_version=SWEEP_SCHEMA, dataset=dataset, horizon=label,
         created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), seconds=seconds,
         protocol=BenchmarkProtocol(**protocol.to_dict()), judged_on=tuple(judged_on), train_trajectories_total=total,
-        sizes=tuple(done), best_plain=best, models=models, targets=())
+        sizes=tuple(done), best_plain=best, models=models, targets=(), machine=Machine.here())
     return dataclasses.replace(record, targets=tuple(sweep_targets(record)))
 
 

@@ -215,6 +215,7 @@ BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}
 
 def _bench(args: argparse.Namespace) -> int:
     from pipeline.benchmarks import speed as bench
+    from pipeline.records.run import Machine
     from pipeline.sim import constraints, plan
 
     for spec in args.model or model_names():
@@ -242,9 +243,12 @@ def _bench(args: argparse.Namespace) -> int:
     hand = load("hand")
     n = len(constraints.reduction(hand.mj).independent)
     cost = bench.code_path_cost(n, hand.mj.nu)
-    print("pinned code paths (pipeline.codepaths) on the hand, step time / each library's own choice: "
-          + ", ".join(f"{k} {v['one_sample']:.2f} (one-sample), {v['multi_step']:.2f} (multi-step)"
-                      for k, v in cost.items()) + f" | {bench.load()}", flush=True)
+    here = Machine.here()
+    for side, what in (("pinned", f"pinned code paths (pipeline.codepaths; MKL's branch here: {here.mkl_branch})"),
+                       ("any_cpu", "MKL_CBWR=COMPATIBLE (one MKL branch on every x86 CPU)")):
+        print(f"{what} on the hand, step time / each library's own choice: "
+              + ", ".join(f"{k} {v['one_sample']:.2f} (one-sample), {v['multi_step']:.2f} (multi-step)"
+                          for k, v in cost[side].items()) + f" | {here.describe()} | {bench.load()}", flush=True)
     return 0
 
 

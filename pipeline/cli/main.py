@@ -6,11 +6,14 @@ import argparse
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 from pipeline import __version__
 from pipeline.cli import benchmarks, data, evaluation, learning, replay
 from pipeline.cli.common import UsageError
+
+WALL_TIME_AFTER_S = 60.0  # a stage that runs longer says how long it took
 
 DESCRIPTION = """\
 MuJoCo ground truth for tendon-driven fingers and hands, learners trained on it (plain networks
@@ -71,6 +74,16 @@ def _one_line(err: BaseException) -> str:
     return " ".join(str(err).split())
 
 
+def _wall_time(prog: str, stage: str, seconds: float) -> None:
+    """A stage that ran for more than a minute ends with its wall time and the machine, to compare with the docs'."""
+    if seconds < WALL_TIME_AFTER_S:
+        return
+    from pipeline.execution.progress import duration
+    from pipeline.records.run import Machine
+
+    print(f"{prog} {stage}: {duration(seconds)} on {Machine.here().describe()}", file=sys.stderr, flush=True)
+
+
 def main(argv: Sequence[str] | None = None, *, prog: str = "tendon-finger") -> int:
     """Runs one stage; returns the exit status (argparse's own usage errors exit 2 through SystemExit)."""
     parser = build_parser(prog)
@@ -78,8 +91,11 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "tendon-finger") -> i
     _SIGTERMS.clear()
     previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() \
         else None
+    start = time.perf_counter()
     try:
-        return args.run(args)
+        status = args.run(args)
+        _wall_time(prog, args.stage, time.perf_counter() - start)
+        return status
     except UsageError as err:
         print(f"{prog} {args.stage}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USAGE

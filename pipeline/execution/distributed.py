@@ -280,12 +280,18 @@ def ray_map(cfg: RayConfig = RayConfig()) -> Callable[[Callable[[Any], Any], Seq
     The ``workers`` argument of the local pool is not used: Ray runs as many at once as the
     cluster has CPUs. ``fn`` must be importable on the workers (the benchmark's job functions are).
     """
-    def mapper(fn: Callable[[Any], Any], items: Sequence[Any], workers: int) -> list:
+    def mapper(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
+               done: Callable[[int], None] | None = None) -> list:
         with connect(cfg) as ray:
             task = ray.remote(num_cpus=1)(fn)
             limit = cfg.max_in_flight or 2 * cluster_cpus(ray)
             submissions = (lambda item=item: task.remote(item) for item in items)
+            out = []
             with contextlib.closing(ordered(ray, submissions, limit)) as results:
-                return list(results)
+                for i, result in enumerate(results):  # in submission order: done(i) as each is collected
+                    out.append(result)
+                    if done is not None:
+                        done(i)
+            return out
 
     return mapper

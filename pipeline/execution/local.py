@@ -1,28 +1,43 @@
 """A batch of independent jobs on this machine: ``local_map`` runs them in fresh processes, and
 ``longest_first`` orders any mapper's batch so that the pool does not end on one long job.
 
-A mapper is ``(fn, items, workers) -> [fn(item) for item in items]``, results in the items' order:
-``local_map`` here, or ``pipeline.execution.distributed.ray_map``, which runs each item as a Ray task.
+A mapper is ``(fn, items, workers, done=None) -> [fn(item) for item in items]``, results in the items' order,
+``done(i)`` called as item ``i`` finishes (a progress line's hook): ``local_map`` here, or
+``pipeline.execution.distributed.ray_map``, which runs each item as a Ray task.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from typing import Any
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-Mapper = Callable[[Callable[[Any], Any], Sequence[Any], int], list]
+Done = Callable[[int], None] | None
+Mapper = Callable[..., list]  # (fn, items, workers, done=None) -> list
 
 
-def local_map(fn: Callable, items: Sequence, workers: int) -> list:
-    """``fn`` over ``items`` in ``workers`` fresh processes (spawned: nothing of this one is shared)."""
+def local_map(fn: Callable, items: Sequence, workers: int, done: Done = None) -> list:
+    """``fn`` over ``items`` in ``workers`` fresh processes (spawned: nothing of this one is shared); ``done(i)``
+    as item ``i`` finishes."""
     if workers == 1 or len(items) <= 1:
-        return [fn(item) for item in items]
+        out = []
+        for i, item in enumerate(items):
+            out.append(fn(item))
+            if done is not None:
+                done(i)
+        return out
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context)
     try:
-        out = list(pool.map(fn, items))
+        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in sorted(finished, key=futures.get):
+                future.result()  # a failed item raises here, as soon as it fails
+                if done is not None:
+                    done(futures[future])
+        out = [future.result() for future in futures]
     except BaseException:  # Ctrl-C, SIGTERM or a failed run: stop the others now, not after their runs
         for process in list(getattr(pool, "_processes", {}).values()):
             process.terminate()  # a killed run's temporaries are removed by the next write of its files
@@ -32,13 +47,15 @@ def local_map(fn: Callable, items: Sequence, workers: int) -> list:
     return out
 
 
-def longest_first(mapper: Mapper, fn: Callable, items: Sequence, workers: int, expected: Sequence[float]) -> list:
-    """``mapper(fn, items, workers)`` with the items started longest first (by ``expected`` seconds), so that
-    the pool does not end a batch with one long run on one core and the others idle; results in the
-    items' order."""
+def longest_first(mapper: Mapper, fn: Callable, items: Sequence, workers: int, expected: Sequence[float],
+                  done: Done = None) -> list:
+    """``mapper(fn, items, workers, done)`` with the items started longest first (by ``expected`` seconds), so that
+    the pool does not end a batch with one long run on one core and the others idle; results (and ``done``'s
+    indices) in the items' order."""
     order = sorted(range(len(items)), key=lambda i: -expected[i])  # stable: ties keep their order
-    done = mapper(fn, [items[i] for i in order], workers)
+    finished = None if done is None else (lambda k: done(order[k]))
+    results = mapper(fn, [items[i] for i in order], workers, finished)
     out: list = [None] * len(items)
-    for i, result in zip(order, done, strict=True):
+    for i, result in zip(order, results, strict=True):
         out[i] = result
     return out

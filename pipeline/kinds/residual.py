@@ -22,7 +22,7 @@ import torch
 from pipeline.codepaths import code_paths
 from pipeline.data.dataset import Dataset, coordinates
 from pipeline.kinds.sysid import val_rmse
-from pipeline.records.run import RUN_JSON, Best, Epoch, RunRecord
+from pipeline.records.run import RUN_JSON, Best, Epoch, Machine, RunRecord
 from pipeline.runs.checkpoint import CHECKPOINT, LAST, Checkpoint, mjcf_text, save_checkpoint
 from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
 from pipeline.sim import constraints, priors, stepping
@@ -124,7 +124,7 @@ class Residual(Kind):
         run = RunRecord(train_config=train_config, learner_config=learner_config, dataset=provenance,
                         history=history, best=Best(epoch=result.best_step, val_rollout_rmse=result.best_val),
                         stopped=result.stopped, seconds=result.seconds, final=history[-1], code_paths=code_paths(),
-                        torch=torch.__version__, mujoco=mujoco.__version__)
+                        machine=Machine.here(), torch=torch.__version__, mujoco=mujoco.__version__)
         run.write(out)
         return run
 

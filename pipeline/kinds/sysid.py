@@ -25,7 +25,7 @@ from pipeline.codepaths import code_paths
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, coordinates
 from pipeline.files import atomic_write_text
-from pipeline.records.run import RUN_JSON, Best, Epoch, Fit, RunRecord
+from pipeline.records.run import RUN_JSON, Best, Epoch, Fit, Machine, RunRecord
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, LAST, Checkpoint, mjcf_text, save_checkpoint
 from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
@@ -160,7 +160,7 @@ class Sysid(Kind):
             train_config=train_config, learner_config=learner_config, dataset=provenance, history=history,
             best=Best(epoch=max(0, len(history) - 1), val_rollout_rmse=val), stopped=stopped,
             seconds=time.perf_counter() - t_start, final=history[-1] if history else None, code_paths=code_paths(),
-            mujoco=mujoco.__version__,
+            machine=Machine.here(), mujoco=mujoco.__version__,
             fit=Fit(parameters=result.parameters, held=result.held, trajectories=result.trajectories,
                     observations=result.observations, iterations=result.iterations, status=result.status,
                     converged=result.converged, rms_residual=result.rms_residual, seconds=result.seconds))

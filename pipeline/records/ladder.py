@@ -16,6 +16,7 @@ from typing import Any
 
 from pipeline.records.codec import Record, absent, read_json, write_json
 from pipeline.records.results import BenchmarkProtocol, Target
+from pipeline.records.run import Machine
 
 LADDER_SCHEMA = 2  # 2: targets as results.Target, a version
 
@@ -87,6 +88,7 @@ class LadderRecord(Record):
     smoother_floors: Mapping[str, Mapping[str, float | None]] | None = absent()
     # What every cell is judged against: the exact truth, or, on recorded logs, the observed q (absent before)
     reference: str | None = absent()
+    machine: Machine | None = absent()  # what its seconds were measured on; absent from older records
 
     def cell(self, condition: str, split: str, kind: str) -> Cell | None:
         return self.cells[condition][split].get(kind)

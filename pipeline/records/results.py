@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.records.codec import Record, absent, encode, expect, write_json
+from pipeline.records.run import Machine
 
 EVALUATION_SCHEMA = 2  # 2: every target records its measure
 BENCHMARK_SCHEMA = 2  # 2: the protocol records the target sets the dataset is judged on (judged_on)
@@ -368,6 +369,7 @@ class BenchmarkResults(Record):
     horizons: tuple[str, ...]  # labels, increasing
     models: Mapping[str, BenchmarkModel]
     seed_results: tuple[str, ...]  # each seed folder's results.json
+    machine: Machine | None = absent()  # what its seconds were measured on; absent from older records
 
     def write(self, path: Path) -> None:
         write_json(self, path)

@@ -26,6 +26,27 @@ OBSERVATION_MODES = ("exact", "q")  # what a run is given: the simulator's state
 
 
 @dataclasses.dataclass(frozen=True)
+class Machine(Record):
+    """What a time or a number was measured on (``pipeline.codepaths.machine``): the CPU's model and maker, the
+    machine's cores, and the MKL branch the products ran on (``own``: MKL's choice for that CPU)."""
+
+    cpu: str
+    vendor: str
+    cores: int
+    mkl_branch: str
+
+    @classmethod
+    def here(cls) -> Machine:
+        from pipeline.codepaths import machine
+
+        return cls(**machine())
+
+    def describe(self) -> str:
+        """"AMD EPYC, 2 cores": the line beside a time in the docs."""
+        return f"{self.cpu}, {self.cores} cores"
+
+
+@dataclasses.dataclass(frozen=True)
 class Coordinates(Record):
     """A learner's coordinate system in a dataset, as data: which arrays hold it and what its columns are.
 
@@ -202,6 +223,7 @@ class RunRecord(Record):
     seconds: float
     final: Epoch | None
     code_paths: Mapping[str, str] | None = absent()
+    machine: Machine | None = absent()  # absent from records written before it was recorded
     start: Start | None = absent()
     torch: str | None = absent()
     mujoco: str | None = absent()

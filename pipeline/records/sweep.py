@@ -8,8 +8,9 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
-from pipeline.records.codec import Record, read_json, write_json
+from pipeline.records.codec import Record, absent, read_json, write_json
 from pipeline.records.results import BenchmarkProtocol, Spread, Target
+from pipeline.records.run import Machine
 
 SWEEP_SCHEMA = 1
 
@@ -51,6 +52,7 @@ class SweepRecord(Record):
     best_plain: Mapping[str, tuple[Best, ...]]  # [split][size index]
     models: Mapping[str, SweepModel]
     targets: tuple[Target, ...]
+    machine: Machine | None = absent()  # what its seconds were measured on; absent from older records
 
     def median(self, kind: str, split: str, index: int) -> float | None:
         return self.models[kind].q_rmse[split][index].median

@@ -28,7 +28,7 @@ import torch
 
 from pipeline import learners
 from pipeline.codepaths import code_paths
-from pipeline.records.run import RUN_JSON, Best, Epoch, FreeStarts, RunRecord, read_run
+from pipeline.records.run import RUN_JSON, Best, Epoch, FreeStarts, Machine, RunRecord, read_run
 from pipeline.runs.checkpoint import (
     CHECKPOINT,
     DTYPES,
@@ -419,7 +419,8 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
     history = tuple(Epoch.from_dict(e) for e in state.history)
     run = RunRecord(train_config=cfg.to_dict(), learner_config=lcfg.to_dict(), dataset=data.provenance,
                     history=history, best=best, stopped=stopped, seconds=time.perf_counter() - t_start,
-                    final=history[-1] if history else None, code_paths=code_paths(), start=start,
+                    final=history[-1] if history else None, code_paths=code_paths(),
+                    machine=Machine.here(), start=start,
                     torch=torch.__version__, identified=_identified(lcfg, cfg, out_dir, device, dtype),
                     free_starts=None if failed else _free_starts(state, data))
     run.write(out_dir)
