@@ -26,7 +26,13 @@ CONSERVATIVE_LEARNERS := nn node hnn
 # Runs, evaluations and recordings are independent and each single-threaded (a run's torch
 # threads are 1 so that it is the same under any load): make runs them side by side, a job per core.
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
-MAKEFLAGS += --jobs=$(JOBS) --output-sync=target
+MAKEFLAGS += --jobs=$(JOBS)
+# Runs side by side would interleave their output: each target's is kept together. The long stages that run
+# one command at a time over every core (the benchmark, the sweep, the ladder) print their progress as it comes.
+ONE_AT_A_TIME := benchmark sweep ladder bench scaling import-demo
+ifneq ($(filter-out $(ONE_AT_A_TIME),$(or $(MAKECMDGOALS),all)),)
+MAKEFLAGS += --output-sync=target
+endif
 
 .PHONY: all setup test lint models data export lerobot-check import-demo train evaluate replay bench scaling benchmark sweep ladder clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
@@ -250,6 +256,15 @@ ladder: data/finger.h5 data/finger_plant.h5 | setup $(if $(filter ray,$(BACKEND)
 	cp benchmark/ladder/ladder.json docs/ladder/ladder.json
 	$(PY) -m pipeline ladder --record docs/ladder/ladder.json --readme docs/ladder.md
 	$(PY) -m pipeline ladder --record docs/ladder/ladder.json --readme README.md
+
+# make benchmark sweep ladder: the sweep and the ladder start from the benchmark's folders, and each uses every
+# core, so they run one after another.
+ifneq ($(filter benchmark,$(MAKECMDGOALS)),)
+sweep ladder: | benchmark
+endif
+ifneq ($(filter sweep,$(MAKECMDGOALS)),)
+ladder: | sweep
+endif
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache .ruff_cache

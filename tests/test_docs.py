@@ -10,6 +10,7 @@ import pytest
 from pipeline.cli.common import (
     BENCHMARK_BLOCK,
     HEADLINE_BLOCK,
+    LADDER_ABLATION_BLOCK,
     LADDER_BLOCK,
     LADDER_CONCLUSION_BLOCK,
     LADDER_OOD_BLOCK,
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK, SWEEP_BLOCK,
                                LADDER_BLOCK, LADDER_OOD_BLOCK, LADDER_TARGETS_BLOCK,
-                               LADDER_CONCLUSION_BLOCK)}
+                               LADDER_CONCLUSION_BLOCK, LADDER_ABLATION_BLOCK)}
 # The benchmark's records the docs quote (make benchmark copies each dataset's results.json here).
 BENCHMARK_RECORDS = sorted((ROOT / "docs" / "benchmark").glob("*.json"))
 # The sweep's (make sweep copies each dataset's results.json and sweep.png here).
@@ -85,7 +86,7 @@ def test_the_sweep_block_is_generated_from_the_records_in_docs():
 
 
 def test_the_ladder_blocks_are_generated_from_the_record_in_docs():
-    from pipeline.benchmarks.ladder import conclusion_block, ladder_block, targets_block
+    from pipeline.benchmarks.ladder import ablation_block, conclusion_block, ladder_block, targets_block
     from pipeline.records.ladder import load_ladder
 
     record = load_ladder(ROOT / "docs" / "ladder" / "ladder.json")
@@ -95,3 +96,4 @@ def test_the_ladder_blocks_are_generated_from_the_record_in_docs():
     assert _block(page, LADDER_OOD_BLOCK) == ladder_block(record, "test_ood")
     assert _block(page, LADDER_TARGETS_BLOCK) == targets_block(record)
     assert _block(page, LADDER_CONCLUSION_BLOCK) == conclusion_block(record)
+    assert _block(page, LADDER_ABLATION_BLOCK) == ablation_block(record)

@@ -27,7 +27,7 @@ STAGES = [
     # run folders: written by training, read after
     ("runs", [{"checkpoint", "predictions", "estimate"}, {"kind"}, {"folder"}]),
     # the fitting only
-    ("training", [{"curves", "splits"}, {"config"}, {"start", "sysid", "shooting", "residual"}, {"train"}]),
+    ("training", [{"curves", "splits"}, {"config"}, {"start", "sysid", "shooting", "residual"}, {"train"}, {"tuning"}]),
     # every kind of model, one file each; __init__: the registry
     ("kinds", [{"learned", "sysid"}, {"residual"}, {"__init__"}]),
     ("evaluation", [{"metrics"}, {"identification", "figures"}, {"targets"}, {"report"}, {"compare"}, {"drawn"},

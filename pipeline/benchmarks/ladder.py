@@ -391,6 +391,36 @@ def ladder_block(record: LadderRecord, split: str = "test") -> str:
     return "\n".join(lines) + "\n"
 
 
+def ablation_block(record: LadderRecord) -> str:
+    """What the free window starts buy each learner: per ablated column and split, its cell from free starts, from
+    the smoother's, and their ratio (below 1: the free starts are better)."""
+    pairs = [(free_column(c, record.conditions), c) for c in record.conditions if c.window_starts is not None]
+    if not pairs:
+        return "This record holds no ablation of the window starts.\n"
+    heads = [f"{free.label.removeprefix('noisy q only, ')}, {split}" for free, _ in pairs for split in JUDGED_SPLITS]
+    lines = ["| learner | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
+    for kind in KINDS:
+        cells = []
+        for free, smoothed in pairs:
+            for split in JUDGED_SPLITS:
+                a, b = record.cell(free.name, split, kind), record.cell(smoothed.name, split, kind)
+                if a is None or b is None:
+                    cells.append(None)
+                    continue
+                ratio = "" if a.median is None or not b.median else f" ({a.median / b.median:.2g}x)"
+                cells.append(f"{_median(a)} / {_median(b)}{ratio}")
+        if any(cells):
+            lines.append(f"| {kind} | " + " | ".join(c or "-" for c in cells) + " |")
+    lines += ["", f"{record.horizon.removesuffix('s')} s q RMSE (rad), median over {record.protocol.seeds} seeds: "
+                  "free window starts / the smoother's window starts (their ratio), each learner at the setting its "
+                  "free column chose."]
+    return "\n".join(lines) + "\n"
+
+
+def _median(cell: Cell) -> str:
+    return "diverged" if cell.median is None else f"{cell.median:.3g}"
+
+
 def targets_block(record: LadderRecord) -> str:
     """One line per ladder target: its verdict and number."""
     lines = []

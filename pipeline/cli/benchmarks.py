@@ -11,6 +11,7 @@ from pathlib import Path
 
 from pipeline.benchmarks.protocol import Protocol
 from pipeline.cli.common import (
+    LADDER_ABLATION_BLOCK,
     LADDER_BLOCK,
     LADDER_CONCLUSION_BLOCK,
     LADDER_OOD_BLOCK,
@@ -156,6 +157,7 @@ def _ladder(args: argparse.Namespace) -> int:
         LADDER_BLOCK.emit(ladder.ladder_block(record, "test"), args.readme)
         for block, text in ((LADDER_OOD_BLOCK, ladder.ladder_block(record, "test_ood")),
                             (LADDER_TARGETS_BLOCK, ladder.targets_block(record)),
+                            (LADDER_ABLATION_BLOCK, ladder.ablation_block(record)),
                             (LADDER_CONCLUSION_BLOCK, ladder.conclusion_block(record))):
             if args.readme is None:
                 print(text, end="", flush=True)

@@ -66,7 +66,15 @@ def _parser_for(annotation: Any) -> tuple[Callable[[str], Any] | None, bool]:
     args = typing.get_args(annotation)
     if typing.get_origin(annotation) in (typing.Union, types.UnionType):
         inner = [a for a in args if a is not type(None)]
-        return _parser_for(inner[0])
+        words = [w for a in inner if typing.get_origin(a) is typing.Literal for w in typing.get_args(a)]
+        convert, is_bool = _parser_for(next(a for a in inner if typing.get_origin(a) is not typing.Literal))
+        if words:  # a number or one of a few words (--lr auto)
+            def number_or_word(text: str) -> Any:
+                return text if text in words else convert(text)
+
+            number_or_word.__name__ = f"{convert.__name__} or {'/'.join(words)}"  # argparse's error names it
+            return number_or_word, is_bool
+        return convert, is_bool
     if annotation is bool:
         return None, True
     if annotation in (int, float, str):
@@ -198,3 +206,4 @@ LADDER_BLOCK = Block("ladder", "python -m pipeline ladder --readme FILE --record
 LADDER_OOD_BLOCK = Block("ladder_ood", "python -m pipeline ladder --readme FILE --record LADDER")
 LADDER_TARGETS_BLOCK = Block("ladder_targets", "python -m pipeline ladder --readme FILE --record LADDER")
 LADDER_CONCLUSION_BLOCK = Block("ladder_conclusion", "python -m pipeline ladder --readme FILE --record LADDER")
+LADDER_ABLATION_BLOCK = Block("ladder_ablation", "python -m pipeline ladder --readme FILE --record LADDER")

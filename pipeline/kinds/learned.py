@@ -23,7 +23,8 @@ from pipeline.runs.checkpoint import CHECKPOINT, DTYPES, Checkpoint, read_checkp
 from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
 from pipeline.runs.predictions import learned_energy, predict, state_from_velocity, vector_field
 from pipeline.training import train as training
-from pipeline.training.config import TRAIN_FIELDS, TrainConfig
+from pipeline.training import tuning
+from pipeline.training.config import AUTO, TRAIN_FIELDS, TrainConfig
 
 
 class LearnedModel(Model):
@@ -100,13 +101,23 @@ class Learned(Kind):
 
     def train(self, config: TrainConfig, data: Path, out: Path, *, resume: bool = False,
               progress: Callable[[Mapping[str, Any]], None] | None = None) -> RunRecord:
-        return training.train(config, Path(data), Path(out), resume=resume, progress=progress)
+        """Trains the run; with ``lr`` auto, at the learning rate a search on val chooses first
+        (``training.tuning``), which its run.json records."""
+        searched = None
+        if config.lr == AUTO:
+            config, searched = tuning.search_lr(config, Path(data), Path(out))
+        return training.train(config, Path(data), Path(out), resume=resume, progress=progress, lr_search=searched)
 
     def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> LearnedModel:
         return LearnedModel(build_learner(checkpoint, device=device))
 
     def summary(self, record: RunRecord) -> str:
         reason = f"{self.name}: {record.start.reason}\n" if record.start is not None and record.start.reason else ""
+        if record.lr_search is not None:
+            s = record.lr_search
+            pruned = sum(c.stopped.startswith("pruned") for c in s.candidates)
+            reason += (f"{self.name}: lr auto chose {s.chosen:.3g} of {len(s.candidates)} candidates ({pruned} stopped "
+                       f"early) in {s.seconds:.0f} s\n")
         return reason + super().summary(record)
 
 

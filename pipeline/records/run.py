@@ -47,6 +47,26 @@ class Machine(Record):
 
 
 @dataclasses.dataclass(frozen=True)
+class LrCandidate(Record):
+    """One learning rate a search tried (``pipeline.training.tuning``)."""
+
+    lr: float
+    val_rollout_rmse: float | None  # its best validation rollout over the epochs it trained; None: diverged
+    epochs: int  # the epochs it trained
+    stopped: str  # completed, pruned at epoch k, or diverged
+
+
+@dataclasses.dataclass(frozen=True)
+class LrSearch(Record):
+    """How ``--lr auto`` chose the run's learning rate: every candidate, the winner, the budget and its time."""
+
+    candidates: tuple[LrCandidate, ...]
+    chosen: float
+    epochs: int  # each candidate's budget; the pruner stopped the losers sooner
+    seconds: float
+
+
+@dataclasses.dataclass(frozen=True)
 class Coordinates(Record):
     """A learner's coordinate system in a dataset, as data: which arrays hold it and what its columns are.
 
@@ -224,6 +244,7 @@ class RunRecord(Record):
     final: Epoch | None
     code_paths: Mapping[str, str] | None = absent()
     machine: Machine | None = absent()  # absent from records written before it was recorded
+    lr_search: LrSearch | None = absent()  # --lr auto: the search that chose the learning rate
     start: Start | None = absent()
     torch: str | None = absent()
     mujoco: str | None = absent()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Literal
 
 from pipeline import learners
 from pipeline.data.dataset import COORDINATES
@@ -35,6 +35,7 @@ OBSERVED_ROLLOUT = (32, 8)
 VAL_TRAJECTORIES = 16
 # The free starts' learning rate, in units of the state's scale.
 FREE_START_LR = 1e-3
+AUTO = "auto"  # --lr auto: the learning rate a search on val chooses (pipeline.training.tuning)
 VAL_HORIZON_S = 1.0
 
 
@@ -51,8 +52,10 @@ class TrainConfig:
     steps_per_epoch: int = option(100, help="optimiser steps per epoch (0: one pass over every training sample)")
     # Minibatches: full-batch training of strongly actuated data diverges in rollout.
     batch_size: int = option(512, help="samples per optimiser step")
-    lr: float | None = option(None, help="Adam's learning rate, cosine-decayed to --lr-final (default: the "
-                                         "kind's own default_lr, or its observed_lr with --observations q)")
+    lr: float | Literal["auto"] | None = option(
+        None, help="Adam's learning rate, cosine-decayed to --lr-final; auto: chosen on val by a search that stops "
+                   "losers early (pipeline/training/tuning.py) (default: the kind's own default_lr, or its "
+                   "observed_lr with --observations q)")
     lr_final: float = option(1e-4, help="the learning rate at the end of the schedule")
     # The paper's 1e-4 only in its preset: decay biases the physical model's J, K, B estimates.
     weight_decay: float = option(0.0, help="Adam's weight decay")
@@ -229,7 +232,9 @@ class TrainConfig:
                      "val_every", "threads", "rollout_grow_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("lr", "val_horizon_s", "grad_clip", "divergence_factor"):
+        if self.lr != AUTO and not (isinstance(self.lr, float | int) and self.lr > 0):
+            raise ValueError(f"lr must be positive or {AUTO!r}, got {self.lr!r}")
+        for name in ("val_horizon_s", "grad_clip", "divergence_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if min(self.rollout_steps, self.rollout_weight, self.weight_decay, self.lr_final, self.steps_per_epoch,

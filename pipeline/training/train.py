@@ -28,7 +28,7 @@ import torch
 
 from pipeline import learners
 from pipeline.codepaths import code_paths
-from pipeline.records.run import RUN_JSON, Best, Epoch, FreeStarts, Machine, RunRecord, read_run
+from pipeline.records.run import RUN_JSON, Best, Epoch, FreeStarts, LrSearch, Machine, RunRecord, read_run
 from pipeline.runs.checkpoint import (
     CHECKPOINT,
     DTYPES,
@@ -40,6 +40,7 @@ from pipeline.runs.checkpoint import (
 )
 from pipeline.runs.kind import RunFailed
 from pipeline.training.config import (  # noqa: F401  (the training API, re-exported)
+    AUTO,
     COORDINATES,
     HOLDABLE,
     INITS,
@@ -353,7 +354,8 @@ def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfi
 
 
 def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = False,
-          progress: Callable[[dict], None] | None = None, fail_at_step: int | None = None) -> RunRecord:
+          progress: Callable[[dict], None] | None = None, fail_at_step: int | None = None,
+          lr_search: LrSearch | None = None) -> RunRecord:
     """Trains one model and writes its run folder.
 
     Args:
@@ -363,6 +365,7 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         resume: continue from ``out_dir/last.pt`` (the config must be the same).
         progress: called after every epoch with the epoch's record.
         fail_at_step: test hook: replace the loss by NaN at this optimiser step.
+        lr_search: the search that chose ``cfg.lr`` (``pipeline.training.tuning``), recorded in run.json.
 
     Returns:
         The run record (also in ``run.json``).
@@ -372,12 +375,15 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
             run that never validated finitely keeps none (its run.json says why).
         ValueError, DatasetError: bad inputs, before anything is written.
     """
+    if cfg.lr == AUTO:
+        raise ValueError("lr auto is chosen before training: pipeline.training.tuning.search_lr, which the learned "
+                         "kinds' train runs")
     with _torch_threads(cfg.threads):
-        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step)
+        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step, lr_search)
 
 
 def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progress: Callable[[dict], None] | None,
-           fail_at_step: int | None) -> RunRecord:
+           fail_at_step: int | None, lr_search: LrSearch | None = None) -> RunRecord:
     device, dtype = _device(cfg.device), DTYPES[cfg.dtype]
     data = load_data(cfg, data_path, device, dtype)
     out_dir = Path(out_dir)
@@ -422,7 +428,7 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
                     final=history[-1] if history else None, code_paths=code_paths(),
                     machine=Machine.here(), start=start,
                     torch=torch.__version__, identified=_identified(lcfg, cfg, out_dir, device, dtype),
-                    free_starts=None if failed else _free_starts(state, data))
+                    free_starts=None if failed else _free_starts(state, data), lr_search=lr_search)
     run.write(out_dir)
     if failed:
         kept = f"kept the checkpoint of epoch {best.epoch}" if best.finite else "no checkpoint was written"

@@ -94,6 +94,13 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     block = ladder.ladder_block(record)
     assert "| the nominal MJCF | sysid |" in block and "noisy q only, the plant" in block
     assert ladder.targets_block(record).count("\n") == len(record.targets)
+    ablation = ladder.ablation_block(record).splitlines()
+    assert ablation[0] == ("| learner | nominal model, test | nominal model, test_ood | the plant, test | "
+                           "the plant, test_ood |")
+    free, smoothed = (record.cell(c, "test", "accel") for c in ("q_nominal", "q_nominal_smoothed"))
+    assert ablation[2].startswith(f"| accel | {free.median:.3g} / {smoothed.median:.3g} "
+                                  f"({free.median / smoothed.median:.2g}x) |")
+    assert not [line for line in ablation if line.startswith(("| sysid", "| residual"))]  # no windows to ablate
 
 
 def test_a_ladder_record_of_the_first_schema_reads_with_its_targets_as_targets(tmp_path):
