@@ -15,7 +15,8 @@ several-fold differences of a single run. So ``import pipeline`` sets, before an
   (Intel's documentation says so, and ``tests/test_codepaths.py`` measures it). ``MKL_CBWR=COMPATIBLE`` is the
   one branch MKL keeps on every x86 CPU, at a step time ``make bench`` states.
 
-``machine`` says which case a process is in; every run and every benchmark record keeps it beside its times.
+Each was measured on one CPU (``tests/test_codepaths.py``), not compared across two. ``machine`` says which case
+a process is in; every run and every benchmark record keeps it beside its times.
 """
 
 from __future__ import annotations
