@@ -404,8 +404,9 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *, progress: Callable
     seeds = train_seeds(data, out, protocol, {k: s.chosen for k, s in searched.items()}, priors=priors,
                         mapper=mapper, expected={k: s.seconds.get(s.chosen, 0.0) for k, s in searched.items()},
                         progress=progress)
-    folders = [(out / f"seed{s}", dict(horizons_s=protocol.horizons_s, **dict(protocol.evaluate_kwargs)))
-               for s in range(protocol.seeds)]
+    # The seed folders are judged by their numbers: no figures unless evaluate_kwargs asks for them.
+    asked = {"horizons_s": protocol.horizons_s, "figures": False, **dict(protocol.evaluate_kwargs)}
+    folders = [(out / f"seed{s}", asked) for s in range(protocol.seeds)]
     say(f"{data}: evaluating {len(folders)} seed folders")
     evaluations = mapper(_evaluate_seed, folders, protocol.pool_size,
                          None if progress is None else Countdown(say, f"{Path(data).stem}: seed folders evaluated",

@@ -64,7 +64,8 @@ FLOOR_SECONDS = "floors"  # rollout_seconds' entry for MuJoCo's floors, beside o
 class EvaluationConfig:
     """What an evaluation is asked: its horizons, splits, and which trajectories of them.
 
-    Every field is a flag of ``pipeline evaluate`` (``pipeline.options``), recorded in results.json's protocol.
+    Every field is a flag of ``pipeline evaluate`` (``pipeline.options``), recorded in results.json's protocol
+    (``figures``: in its list of the figures drawn).
     """
 
     # The paper's 1 s and 5 s, and a long one that shows how errors grow.
@@ -77,6 +78,8 @@ class EvaluationConfig:
                                                            "free,free_velocity (default: all)")
     max_trajectories: int | None = option(None, help="at most this many trajectories per split, the first selected "
                                                      "(default: all)")
+    # The benchmark's seed folders are judged by their numbers alone, and drawing is a large part of an evaluation.
+    figures: bool = option(True, help="draw figures/*.png beside results.json")
 
     def __post_init__(self) -> None:
         horizons, splits, excitation = self.horizons_s, self.splits, self.excitation
@@ -211,7 +214,7 @@ def _evaluate(folder: RunsFolder, cfg: EvaluationConfig) -> EvaluationResults:
     joints = folder.coordinates.joints
     figures = write_figures(folder.path / FIGURES_DIR, folder.runs,
                             {s: drawn(c, joints, folder.dt, REFERENCE_HORIZON_S) for s, c in compared.items()},
-                            identified, joints)
+                            identified, joints) if cfg.figures else []
     return EvaluationResults(
         schema_version=EVALUATION_SCHEMA, runs_dir=str(folder.path),
         created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), dataset=_dataset_info(folder),

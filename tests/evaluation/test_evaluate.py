@@ -209,6 +209,12 @@ def test_models_subset_is_evaluated_alone(joint_runs, tmp_path):
         shutil.copytree(joint_runs / name, runs / name)
     r = evaluate_runs(runs, models=["physical"], horizons_s=(0.3,), splits=("test",), max_trajectories=2).to_dict()
     assert list(r["models"]) == ["physical"]
+    assert r["figures"] and all((runs / f).is_file() for f in r["figures"])
+    shutil.rmtree(runs / "figures")
+    same = evaluate_runs(runs, models=["physical"], horizons_s=(0.3,), splits=("test",), max_trajectories=2,
+                         figures=False).to_dict()  # as the benchmark's seed folders are judged: numbers only
+    assert same["figures"] == [] and not (runs / "figures").exists()
+    assert same["splits"] == r["splits"]
     assert r["targets"][0]["status"] == "NOT EVALUATED" and r["targets"][0]["reason"] == "no plain run"
     assert "ratio vs" not in (runs / RESULTS_MD).read_text()  # no plain model: no ratio column
 
