@@ -38,7 +38,7 @@ from pipeline.execution.local import Mapper, local_map
 from pipeline.kinds import REGISTRY
 from pipeline.records.ladder import LADDER_SCHEMA, Cell, Condition, Fitted, LadderRecord, Rung, Seconds
 from pipeline.records.results import BenchmarkProtocol, BenchmarkResults, Target, load
-from pipeline.records.run import Machine, read_run
+from pipeline.records.run import RUN_JSON, Machine, read_run
 from pipeline.sim.floors import FROM_ESTIMATE, FROM_SMOOTHER
 
 LADDER_JSON = "ladder.json"
@@ -324,6 +324,9 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
     protocol = dataclasses.replace(protocol, learners=tuple(k for k in KINDS if k in protocol.learners),
                                    prior=str(prior))
     results, seconds = {}, {}
+    benchmark = [Path(full) / path.stem for path in data.values()] if full is not None else []
+    resumed = any(next(folder.rglob(RUN_JSON), None) is not None for folder in (Path(out), *benchmark)
+                  if folder.is_dir())
     for k, cond in enumerate(conditions):
         start = time.perf_counter()
         column = f"column {k + 1}/{len(conditions)} "
@@ -352,7 +355,7 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
         protocol=BenchmarkProtocol(**protocol.to_dict()),
         sysid=dict(dict(protocol.overrides).get(fitter, ())) if fitter else {}, horizon=HORIZON, cells=cells,
         floors=floors, sysid_parameter_errors_pct=errors, sysid_fits=fits,
-        seconds=Seconds(conditions=seconds, total=time.perf_counter() - t0),
+        seconds=Seconds(conditions=seconds, total=time.perf_counter() - t0, resumed=resumed),
         targets=tuple(verdicts), smoother_floors=smoother, reference=reference, machine=Machine.here())
     out.mkdir(parents=True, exist_ok=True)
     record.write(out / LADDER_JSON)
@@ -387,7 +390,9 @@ def ladder_block(record: LadderRecord, split: str = "test") -> str:
     where = record.machine.describe() if record.machine else "this machine's cores"
     lines.append(f"{split}, {record.horizon.removesuffix('s')} s q RMSE (rad) against {against}: median "
                  f"[range] over {record.protocol.seeds} seeds, and the ratio to the best plain learner's "
-                 f"median in the same column. `make ladder` took {record.seconds.total / 60:.0f} min on {where}.")
+                 f"median in the same column. `make ladder` took {record.seconds.total / 60:.0f} min on {where}"
+                 + (" (resumed: the time of its last command, without the runs it found finished)."
+                    if record.seconds.resumed else "."))
     return "\n".join(lines) + "\n"
 
 

@@ -61,8 +61,12 @@ class Fitted(Record):
 
 @dataclasses.dataclass(frozen=True)
 class Seconds(Record):
+    """The wall time of the ladder's command, per condition and in all."""
+
     conditions: Mapping[str, float]
     total: float
+    # It found runs finished by an earlier, interrupted command: its time leaves theirs out (absent before)
+    resumed: bool | None = absent()
 
 
 @dataclasses.dataclass(frozen=True)

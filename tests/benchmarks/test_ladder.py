@@ -101,6 +101,10 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     assert ablation[2].startswith(f"| accel | {free.median:.3g} / {smoothed.median:.3g} "
                                   f"({free.median / smoothed.median:.2g}x) |")
     assert not [line for line in ablation if line.startswith(("| sysid", "| residual"))]  # no windows to ablate
+    assert record.seconds.resumed is False and "(resumed" not in block
+    again = ladder.run_ladder(nominal, plant, MODELS / "finger.xml", tmp_path / "ladder", protocol, full=full)
+    assert again.cells == record.cells and again.seconds.resumed  # nothing trained again, and its time says so
+    assert "(resumed: the time of its last command" in ladder.ladder_block(again)
 
 
 def test_a_ladder_record_of_the_first_schema_reads_with_its_targets_as_targets(tmp_path):
