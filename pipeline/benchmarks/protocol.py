@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import json
 import os
 import shutil
 import time
@@ -39,6 +40,7 @@ from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.execution.local import Mapper, local_map, longest_first
 from pipeline.execution.progress import Countdown
+from pipeline.files import atomic_write_text
 from pipeline.kinds import REGISTRY
 from pipeline.options import option, option_from
 from pipeline.records.results import (
@@ -53,8 +55,11 @@ from pipeline.records.results import (
 from pipeline.records.run import RUN_JSON, Machine, RunRecord, read_run
 from pipeline.runs.kind import Kind, RunFailed
 from pipeline.training.config import TrainConfig
+from pipeline.training.tuning import Tried, halving, winner
 
 DEFAULT_SETTING = "default"  # the setting of a kind with nothing to search
+SEARCHES = ("grid", "halving")
+HALVING_REDUCTION = 3  # each rung keeps the best third
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +102,12 @@ class Protocol:
     # Settings chosen elsewhere, e.g. (("nn", "lr1x_roll8"),): such a kind is not searched again (the ladder's
     # ablation trains the setting its own column chose, so that only the ablated option differs).
     settings: tuple[tuple[str, str], ...] = option((), help="LEARNER=SETTING", cli=False)
+    # grid: every candidate trains its search_epochs (the lr factors, then the multi-step candidate at the best);
+    # halving: every lr factor with and without the multi-step loss, the losers stopped early by successive halving
+    # (pipeline.training.tuning.halving: Optuna's pruner, rungs at halving_min_epochs x 3^k), one job per kind.
+    search: str = option("grid", help="the search: grid, or halving (successive halving stops the losers early)",
+                         choices=SEARCHES)
+    halving_min_epochs: int = option(2, help="halving: the first rung, in epochs")
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.learners if k not in REGISTRY]
@@ -106,7 +117,9 @@ class Protocol:
             raise ValueError("observations q trains on the multi-step output error: rollout_steps must be >= 1")
         if self.train_trajectories < 0:
             raise ValueError(f"train_trajectories must be >= 0, got {self.train_trajectories}")
-        for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience"):
+        if self.search not in SEARCHES:
+            raise ValueError(f"search must be one of {SEARCHES}, got {self.search!r}")
+        for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience", "halving_min_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr_factors or min(self.lr_factors) <= 0:
@@ -130,7 +143,9 @@ class Protocol:
         out = {**dataclasses.asdict(self), "evaluate_kwargs": dict(self.evaluate_kwargs),
                "overrides": {k: dict(v) for k, v in self.overrides}, "settings": dict(self.settings)}
         # As the record of a protocol without them holds it (and as older records were written).
-        unset = {"prior": self.prior is None, "settings": not self.settings}
+        grid = self.search == SEARCHES[0]
+        unset = {"prior": self.prior is None, "settings": not self.settings, "search": grid,
+                 "halving_min_epochs": grid}
         return {k: v for k, v in out.items() if not unset.get(k, False)}
 
     @property
@@ -208,6 +223,60 @@ class Searched:
     chosen: str
     candidates: Mapping[str, float | None]
     seconds: Mapping[str, float]
+    stopped: Mapping[str, str] = dataclasses.field(default_factory=dict)  # halving: why each candidate stopped
+
+
+@dataclasses.dataclass(frozen=True)
+class HalvingJob:
+    """One kind's successive-halving search: its candidate settings' options, tried in order."""
+
+    data: Path
+    out: Path
+    kind: str
+    candidates: tuple[tuple[str, Mapping[str, Any]], ...]
+    min_epochs: int
+
+
+HALVING_JSON = "halving.json"  # a kind's finished search: what every candidate did
+
+
+def _halving_job(job: HalvingJob) -> dict[str, Tried]:
+    """A kind's search unless its halving.json exists; what every candidate did (in a worker process)."""
+    path = job.out / HALVING_JSON
+    if path.is_file():
+        return {name: Tried(**t) for name, t in json.loads(path.read_text()).items()}
+    kind = REGISTRY[job.kind]
+    tried = halving({name: kind.configure(options) for name, options in job.candidates}, job.data, job.out,
+                    min_epochs=job.min_epochs, reduction_factor=HALVING_REDUCTION)
+    atomic_write_text(path, json.dumps({name: dataclasses.asdict(t) for name, t in tried.items()}, indent=1))
+    return tried
+
+
+def _halving(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind], priors: Mapping[str, str | None],
+             mapper: Mapper, progress: Callable[[str], None] | None) -> dict[str, Searched]:
+    """The successive-halving search: per kind, every lr factor (the default first), with and without the multi-step
+    loss where it applies, one job per kind."""
+    observed = protocol.observations == "q"
+    factors = sorted(protocol.lr_factors, key=lambda f: abs(np.log(f)))  # the kind's own default first
+    jobs = []
+    for kind in tunable:
+        rolls = [protocol.rollout_steps] if observed else \
+            [0, *([protocol.rollout_steps] if protocol.rollout_steps and kind.multi_step else [])]
+        candidates = tuple((_setting_name(f, r), _options(kind, protocol, setting=_setting_name(f, r), seed=0,
+                                                          epochs=protocol.search_epochs, prior=priors[kind.name]))
+                           for r in rolls for f in factors)
+        jobs.append(HalvingJob(data, root / "search" / kind.name, kind.name, candidates, protocol.halving_min_epochs))
+    countdown = None if progress is None else Countdown(
+        progress, f"{Path(data).stem}: searches", [0.0] * len(jobs),
+        already=[(j.out / HALVING_JSON).is_file() for j in jobs])
+    done = mapper(_halving_job, jobs, protocol.pool_size, countdown)
+    out = {}
+    for job, tried in zip(jobs, done, strict=True):
+        chosen = winner(tried) or next(iter(tried))  # every candidate diverged: the first, which diverges too
+        out[job.kind] = Searched(chosen=chosen, candidates={n: _finite(t.val_rollout_rmse) for n, t in tried.items()},
+                                 seconds={n: t.seconds for n, t in tried.items()},
+                                 stopped={n: t.stopped for n, t in tried.items()})
+    return out
 
 
 def _countdown(say: Callable[[str], None] | None, what: str, jobs: Sequence[Job],
@@ -230,7 +299,10 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
 
     given = dict(protocol.settings)
     tunable = [k for k in kinds if k.tunable and k.name not in given]
-    # From observations every run trains on the multi-step loss: the learning rate is the whole search.
+    if protocol.search == "halving":
+        searched = _halving(data, root, protocol, tunable, priors, mapper, progress)
+        return {k.name: searched.get(k.name) or Searched(given.get(k.name, DEFAULT_SETTING), {}, {}) for k in kinds}
+    # From every run trains on the multi-step loss: the learning rate is the whole search.
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
     first = [job(k, f, first_rollout) for k in tunable for f in protocol.lr_factors]
@@ -378,6 +450,7 @@ def aggregate(dataset: str, protocol: Protocol, searched: Mapping[str, Searched]
             learned_energy_drift=_over_seeds(evaluations, kind, lambda m: m.learned_energy_drift,
                                              always=False) or None,
             identified_worst_pct=_spread([i.worst_separable_pct for i in identified]) if identified else None,
+            search_stopped=dict(searched[kind].stopped) or None,
         )
     return BenchmarkResults(
         schema_version=BENCHMARK_SCHEMA, dataset=dataset, protocol=BenchmarkProtocol(**protocol.to_dict()),

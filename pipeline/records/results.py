@@ -337,6 +337,8 @@ class BenchmarkProtocol(Record):
     observations: str | None = absent()  # exact or q (TrainConfig.observations); absent from older records
     prior: str | None = absent()  # the MJCF the kinds that take a prior fit or start from; absent without one
     settings: Mapping[str, str] | None = absent()  # the kinds' settings chosen elsewhere, not searched; absent if none
+    search: str | None = absent()  # grid or halving; absent: grid
+    halving_min_epochs: int | None = absent()  # halving's first rung; absent under grid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -354,6 +356,7 @@ class BenchmarkModel(Record):
     energy_error: Mapping[str, Mapping[str, Spread]]
     learned_energy_drift: Mapping[str, Mapping[str, Spread]] | None = absent()  # models with their own H
     identified_worst_pct: Spread | None = absent()  # the physical family
+    search_stopped: Mapping[str, str] | None = absent()  # halving: why each candidate stopped (pruned at epoch k)
 
 
 @dataclasses.dataclass(frozen=True)

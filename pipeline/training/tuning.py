@@ -56,6 +56,81 @@ class _Pruned(Exception):
         self.epochs = epochs
 
 
+@dataclasses.dataclass(frozen=True)
+class Tried:
+    """What one candidate of a search did."""
+
+    val_rollout_rmse: float | None  # its best validation rollout over the epochs it trained; None: diverged
+    epochs: int
+    stopped: str  # the run's own reason (completed, plateau, ...), pruned at epoch k, or diverged
+    seconds: float
+
+    @property
+    def pruned(self) -> bool:
+        return self.stopped.startswith("pruned")
+
+    @property
+    def finite(self) -> bool:
+        return self.val_rollout_rmse is not None and math.isfinite(self.val_rollout_rmse)
+
+
+def halving(candidates: Mapping[str, TrainConfig], data: Path, scratch: Path, *, min_epochs: int,
+            reduction_factor: int, progress: Callable[[str], None] | None = None) -> dict[str, Tried]:
+    """Each candidate config trained, in the order given, into ``scratch/<name>``, reporting its validation
+    rollout RMSE after every epoch to Optuna's successive-halving pruner, which stops it at a rung (``min_epochs``
+    epochs, then ``reduction_factor`` times as many, ...) unless it is among the best ``1 / reduction_factor``
+    of the candidates that reached the rung. Returns what each did, in the candidates' order."""
+    import optuna
+
+    names = list(candidates)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.GridSampler({"name": names}, seed=0),
+                                pruner=optuna.pruners.SuccessiveHalvingPruner(min_resource=min_epochs,
+                                                                              reduction_factor=reduction_factor))
+    for name in names:  # in the order given, not the grid sampler's
+        study.enqueue_trial({"name": name})
+    tried: dict[str, Tried] = {}
+
+    def objective(trial: Any) -> float:
+        name = trial.suggest_categorical("name", names)
+        cfg = dataclasses.replace(candidates[name], val_every=1, tensorboard=False)
+        best, t0 = math.inf, time.perf_counter()
+
+        def report(record: Mapping[str, Any]) -> None:
+            nonlocal best
+            value = record.get("val_rollout_rmse")
+            if value is None:
+                return
+            value = value if math.isfinite(value) else math.inf
+            best = min(best, value)
+            trial.report(value, record["epoch"] + 1)
+            if trial.should_prune():
+                raise _Pruned(record["epoch"] + 1)
+
+        try:
+            run = train(cfg, data, Path(scratch) / name, progress=report)
+            tried[name] = Tried(run.best.val_rollout_rmse, len(run.history), run.stopped, time.perf_counter() - t0)
+        except _Pruned as stop:
+            tried[name] = Tried(best if math.isfinite(best) else None, stop.epochs, f"pruned at epoch {stop.epochs}",
+                                time.perf_counter() - t0)
+            _say(progress, name, tried[name])
+            raise optuna.TrialPruned() from None
+        except RunFailed as err:  # diverged: infinitely wrong
+            tried[name] = Tried(None, 0, f"diverged: {err}", time.perf_counter() - t0)
+        _say(progress, name, tried[name])
+        return tried[name].val_rollout_rmse if tried[name].finite else math.inf
+
+    study.optimize(objective, n_trials=len(names))
+    return {name: tried[name] for name in names}
+
+
+def winner(tried: Mapping[str, Tried]) -> str | None:
+    """The candidate with the best validation rollout among those that were not stopped early; None if every
+    one diverged."""
+    finished = {name: t.val_rollout_rmse for name, t in tried.items() if t.finite and not t.pruned}
+    return min(finished, key=finished.get) if finished else None
+
+
 def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = SearchConfig(), *,
               progress: Callable[[str], None] | None = None) -> tuple[TrainConfig, LrSearch]:
     """The config at the learning rate the search chooses, and the search's record; ``out/lr_search.json`` holds
@@ -64,8 +139,6 @@ def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = Se
     Raises:
         RuntimeError: every candidate diverged.
     """
-    import optuna
-
     if cfg.lr != AUTO:
         raise ValueError(f"search_lr chooses lr auto's rate, and this config's lr is {cfg.lr!r}")
     out = Path(out)
@@ -75,61 +148,24 @@ def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = Se
         return dataclasses.replace(cfg, lr=record.chosen), record
     base = dataclasses.replace(cfg, lr=None).lr  # the kind's own default for this config
     epochs = min(search.epochs, cfg.epochs)
-    trial_cfg = dataclasses.replace(cfg, epochs=epochs, val_every=1, tensorboard=False)
+    rates = {f"lr{base * f:.3g}": base * f for f in search.factors}
     t0 = time.perf_counter()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.GridSampler(
-        {"factor": list(search.factors)}, seed=0), pruner=optuna.pruners.SuccessiveHalvingPruner(
-            min_resource=search.min_epochs, reduction_factor=search.reduction_factor))
-    for factor in search.factors:  # in the order given, not the grid sampler's
-        study.enqueue_trial({"factor": factor})
-    tried: dict[float, LrCandidate] = {}
-
-    def objective(trial: Any) -> float:
-        lr = base * trial.suggest_categorical("factor", list(search.factors))
-        folder = out / SCRATCH / f"lr{lr:.3g}"
-        best = math.inf
-
-        def report(record: Mapping[str, Any]) -> None:
-            nonlocal best
-            value = record.get("val_rollout_rmse")
-            if value is None:
-                return
-            best = min(best, value) if math.isfinite(value) else best
-            trial.report(value if math.isfinite(value) else math.inf, record["epoch"] + 1)
-            if trial.should_prune():
-                raise _Pruned(record["epoch"] + 1)
-
-        try:
-            run = train(dataclasses.replace(trial_cfg, lr=lr), data, folder, progress=report)
-            value = run.best.val_rollout_rmse
-            tried[lr] = LrCandidate(lr=lr, val_rollout_rmse=value, epochs=len(run.history), stopped=run.stopped)
-        except _Pruned as stop:
-            tried[lr] = LrCandidate(lr=lr, val_rollout_rmse=best if math.isfinite(best) else None, epochs=stop.epochs,
-                                    stopped=f"pruned at epoch {stop.epochs}")
-            _say(progress, tried[lr])
-            raise optuna.TrialPruned() from None
-        except RunFailed as err:  # diverged: infinitely wrong
-            tried[lr] = LrCandidate(lr=lr, val_rollout_rmse=None, epochs=0, stopped=f"diverged: {err}")
-            value = math.inf
-        _say(progress, tried[lr])
-        return value if value is not None and math.isfinite(value) else math.inf
-
-    study.optimize(objective, n_trials=len(search.factors))
-    finite = {lr: c.val_rollout_rmse for lr, c in tried.items() if c.val_rollout_rmse is not None
-              and math.isfinite(c.val_rollout_rmse) and not c.stopped.startswith("pruned")}
-    if not finite:
-        raise RuntimeError(f"lr auto: every candidate diverged ({', '.join(f'{lr:.3g}' for lr in tried)})")
-    chosen = min(finite, key=finite.get)
-    record = LrSearch(candidates=tuple(tried[base * f] for f in search.factors), chosen=chosen, epochs=epochs,
-                      seconds=time.perf_counter() - t0)
+    tried = halving({name: dataclasses.replace(cfg, lr=lr, epochs=epochs) for name, lr in rates.items()}, data,
+                    out / SCRATCH, min_epochs=search.min_epochs, reduction_factor=search.reduction_factor,
+                    progress=progress)
+    best = winner(tried)
+    if best is None:
+        raise RuntimeError(f"lr auto: every candidate diverged ({', '.join(rates)})")
+    record = LrSearch(candidates=tuple(LrCandidate(lr=rates[name], val_rollout_rmse=t.val_rollout_rmse,
+                                                   epochs=t.epochs, stopped=t.stopped) for name, t in tried.items()),
+                      chosen=rates[best], epochs=epochs, seconds=time.perf_counter() - t0)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(written, json.dumps(record.to_dict(), indent=1))
     shutil.rmtree(out / SCRATCH, ignore_errors=True)
-    return dataclasses.replace(cfg, lr=chosen), record
+    return dataclasses.replace(cfg, lr=record.chosen), record
 
 
-def _say(progress: Callable[[str], None] | None, c: LrCandidate) -> None:
+def _say(progress: Callable[[str], None] | None, name: str, t: Tried) -> None:
     if progress is not None:
-        value = "diverged" if c.val_rollout_rmse is None else f"{c.val_rollout_rmse:.3g}"
-        progress(f"lr {c.lr:.3g}: {c.stopped}, best val rollout {value}")
+        value = "diverged" if t.val_rollout_rmse is None else f"{t.val_rollout_rmse:.3g}"
+        progress(f"{name}: {t.stopped}, best val rollout {value}")

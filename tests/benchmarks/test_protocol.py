@@ -43,6 +43,33 @@ def test_every_learner_gets_the_same_search_and_seeds(bench):
     assert isinstance(record, BenchmarkResults) and record.models["hnn"].setting == hnn["setting"]
 
 
+def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_first_rung(joint_h5, tmp_path):
+    from pipeline.benchmarks.protocol import HALVING_JSON
+
+    protocol = Protocol(**{**TINY, "lr_factors": (1e-4, 1.0), "search_epochs": 3, "patience": 3, "seeds": 1,
+                           "steps_per_epoch": 20},
+                        search="halving", halving_min_epochs=1)
+    out = tmp_path / "joint"
+    results = run_dataset(joint_h5, out, protocol).to_dict()
+    nn, hnn = results["models"]["nn"], results["models"]["hnn"]
+    assert list(nn["search"]) == ["lr1x_roll0", "lr0.0001x_roll0"]  # the default first; no field: no multi-step
+    assert list(hnn["search"]) == ["lr1x_roll0", "lr0.0001x_roll0", "lr1x_roll4", "lr0.0001x_roll4"]
+    assert nn["search_stopped"] == {"lr1x_roll0": "completed", "lr0.0001x_roll0": "pruned at epoch 1"}
+    for entry in (nn, hnn):
+        stopped = entry["search_stopped"]
+        assert stopped[next(iter(stopped))] == "completed"  # the first has nothing to lose to
+        assert any(s == "pruned at epoch 1" for s in stopped.values())  # not the best at the first rung
+        finished = {k: v for k, v in entry["search"].items() if not stopped[k].startswith("pruned")}
+        assert entry["setting"] == min(finished, key=finished.get)  # chosen on val among those run to the end
+    assert results["protocol"]["search"] == "halving" and results["protocol"]["halving_min_epochs"] == 1
+    written = out / "search" / "hnn" / HALVING_JSON
+    stamp = written.stat().st_mtime_ns
+    again = run_dataset(joint_h5, out, protocol).to_dict()  # resumed: each kind's search is read back
+    assert written.stat().st_mtime_ns == stamp and again["models"] == results["models"]
+    with pytest.raises(ValueError, match="search must be one of"):
+        Protocol(search="random")
+
+
 def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
     out, protocol, results = bench
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob(RUN_JSON)}
