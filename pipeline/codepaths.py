@@ -15,14 +15,15 @@ several-fold differences of a single run. So ``import pipeline`` sets, before an
   (Intel's documentation says so, and ``tests/test_codepaths.py`` measures it). ``MKL_CBWR=COMPATIBLE`` is the
   one branch MKL keeps on every x86 CPU, at a step time ``make bench`` states.
 
-Each was measured on one CPU (``tests/test_codepaths.py``), not compared across two. ``machine`` says which case
-a process is in; every run and every benchmark record keeps it beside its times.
+What each pin does was measured on one machine (``tests/test_codepaths.py``). ``machine`` says which case a
+process is in; every run and every benchmark record keeps it beside its times.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import sys
 from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
@@ -32,9 +33,21 @@ CODE_PATHS = {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORET
 MKL_ANY_CPU = "COMPATIBLE"
 
 
-def pin(environ: MutableMapping[str, str] = os.environ) -> None:
-    """Sets each of ``CODE_PATHS`` in ``environ`` that is not set already."""
+# The AVX2 paths a CPU without AVX2 cannot run: OpenBLAS forces the kernels it is told to, whatever the CPU.
+NEEDS_AVX2 = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE")
+
+
+def pin(environ: MutableMapping[str, str] = os.environ, cpu: dict[str, Any] | None = None) -> None:
+    """Sets each of ``CODE_PATHS`` in ``environ`` that is not set already and can take effect: not the AVX2 paths
+    on a CPU without AVX2, nor OpenBLAS's once numpy (which reads it as it loads) is imported, so that what
+    ``code_paths`` records is what runs."""
+    flags = (cpu or cpu_info())["flags"]
+    has_avx2 = "avx2" in flags or not flags  # flags unknown (no /proc/cpuinfo): pinned, as on an x86 CPU
     for name, value in CODE_PATHS.items():
+        if name in NEEDS_AVX2 and not has_avx2:
+            continue
+        if name == "OPENBLAS_CORETYPE" and "numpy" in sys.modules and name not in environ:
+            continue
         environ.setdefault(name, value)
 
 
@@ -74,8 +87,8 @@ def mkl_branch(environ: MutableMapping[str, str] = os.environ, cpu: dict[str, An
 
 
 def machine(environ: MutableMapping[str, str] = os.environ) -> dict[str, Any]:
-    """What a time or a number was measured on: the CPU's model and maker, this machine's cores, and the MKL
-    branch in use (``mkl_branch``)."""
+    """What a time or a number was measured on: the CPU's model and maker, the cores (logical CPUs) this process
+    may run on, and the MKL branch in use (``mkl_branch``)."""
     cpu = cpu_info()
-    return {"cpu": cpu["model"], "vendor": cpu["vendor"], "cores": os.cpu_count() or 1,
-            "mkl_branch": mkl_branch(environ, cpu)}
+    usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+    return {"cpu": cpu["model"], "vendor": cpu["vendor"], "cores": len(usable), "mkl_branch": mkl_branch(environ, cpu)}

@@ -40,10 +40,13 @@ def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
 
 
 def test_pin_keeps_a_value_already_set():
-    environ = {"MKL_CBWR": "COMPATIBLE"}
-    pin(environ)
-    assert environ == {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORETYPE": "Haswell"}
+    environ = {"MKL_CBWR": "COMPATIBLE", "OPENBLAS_CORETYPE": "Zen"}
+    pin(environ, cpu_info(INTEL))
+    assert environ == {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2", "OPENBLAS_CORETYPE": "Zen"}
     assert code_paths(environ) == environ
+    without = {}
+    pin(without, cpu_info(INTEL.replace(" avx2", "")))  # no AVX2: its paths would not run, so none is pinned
+    assert without == {"MKL_CBWR": "AVX2"}
     if _has("avx2"):  # this test process too: conftest imports pipeline
         assert torch.backends.cpu.get_cpu_capability() == "AVX2"
 
@@ -72,6 +75,17 @@ def test_without_the_pin_the_dispatch_changes_the_run(joint_h5, fast, tmp_path):
 
 INTEL = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R)\nflags\t\t: sse2 avx avx2 fma\n\n" \
         "processor\t: 1\nvendor_id\t: GenuineIntel\n"
+
+
+def test_openblas_is_pinned_only_where_numpy_has_not_read_it_yet():
+    """OpenBLAS reads its core type as numpy loads: imported after numpy, the pin would be recorded but not run."""
+    clean = {k: v for k, v in os.environ.items() if k not in CODE_PATHS}
+    probe = "from pipeline.codepaths import code_paths; print(code_paths()['OPENBLAS_CORETYPE'])"
+    first = subprocess.run([sys.executable, "-c", f"import pipeline; {probe}"], env=clean, check=True,
+                           capture_output=True, text=True).stdout.strip()
+    late = subprocess.run([sys.executable, "-c", f"import numpy, pipeline; {probe}"], env=clean, check=True,
+                          capture_output=True, text=True).stdout.strip()
+    assert (first, late) == ("Haswell" if _has("avx2") else "None", "None")
 
 
 def test_mkl_keeps_a_named_branch_on_intel_cpus_with_its_instructions_and_compatible_on_any():

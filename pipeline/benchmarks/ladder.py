@@ -324,15 +324,15 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
     protocol = dataclasses.replace(protocol, learners=tuple(k for k in KINDS if k in protocol.learners),
                                    prior=str(prior))
     results, seconds = {}, {}
-    benchmark = [Path(full) / path.stem for path in data.values()] if full is not None else []
-    resumed = any(next(folder.rglob(RUN_JSON), None) is not None for folder in (Path(out), *benchmark)
-                  if folder.is_dir())
+    # Runs of its own already there: an interrupted ladder resumed (the benchmark's folder it reuses is not its own).
+    resumed = Path(out).is_dir() and next(Path(out).rglob(RUN_JSON), None) is not None
     for k, cond in enumerate(conditions):
         start = time.perf_counter()
         column = f"column {k + 1}/{len(conditions)} "
         shared = None if full is None else Path(full) / data[cond.dataset].stem
         free = free_column(cond, conditions)
-        settings = None if free is None else {k: m.setting for r in results[free.name] for k, m in r.models.items()}
+        settings = None if free is None else {name: m.setting for r in results[free.name]
+                                             for name, m in r.models.items()}
         results[cond.name] = run_condition(cond, data[cond.dataset], out / cond.name, protocol, full=shared,
                                            progress=lambda text, c=column: say(c + text), mapper=mapper,
                                            settings=settings)

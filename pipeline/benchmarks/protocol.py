@@ -43,6 +43,7 @@ from pipeline.execution.progress import Countdown
 from pipeline.files import atomic_write_text
 from pipeline.kinds import REGISTRY
 from pipeline.options import option, option_from
+from pipeline.records.codec import Record
 from pipeline.records.results import (
     BENCHMARK_SCHEMA,
     BenchmarkModel,
@@ -237,18 +238,33 @@ class HalvingJob:
     min_epochs: int
 
 
-HALVING_JSON = "halving.json"  # a kind's finished search: what every candidate did
+HALVING_JSON = "halving.json"  # a kind's finished search (``Halved``)
+HALVING_DIR = "halving"  # beside the grid's search/: the two never share a run folder
+
+
+@dataclasses.dataclass(frozen=True)
+class Halved(Record):
+    """``halving.json``: a kind's finished search, its candidates' options and what every one did."""
+
+    candidates: Mapping[str, Mapping[str, Any]]
+    min_epochs: int
+    tried: Mapping[str, Tried]
 
 
 def _halving_job(job: HalvingJob) -> dict[str, Tried]:
-    """A kind's search unless its halving.json exists; what every candidate did (in a worker process)."""
+    """A kind's search unless its halving.json holds one of the same candidates; what every candidate did (in a
+    worker process)."""
     path = job.out / HALVING_JSON
+    asked = Halved(candidates=json.loads(json.dumps({name: dict(o) for name, o in job.candidates})),
+                   min_epochs=job.min_epochs, tried={})
     if path.is_file():
-        return {name: Tried(**t) for name, t in json.loads(path.read_text()).items()}
+        written = Halved.from_dict(json.loads(path.read_text()))
+        if dataclasses.replace(written, tried={}) == asked:
+            return dict(written.tried)
     kind = REGISTRY[job.kind]
     tried = halving({name: kind.configure(options) for name, options in job.candidates}, job.data, job.out,
                     min_epochs=job.min_epochs, reduction_factor=HALVING_REDUCTION)
-    atomic_write_text(path, json.dumps({name: dataclasses.asdict(t) for name, t in tried.items()}, indent=1))
+    atomic_write_text(path, json.dumps(dataclasses.replace(asked, tried=tried).to_dict(), indent=1))
     return tried
 
 
@@ -265,10 +281,9 @@ def _halving(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind]
         candidates = tuple((_setting_name(f, r), _options(kind, protocol, setting=_setting_name(f, r), seed=0,
                                                           epochs=protocol.search_epochs, prior=priors[kind.name]))
                            for r in rolls for f in factors)
-        jobs.append(HalvingJob(data, root / "search" / kind.name, kind.name, candidates, protocol.halving_min_epochs))
-    countdown = None if progress is None else Countdown(
-        progress, f"{Path(data).stem}: searches", [0.0] * len(jobs),
-        already=[(j.out / HALVING_JSON).is_file() for j in jobs])
+        jobs.append(HalvingJob(data, root / HALVING_DIR / kind.name, kind.name, candidates,
+                               protocol.halving_min_epochs))
+    countdown = None if progress is None else Countdown(progress, f"{Path(data).stem}: searches", [0.0] * len(jobs))
     done = mapper(_halving_job, jobs, protocol.pool_size, countdown)
     out = {}
     for job, tried in zip(jobs, done, strict=True):
@@ -302,7 +317,7 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
     if protocol.search == "halving":
         searched = _halving(data, root, protocol, tunable, priors, mapper, progress)
         return {k.name: searched.get(k.name) or Searched(given.get(k.name, DEFAULT_SETTING), {}, {}) for k in kinds}
-    # From every run trains on the multi-step loss: the learning rate is the whole search.
+    # From observations every run trains on the multi-step loss: the learning rate is the whole search.
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
     first = [job(k, f, first_rollout) for k in tunable for f in protocol.lr_factors]

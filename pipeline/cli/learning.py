@@ -50,6 +50,8 @@ def _train(args: argparse.Namespace) -> int:
         out = args.out if args.out is not None else args.runs / kind.name
         if getattr(cfg, "chosen_defaults", None):
             print(f"{kind.name}: {cfg.chosen_defaults}", flush=True)
+        if getattr(cfg, "lr", None) == "auto":
+            print(f"{kind.name}: --lr auto: choosing the learning rate on val first (docs/training.md)", flush=True)
         with tqdm(total=getattr(cfg, "epochs", None), desc=f"train {kind.name}", unit="epoch", disable=args.quiet,
                   leave=False) as bar:
             def show(record: dict, bar: tqdm = bar) -> None:

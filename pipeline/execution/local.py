@@ -11,9 +11,15 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, Protocol
 
 Done = Callable[[int], None] | None
-Mapper = Callable[..., list]  # (fn, items, workers, done=None) -> list
+
+
+class Mapper(Protocol):
+    """``fn`` over ``items`` on ``workers`` at once, results in the items' order, ``done(i)`` as item ``i`` ends."""
+
+    def __call__(self, fn: Callable[[Any], Any], items: Sequence[Any], workers: int, done: Done = None) -> list: ...
 
 
 def local_map(fn: Callable, items: Sequence, workers: int, done: Done = None) -> list:

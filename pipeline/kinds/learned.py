@@ -105,7 +105,7 @@ class Learned(Kind):
         (``training.tuning``), which its run.json records."""
         searched = None
         if config.lr == AUTO:
-            config, searched = tuning.search_lr(config, Path(data), Path(out))
+            config, searched = tuning.search_lr(config, Path(data), Path(out), resume=resume)
         return training.train(config, Path(data), Path(out), resume=resume, progress=progress, lr_search=searched)
 
     def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> LearnedModel:

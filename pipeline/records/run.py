@@ -242,7 +242,7 @@ class RunRecord(Record):
     stopped: str  # why it stopped: completed, early stop, plateau, diverged, a fit's solver status
     seconds: float
     final: Epoch | None
-    code_paths: Mapping[str, str] | None = absent()
+    code_paths: Mapping[str, str | None] | None = absent()  # None: the library chose by CPU
     machine: Machine | None = absent()  # absent from records written before it was recorded
     lr_search: LrSearch | None = absent()  # --lr auto: the search that chose the learning rate
     start: Start | None = absent()

@@ -24,6 +24,7 @@ from typing import Any
 
 from pipeline.files import atomic_write_text
 from pipeline.options import option
+from pipeline.records.codec import Record
 from pipeline.records.run import LrCandidate, LrSearch
 from pipeline.runs.kind import RunFailed
 from pipeline.training.config import AUTO, TrainConfig
@@ -57,7 +58,7 @@ class _Pruned(Exception):
 
 
 @dataclasses.dataclass(frozen=True)
-class Tried:
+class Tried(Record):
     """What one candidate of a search did."""
 
     val_rollout_rmse: float | None  # its best validation rollout over the epochs it trained; None: diverged
@@ -84,10 +85,11 @@ def halving(candidates: Mapping[str, TrainConfig], data: Path, scratch: Path, *,
 
     names = list(candidates)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.GridSampler({"name": names}, seed=0),
+    # Every trial is enqueued with its candidate: the sampler never chooses (a grid sampler would want its own ids).
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.RandomSampler(seed=0),
                                 pruner=optuna.pruners.SuccessiveHalvingPruner(min_resource=min_epochs,
                                                                               reduction_factor=reduction_factor))
-    for name in names:  # in the order given, not the grid sampler's
+    for name in names:  # in the order given
         study.enqueue_trial({"name": name})
     tried: dict[str, Tried] = {}
 
@@ -125,16 +127,21 @@ def halving(candidates: Mapping[str, TrainConfig], data: Path, scratch: Path, *,
 
 
 def winner(tried: Mapping[str, Tried]) -> str | None:
-    """The candidate with the best validation rollout among those that were not stopped early; None if every
-    one diverged."""
-    finished = {name: t.val_rollout_rmse for name, t in tried.items() if t.finite and not t.pruned}
-    return min(finished, key=finished.get) if finished else None
+    """The candidate with the best validation rollout among those run to the end; where none of those is finite
+    (the first diverged after setting the bar the others were stopped at), the best of those stopped early;
+    None if every one diverged."""
+    for pool in ([n for n, t in tried.items() if not t.pruned], list(tried)):
+        finite = {n: tried[n].val_rollout_rmse for n in pool if tried[n].finite}
+        if finite:
+            return min(finite, key=finite.get)
+    return None
 
 
 def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = SearchConfig(), *,
-              progress: Callable[[str], None] | None = None) -> tuple[TrainConfig, LrSearch]:
-    """The config at the learning rate the search chooses, and the search's record; ``out/lr_search.json`` holds
-    it (a search already written there is read back, not run again).
+              resume: bool = False, progress: Callable[[str], None] | None = None) -> tuple[TrainConfig, LrSearch]:
+    """The config at the learning rate the search chooses, and the search's record, which ``out/lr_search.json``
+    holds; with ``resume``, a search already written there is read back (the resumed run then checks that its
+    config and data are its checkpoint's), otherwise it is run again.
 
     Raises:
         RuntimeError: every candidate diverged.
@@ -143,7 +150,7 @@ def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = Se
         raise ValueError(f"search_lr chooses lr auto's rate, and this config's lr is {cfg.lr!r}")
     out = Path(out)
     written = out / LR_SEARCH_JSON
-    if written.is_file():
+    if resume and written.is_file():
         record = LrSearch.from_dict(json.loads(written.read_text()))
         return dataclasses.replace(cfg, lr=record.chosen), record
     base = dataclasses.replace(cfg, lr=None).lr  # the kind's own default for this config

@@ -44,7 +44,7 @@ def test_every_learner_gets_the_same_search_and_seeds(bench):
 
 
 def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_first_rung(joint_h5, tmp_path):
-    from pipeline.benchmarks.protocol import HALVING_JSON
+    from pipeline.benchmarks.protocol import HALVING_JSON, Halved
 
     protocol = Protocol(**{**TINY, "lr_factors": (1e-4, 1.0), "search_epochs": 3, "patience": 3, "seeds": 1,
                            "steps_per_epoch": 20},
@@ -62,10 +62,12 @@ def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_fi
         finished = {k: v for k, v in entry["search"].items() if not stopped[k].startswith("pruned")}
         assert entry["setting"] == min(finished, key=finished.get)  # chosen on val among those run to the end
     assert results["protocol"]["search"] == "halving" and results["protocol"]["halving_min_epochs"] == 1
-    written = out / "search" / "hnn" / HALVING_JSON
+    written = out / "halving" / "hnn" / HALVING_JSON
     stamp = written.stat().st_mtime_ns
     again = run_dataset(joint_h5, out, protocol).to_dict()  # resumed: each kind's search is read back
     assert written.stat().st_mtime_ns == stamp and again["models"] == results["models"]
+    run_dataset(joint_h5, out, dataclasses.replace(protocol, halving_min_epochs=2))  # another search: run again
+    assert written.stat().st_mtime_ns > stamp and Halved.from_dict(json.loads(written.read_text())).min_epochs == 2
     with pytest.raises(ValueError, match="search must be one of"):
         Protocol(search="random")
 
