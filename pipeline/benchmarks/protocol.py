@@ -120,6 +120,9 @@ class Protocol:
             raise ValueError(f"train_trajectories must be >= 0, got {self.train_trajectories}")
         if self.search not in SEARCHES:
             raise ValueError(f"search must be one of {SEARCHES}, got {self.search!r}")
+        if self.search == "halving" and self.halving_min_epochs >= self.search_epochs:
+            raise ValueError(f"halving_min_epochs ({self.halving_min_epochs}) must be below search_epochs "
+                             f"({self.search_epochs}): the first rung is where the losers stop")
         for name in ("seeds", "search_epochs", "epochs", "steps_per_epoch", "patience", "halving_min_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -156,6 +156,8 @@ def search_lr(cfg: TrainConfig, data: Path, out: Path, search: SearchConfig = Se
     base = dataclasses.replace(cfg, lr=None).lr  # the kind's own default for this config
     epochs = min(search.epochs, cfg.epochs)
     rates = {f"lr{base * f:.3g}": base * f for f in search.factors}
+    if len(rates) < len(search.factors):
+        raise ValueError(f"factors {search.factors} give learning rates that print alike: choose distinct ones")
     t0 = time.perf_counter()
     tried = halving({name: dataclasses.replace(cfg, lr=lr, epochs=epochs) for name, lr in rates.items()}, data,
                     out / SCRATCH, min_epochs=search.min_epochs, reduction_factor=search.reduction_factor,

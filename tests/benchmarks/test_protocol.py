@@ -70,6 +70,8 @@ def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_fi
     assert written.stat().st_mtime_ns > stamp and Halved.from_dict(json.loads(written.read_text())).min_epochs == 2
     with pytest.raises(ValueError, match="search must be one of"):
         Protocol(search="random")
+    with pytest.raises(ValueError, match=r"halving_min_epochs \(15\) must be below search_epochs \(15\)"):
+        Protocol(search="halving", halving_min_epochs=15)
 
 
 def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
