@@ -38,17 +38,39 @@ NEEDS_AVX2 = ("ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE")
 
 
 def pin(environ: MutableMapping[str, str] = os.environ, cpu: dict[str, Any] | None = None) -> None:
-    """Sets each of ``CODE_PATHS`` in ``environ`` that is not set already and can take effect: not the AVX2 paths
-    on a CPU without AVX2, nor OpenBLAS's once numpy (which reads it as it loads) is imported, so that what
-    ``code_paths`` records is what runs."""
+    """Sets each of ``CODE_PATHS`` in ``environ`` that is not set already, as it can take effect: not the AVX2 paths
+    on a CPU without AVX2; and once numpy is imported (its OpenBLAS read the variable as it loaded), OpenBLAS's
+    to the kernels it runs, so that what ``code_paths`` records is what runs, and workers started from here run
+    the same."""
     flags = (cpu or cpu_info())["flags"]
     has_avx2 = "avx2" in flags or not flags  # flags unknown (no /proc/cpuinfo): pinned, as on an x86 CPU
     for name, value in CODE_PATHS.items():
-        if name in NEEDS_AVX2 and not has_avx2:
+        if name in environ or (name in NEEDS_AVX2 and not has_avx2):
             continue
-        if name == "OPENBLAS_CORETYPE" and "numpy" in sys.modules and name not in environ:
-            continue
-        environ.setdefault(name, value)
+        if name == "OPENBLAS_CORETYPE" and "numpy" in sys.modules:
+            value = openblas_core()
+            if value is None:
+                continue
+        environ[name] = value
+
+
+def openblas_core() -> str | None:
+    """The kernels numpy's OpenBLAS runs (``Haswell``, ``SkylakeX``, ...), as the library loaded with numpy says;
+    None where numpy is not loaded or its OpenBLAS does not say."""
+    numpy = sys.modules.get("numpy")
+    if numpy is None:
+        return None
+    import ctypes
+    import glob
+
+    for path in glob.glob(os.path.join(os.path.dirname(numpy.__file__), os.pardir, "numpy.libs", "*openblas*")):
+        lib = ctypes.CDLL(path)  # the copy numpy loaded: dlopen hands back the same library
+        for symbol in ("scipy_openblas_get_corename64_", "scipy_openblas_get_corename", "openblas_get_corename"):
+            corename = getattr(lib, symbol, None)
+            if corename is not None:
+                corename.restype = ctypes.c_char_p
+                return corename().decode()
+    return None
 
 
 def code_paths(environ: MutableMapping[str, str] = os.environ) -> dict[str, str | None]:

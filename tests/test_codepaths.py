@@ -77,15 +77,21 @@ INTEL = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(
         "processor\t: 1\nvendor_id\t: GenuineIntel\n"
 
 
-def test_openblas_is_pinned_only_where_numpy_has_not_read_it_yet():
-    """OpenBLAS reads its core type as numpy loads: imported after numpy, the pin would be recorded but not run."""
+def test_openblas_runs_what_it_is_recorded_to_run_whether_numpy_was_imported_first_or_not():
+    """OpenBLAS reads its core type as numpy loads: imported after numpy, pipeline records (and hands its workers)
+    the kernels numpy's OpenBLAS already runs, not a pin that could not take effect."""
     clean = {k: v for k, v in os.environ.items() if k not in CODE_PATHS}
-    probe = "from pipeline.codepaths import code_paths; print(code_paths()['OPENBLAS_CORETYPE'])"
+    probe = ("import numpy; from pipeline.codepaths import code_paths, openblas_core; "
+             "print(code_paths()['OPENBLAS_CORETYPE'], openblas_core())")
     first = subprocess.run([sys.executable, "-c", f"import pipeline; {probe}"], env=clean, check=True,
-                           capture_output=True, text=True).stdout.strip()
+                           capture_output=True, text=True).stdout.split()
     late = subprocess.run([sys.executable, "-c", f"import numpy, pipeline; {probe}"], env=clean, check=True,
-                          capture_output=True, text=True).stdout.strip()
-    assert (first, late) == ("Haswell" if _has("avx2") else "None", "None")
+                          capture_output=True, text=True).stdout.split()
+    if _has("avx2"):
+        assert first == ["Haswell", "Haswell"]
+    assert late[0] == late[1] != "None"  # recorded as run
+    if _has("avx512f"):
+        assert late[0] != "Haswell"  # numpy first: its own choice on this CPU, recorded as such
 
 
 def test_mkl_keeps_a_named_branch_on_intel_cpus_with_its_instructions_and_compatible_on_any():

@@ -177,12 +177,13 @@ def test_every_benchmark_flag_reaches_the_protocol():
                                       "--search-epochs", "3", "--epochs", "5", "--steps-per-epoch", "7",
                                       "--patience", "2", "--horizons", "1,2", "--workers", "1",
                                       "--judged-on", "vs_plain,identified", "--train-trajectories", "3",
-                                      "--observations", "q", "--prior", "models/finger.xml"])
+                                      "--observations", "q", "--prior", "models/finger.xml",
+                                      "--search", "halving", "--halving-min-epochs", "1"])
     protocol = Protocol(**given(args, Protocol))
     assert protocol == Protocol(learners=("nn", "hnn"), seeds=2, lr_factors=(0.5, 2.0), rollout_steps=4,
                                 search_epochs=3, epochs=5, steps_per_epoch=7, patience=2, horizons_s=(1.0, 2.0),
                                 workers=1, judged_on=("vs_plain", "identified"), train_trajectories=3,
-                                observations="q", prior="models/finger.xml")
+                                observations="q", prior="models/finger.xml", search="halving", halving_min_epochs=1)
     assert set(given(args, Protocol)) == _cli_fields(Protocol)
 
 
