@@ -19,7 +19,7 @@ import torch
 
 from pipeline import learners
 from pipeline.records.run import RunRecord
-from pipeline.runs.checkpoint import CHECKPOINT, DTYPES, Checkpoint, read_checkpoint
+from pipeline.runs.checkpoint import CHECKPOINT, DTYPES, LAST, Checkpoint, read_checkpoint
 from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
 from pipeline.runs.predictions import learned_energy, predict, state_from_velocity, vector_field
 from pipeline.training import train as training
@@ -105,7 +105,12 @@ class Learned(Kind):
         (``training.tuning``), which its run.json records."""
         searched = None
         if config.lr == AUTO:
+            if resume and (Path(out) / LAST).is_file() and not (Path(out) / tuning.LR_SEARCH_JSON).is_file():
+                raise ValueError(f"cannot resume {out} with --lr auto: it was trained at a learning rate of its own "
+                                 f"(resume with its --lr, as its run.json records)")
             config, searched = tuning.search_lr(config, Path(data), Path(out), resume=resume)
+        elif not resume:  # a fresh run at a rate of its own: an earlier run's search must not outlive it
+            (Path(out) / tuning.LR_SEARCH_JSON).unlink(missing_ok=True)
         return training.train(config, Path(data), Path(out), resume=resume, progress=progress, lr_search=searched)
 
     def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> LearnedModel:

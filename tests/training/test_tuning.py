@@ -76,6 +76,13 @@ def test_a_fresh_run_searches_again_and_a_resumed_one_reads_its_search(joint_h5,
     assert search.stat().st_mtime_ns == stamp and again.lr_search == first.lr_search
     kind.train(cfg, joint_h5, tmp_path / "nn")  # a fresh run into the folder: its own search
     assert search.stat().st_mtime_ns > stamp
+    fixed = kind.configure({**fast, "epochs": 1})
+    kind.train(fixed, joint_h5, tmp_path / "nn")  # a fresh run at a rate of its own: the search goes with the old run
+    assert not search.exists()
+    kind.train(fixed, joint_h5, tmp_path / "fixed")
+    with pytest.raises(ValueError, match="cannot resume .* with --lr auto: it was trained at a learning rate of its"):
+        kind.train(cfg, joint_h5, tmp_path / "fixed", resume=True)  # refused before any search
+    assert not (tmp_path / "fixed" / LR_SEARCH_JSON).exists()
 
 
 def test_a_learning_rate_is_a_positive_number_or_auto(capsys):
