@@ -307,19 +307,25 @@ def _countdown(say: Callable[[str], None] | None, what: str, jobs: Sequence[Job]
 
 def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *, priors: Mapping[str, str | None],
            mapper: Mapper = local_map, progress: Callable[[str], None] | None = None) -> dict[str, Searched]:
-    """The search for each kind with a learning rate and no setting given (``Protocol.settings``); the others keep
-    their own setting."""
+    """The search (``Protocol.search``) for each kind with a learning rate and no setting given
+    (``Protocol.settings``); the others keep their own setting."""
+    given = dict(protocol.settings)
+    tunable = [k for k in kinds if k.tunable and k.name not in given]
+    run = _halving if protocol.search == "halving" else _grid
+    searched = run(data, root, protocol, tunable, priors, mapper, progress) if tunable else {}
+    return {k.name: searched.get(k.name) or Searched(given.get(k.name, DEFAULT_SETTING), {}, {}) for k in kinds}
+
+
+def _grid(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind], priors: Mapping[str, str | None],
+          mapper: Mapper, progress: Callable[[str], None] | None) -> dict[str, Searched]:
+    """The grid search: every lr factor to ``search_epochs``, then, on exact labels, the multi-step candidate at the
+    best of them for the kinds with a field."""
     def job(kind: Kind, lr_factor: float, rollout: int) -> Job:
         setting = _setting_name(lr_factor, rollout)
         options = _options(kind, protocol, setting=setting, seed=0, epochs=protocol.search_epochs,
                            prior=priors[kind.name])
         return Job(data, root / "search" / kind.name / setting, kind.name, options)
 
-    given = dict(protocol.settings)
-    tunable = [k for k in kinds if k.tunable and k.name not in given]
-    if protocol.search == "halving":
-        searched = _halving(data, root, protocol, tunable, priors, mapper, progress)
-        return {k.name: searched.get(k.name) or Searched(given.get(k.name, DEFAULT_SETTING), {}, {}) for k in kinds}
     # From observations every run trains on the multi-step loss: the learning rate is the whole search.
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
@@ -340,11 +346,8 @@ def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *,
                                      _countdown(progress, f"{Path(data).stem}: multi-step search runs", second,
                                                 expected)), strict=True))
     out = {}
-    for kind in kinds:
+    for kind in tunable:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind.name}
-        if not candidates:
-            out[kind.name] = Searched(given.get(kind.name, DEFAULT_SETTING), {}, {})
-            continue
         out[kind.name] = Searched(chosen=min(candidates, key=candidates.get),
                                   candidates={name: _finite(v) for name, v in candidates.items()},
                                   seconds={name: r.seconds for (k, name), r in records.items() if k == kind.name})

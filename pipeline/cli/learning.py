@@ -8,7 +8,7 @@ import dataclasses
 from pathlib import Path
 
 from pipeline.cli.common import UsageError, add_fields, given, kinds
-from pipeline.training.config import PRESETS
+from pipeline.training.config import AUTO, PRESETS
 
 
 def _option_classes() -> dict[type, list[str]]:
@@ -50,7 +50,7 @@ def _train(args: argparse.Namespace) -> int:
         out = args.out if args.out is not None else args.runs / kind.name
         if getattr(cfg, "chosen_defaults", None):
             print(f"{kind.name}: {cfg.chosen_defaults}", flush=True)
-        if getattr(cfg, "lr", None) == "auto":
+        if getattr(cfg, "lr", None) == AUTO:
             print(f"{kind.name}: --lr auto: choosing the learning rate on val first (docs/training.md)", flush=True)
         with tqdm(total=getattr(cfg, "epochs", None), desc=f"train {kind.name}", unit="epoch", disable=args.quiet,
                   leave=False) as bar:
