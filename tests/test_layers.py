@@ -30,8 +30,8 @@ STAGES = [
     ("training", [{"curves", "splits"}, {"config"}, {"start", "sysid", "shooting", "residual"}, {"train"}, {"tuning"}]),
     # every kind of model, one file each; __init__: the registry
     ("kinds", [{"learned", "sysid"}, {"residual"}, {"__init__"}]),
-    ("evaluation", [{"metrics"}, {"identification", "figures"}, {"targets"}, {"report"}, {"compare"}, {"drawn"},
-                    {"evaluate"}]),
+    ("evaluation", [{"metrics", "cache"}, {"identification", "figures"}, {"targets"}, {"report"}, {"compare"},
+                    {"drawn"}, {"evaluate"}]),
     ("replay", [{"scene"}, {"content", "style", "stream"}, {"blueprint", "spatial", "plots"}, {"recording"},
                 {"replay"}]),
     ("benchmarks", [{"speed", "protocol"}, {"sweep", "ladder"}, {"scaling"}]),

@@ -14,9 +14,9 @@ For each dataset and kind (``pipeline.kinds.REGISTRY``; what the protocol asks o
    folder. With a ``prior``, a kind that fits it (``Kind.fits_prior``) does so, and the others that take a
    prior start from that fit; without such a kind, from the prior itself.
 3. **Evaluation**: each seed's runs form a runs folder (``seed<k>/``) evaluated as ``make
-   evaluate`` does; ``results.json`` beside them holds, per learner, every seed's median q RMSE at
-   each horizon on each split, their median and spread, the steps and seconds each run took, and
-   the search that chose its setting.
+   evaluate`` does, each rollout made once for all of them (``evaluate_seeds``); ``results.json``
+   beside them holds, per learner, every seed's median q RMSE at each horizon on each split, their
+   median and spread, the steps and seconds each run took, and the search that chose its setting.
 
 Run folders are written under ``<out>/<dataset>/`` and a finished run (its run.json) is never
 redone, so an interrupted benchmark resumes where it stopped.
@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.evaluation.cache import FLOORS, ROLLOUTS_DIR, run_source
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.execution.local import Mapper, local_map, longest_first
@@ -54,6 +55,7 @@ from pipeline.records.results import (
     load,
 )
 from pipeline.records.run import RUN_JSON, Machine, RunRecord, read_run
+from pipeline.runs.folder import discover_runs
 from pipeline.runs.kind import Kind, RunFailed
 from pipeline.training.config import TrainConfig
 from pipeline.training.tuning import Tried, halving, winner
@@ -403,6 +405,50 @@ def fit_priors(data: Path, root: Path, protocol: Protocol, *, mapper: Mapper = l
     return {**priors, **{k.name: fit for k in kinds if k.takes_prior and not k.fits_prior}}
 
 
+def evaluate_seeds(data: Path, root: Path, protocol: Protocol, *, mapper: Mapper = local_map,
+                   progress: Callable[[str], None] | None = None) -> list[EvaluationResults]:
+    """Every seed folder under ``root`` evaluated, each rollout made once (``pipeline.evaluation.cache``).
+
+    The rollouts come first, one job per source: MuJoCo's floors and a deterministic kind's one run once for
+    every folder, each other run in its own folder, all of them over the pool. Each folder's evaluation then
+    reads them back. A folder evaluated since its runs were trained is not evaluated again.
+    """
+    say = progress or (lambda _: None)
+    # The seed folders are judged by their numbers: no figures unless evaluate_kwargs asks for them.
+    asked = {"horizons_s": protocol.horizons_s, "figures": False, **dict(protocol.evaluate_kwargs)}
+    cache = root / ROLLOUTS_DIR
+    folders = [root / f"seed{s}" for s in range(protocol.seeds)]
+    stale = [f for f in folders if not _evaluated_since_trained(f)]
+    jobs: list[tuple[Path, tuple[str, ...], Path, dict[str, Any]]] = []
+    cost: list[float] = []  # MuJoCo's rollouts (the floors, a kind that rolls an MJCF) are the longest: first
+    if stale:
+        jobs.append((stale[0], (FLOORS,), cache, asked))
+        cost.append(2.0)
+    sources: set[str] = set()
+    for f in stale:
+        for run in discover_runs(f, REGISTRY).runs:
+            if run_source(run) not in sources:  # a copied run (a deterministic kind's) is rolled out once
+                sources.add(run_source(run))
+                jobs.append((f, (run.name,), cache, asked))
+                cost.append(2.0 if REGISTRY[run.kind].takes_prior else 1.0)
+    say(f"{data}: evaluating {len(folders)} seed folders: {len(jobs)} sources to roll out")
+    longest_first(mapper, _keep_rollouts, jobs, protocol.pool_size, cost,
+                  None if progress is None else Countdown(say, f"{Path(data).stem}: sources rolled out", cost))
+    return mapper(_evaluate_seed, [(f, {**asked, "cache": cache}) for f in folders], protocol.pool_size,
+                  None if progress is None else Countdown(say, f"{Path(data).stem}: seed folders evaluated",
+                                                          [0.0] * len(folders)))
+
+
+def _keep_rollouts(args: tuple[Path, tuple[str, ...], Path, dict[str, Any]]) -> list[str]:
+    import torch
+
+    from pipeline.evaluation.evaluate import keep_rollouts
+
+    torch.set_num_threads(1)  # as make evaluate: the same numbers under any load
+    folder, sources, cache, kwargs = args
+    return keep_rollouts(folder, sources, cache, **kwargs)
+
+
 def _evaluate_seed(args: tuple[Path, dict[str, Any]]) -> EvaluationResults:
     import torch
 
@@ -498,13 +544,7 @@ def run_dataset(data: Path, out: Path, protocol: Protocol, *, progress: Callable
     seeds = train_seeds(data, out, protocol, {k: s.chosen for k, s in searched.items()}, priors=priors,
                         mapper=mapper, expected={k: s.seconds.get(s.chosen, 0.0) for k, s in searched.items()},
                         progress=progress)
-    # The seed folders are judged by their numbers: no figures unless evaluate_kwargs asks for them.
-    asked = {"horizons_s": protocol.horizons_s, "figures": False, **dict(protocol.evaluate_kwargs)}
-    folders = [(out / f"seed{s}", asked) for s in range(protocol.seeds)]
-    say(f"{data}: evaluating {len(folders)} seed folders")
-    evaluations = mapper(_evaluate_seed, folders, protocol.pool_size,
-                         None if progress is None else Countdown(say, f"{Path(data).stem}: seed folders evaluated",
-                                                                 [0.0] * len(folders)))
+    evaluations = evaluate_seeds(data, out, protocol, mapper=mapper, progress=progress)
     record = aggregate(Path(data).stem, protocol, searched, seeds, evaluations, time.perf_counter() - t0)
     record.write(out / RESULTS_JSON)
     return record

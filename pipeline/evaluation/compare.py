@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from pipeline.evaluation.cache import FLOORS, RolloutCache, rollout_key, run_source
 from pipeline.evaluation.metrics import (
     exchange_power,
     finite,
@@ -78,18 +79,43 @@ class Rolled:
     floor_seconds: float
 
 
-def roll_out(folder: RunsFolder, inputs: Sequence[SplitInputs]) -> dict[str, Rolled]:
+def roll_out(folder: RunsFolder, inputs: Sequence[SplitInputs], cache: RolloutCache | None = None,
+             sources: Sequence[str] | None = None) -> dict[str, Rolled]:
     """Every model and floor from each selected trajectory's start: {split: Rolled}.
 
-    The splits that share a horizon go through one batched rollout per model and one for the floors.
+    The splits that share a horizon go through one batched rollout per model and one for the floors. With a
+    ``cache``, each source's rollouts are read from it where kept and kept once made. ``sources``: only these
+    (run names, and ``cache.FLOORS`` for MuJoCo's floors); default every model and the floors.
     """
+    wanted = [*folder.models, FLOORS] if sources is None else list(sources)
+    runs = {run.name: run for run in folder.runs}
     out = {}
     for steps in sorted({inp.steps for inp in inputs}):
         selection = {inp.split: inp.indices for inp in inputs if inp.steps == steps}
-        predicted = folder.rollouts(selection, steps)
-        t0 = time.perf_counter()
-        floors = folder.floor_rollouts(selection, steps)
-        share = (time.perf_counter() - t0) / sum(len(i) for i in selection.values())
+        predicted: dict[str, dict[str, Prediction]] = {split: {} for split in selection}
+        for name in (n for n in folder.models if n in wanted):
+            key = None if cache is None else rollout_key(folder, run_source(runs[name]), selection, steps)
+            kept = None if key is None else cache.predictions(key)
+            if kept is None:
+                kept = {split: by_name[name] for split, by_name in folder.rollouts(selection, steps, [name]).items()}
+                if key is not None:
+                    cache.keep_predictions(key, kept)
+            for split in selection:
+                predicted[split][name] = kept[split]
+        floors: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {split: {} for split in selection}
+        seconds = 0.0
+        if FLOORS in wanted:
+            key = None if cache is None else rollout_key(folder, FLOORS, selection, steps)
+            kept_floors = None if key is None else cache.floors(key)
+            if kept_floors is None:
+                t0 = time.perf_counter()
+                rolled = folder.floor_rollouts(selection, steps)
+                kept_floors = rolled, time.perf_counter() - t0
+                if key is not None:
+                    cache.keep_floors(key, *kept_floors)
+            floors |= kept_floors[0]
+            seconds = kept_floors[1]
+        share = seconds / sum(len(i) for i in selection.values())
         for split, indices in selection.items():
             out[split] = Rolled(predictions=predicted[split], floors=floors[split], floor_seconds=share * len(indices))
     return out

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.data.dataset import TRUTH_NONE
-from pipeline.evaluation.compare import Compared, Rolled, compare_split, roll_out, split_inputs
+from pipeline.evaluation.cache import FLOORS, RolloutCache
+from pipeline.evaluation.compare import Compared, Rolled, SplitInputs, compare_split, roll_out, split_inputs
 from pipeline.evaluation.drawn import FIGURES_DIR, drawn, write_figures
 from pipeline.evaluation.identification import parameter_comparison
 from pipeline.evaluation.metrics import ENERGY_FLOOR
@@ -112,7 +113,7 @@ def select_trajectories(kinds: Sequence[str], excitation: Sequence[str] | None, 
 
 
 def evaluate_runs(runs_dir: Path, *, models: list[str] | None = None, device: str = "cpu",
-                  **options) -> EvaluationResults:
+                  cache: Path | None = None, **options) -> EvaluationResults:
     """Evaluates every run of a runs folder on held-out trajectories and writes the report.
 
     Every model is rolled out from each selected trajectory's start under its controls, once over the
@@ -123,6 +124,8 @@ def evaluate_runs(runs_dir: Path, *, models: list[str] | None = None, device: st
         runs_dir: folder whose subfolders are run folders (``checkpoint.pt`` and ``run.json``).
         models: only these run folders (by name); default all.
         device: torch device of the learners.
+        cache: a folder of rollouts (``pipeline.evaluation.cache``): each model's and the floors' are read
+            from it where kept, and kept there once made.
         options: ``EvaluationConfig`` fields (horizons_s, splits, excitation, max_trajectories). The
             horizons the targets need (``targets.target_horizons``: 5 s, 10 s under the paper preset,
             the whole trajectory on conservative data) are added when missing.
@@ -137,15 +140,34 @@ def evaluate_runs(runs_dir: Path, *, models: list[str] | None = None, device: st
     """
     t_start = time.perf_counter()
     runs_dir = Path(runs_dir)
-    cfg = EvaluationConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.items()})
+    cfg = _config(options)
     with open_runs(runs_dir, models=models, device=device) as folder:
-        record = _evaluate(folder, cfg)
+        record = _evaluate(folder, cfg, None if cache is None else RolloutCache(cache))
     # The targets are judged on the record, exactly what results.json holds, as results.md is written from it.
     record = dataclasses.replace(record, seconds=time.perf_counter() - t_start)
     record = dataclasses.replace(record, targets=tuple(targets(record)))
     record.write(runs_dir / RESULTS_JSON)
     atomic_write_text(runs_dir / RESULTS_MD, results_markdown(record))
     return record
+
+
+def keep_rollouts(runs_dir: Path, sources: Sequence[str], cache: Path, *, device: str = "cpu",
+                  **options) -> list[str]:
+    """Rolls only ``sources`` of a runs folder (run names, and ``cache.FLOORS``) into ``cache``, as
+    ``evaluate_runs`` with the same options would, so that an evaluation of the folder later reads them back.
+
+    Returns the sources that were found in the folder (a run it leaves out has no rollout).
+    """
+    cfg = _config(options)
+    with open_runs(Path(runs_dir), device=device) as folder:
+        found = [s for s in sources if s == FLOORS or s in folder.models]
+        if found:
+            roll_out(folder, _inputs(folder, cfg), RolloutCache(cache), sources=found)
+    return found
+
+
+def _config(options: Mapping) -> EvaluationConfig:
+    return EvaluationConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in options.items()})
 
 
 def _model_info(run: Run) -> ModelInfo:
@@ -196,19 +218,25 @@ def _rollout_seconds(rolled: Mapping[str, Rolled]) -> dict[str, float]:
     return dict(seconds)
 
 
-def _evaluate(folder: RunsFolder, cfg: EvaluationConfig) -> EvaluationResults:
-    """``evaluate_runs`` once its folder is resolved: the record (its targets still to judge), figures written."""
+def _inputs(folder: RunsFolder, cfg: EvaluationConfig) -> list[SplitInputs]:
+    """Each asked split's selected trajectories and horizons, every selection checked before any work."""
     ds, splits = folder.ds, cfg.splits
     missing = [s for s in splits if s not in ds.splits]
     if missing:
         raise ValueError(f"dataset {ds.path} has no split(s) {missing}: it has {list(ds.splits)}")
     selected = {split: select_trajectories(folder.excitation_kinds(split), cfg.excitation, cfg.max_trajectories,
-                                           split) for split in splits}  # every selection checked before any work
+                                           split) for split in splits}
     protocol = _protocol(folder, cfg)
     extra = target_horizons(paper=protocol.paper, conservative=protocol.conservative,
                             duration_s=folder.duration(splits[0]))
-    inputs = [split_inputs(folder, split, indices, cfg.horizons_s, extra) for split, indices in selected.items()]
-    rolled = roll_out(folder, inputs)
+    return [split_inputs(folder, split, indices, cfg.horizons_s, extra) for split, indices in selected.items()]
+
+
+def _evaluate(folder: RunsFolder, cfg: EvaluationConfig, cache: RolloutCache | None) -> EvaluationResults:
+    """``evaluate_runs`` once its folder is resolved: the record (its targets still to judge), figures written."""
+    inputs = _inputs(folder, cfg)
+    protocol = _protocol(folder, cfg)
+    rolled = roll_out(folder, inputs, cache)
     compared: dict[str, Compared] = {inp.split: compare_split(folder, inp, rolled[inp.split]) for inp in inputs}
     identified = _identified(folder)
     joints = folder.coordinates.joints

@@ -154,6 +154,7 @@ class RunsFolder:
 
     Attributes:
         path, runs: the folder and its runs (ordered by kind as registered).
+        device: the torch device the learners were loaded on.
         skipped: {folder name: why it is left out} for every run folder that cannot be judged.
         ds: the dataset every run was trained on (found, unchanged since, every value finite).
         coordinates: the coordinate system the runs learned in.
@@ -167,7 +168,7 @@ class RunsFolder:
     """
 
     def __init__(self, path: Path, kinds: Registry, *, models: Sequence[str] | None = None, device: str = "cpu"):
-        self.path = Path(path)
+        self.path, self.device = Path(path), device
         found = discover_runs(self.path, kinds, models)
         self.runs, self.skipped = found.runs, found.skipped
         data_path = common_dataset(self.runs, self.path)
@@ -360,16 +361,18 @@ class RunsFolder:
         controls: {run name: Prediction}."""
         return self.rollouts({split: indices}, steps)[split]
 
-    def rollouts(self, selection: Mapping[str, np.ndarray], steps: int) -> dict[str, dict[str, Prediction]]:
-        """``rollout`` of several splits at once, {split: {run name: Prediction}}.
+    def rollouts(self, selection: Mapping[str, np.ndarray], steps: int,
+                 names: Sequence[str] | None = None) -> dict[str, dict[str, Prediction]]:
+        """``rollout`` of several splits at once, {split: {run name: Prediction}}, of every model or of
+        ``names``.
 
         The splits go through one batched rollout per model (a learned rollout's per-step cost is
         Python's, whatever the batch), then are split back.
         """
         start = self._initial(selection, steps)
         out: dict[str, dict[str, Prediction]] = {split: {} for split in selection}
-        for name, model in self.models.items():
-            pred = self._model_rollout(model, start, steps)
+        for name in self.models if names is None else names:
+            pred = self._model_rollout(self.models[name], start, steps)
             qs, ps = self._split_back(selection, pred.q), self._split_back(selection, pred.p)
             energies = self._split_back(selection, pred.energy) if pred.energy is not None else {}
             share = pred.seconds / len(pred.q)  # each split's part of the one batched rollout

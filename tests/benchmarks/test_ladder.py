@@ -10,6 +10,7 @@ import pytest
 
 from pipeline.benchmarks import ladder
 from pipeline.benchmarks.protocol import Protocol
+from pipeline.evaluation.cache import ROLLOUTS_DIR
 from pipeline.records.ladder import load_ladder
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -71,6 +72,8 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
             continue
         for seed in range(2):
             assert (tmp_path / "ladder" / cond.name / f"seed{seed}" / "sysid" / "run.json").is_file()
+        if cond.observations == "q":  # rolled out once each: the floors, the one fit, each seed's other runs
+            assert len(list((tmp_path / "ladder" / cond.name / ROLLOUTS_DIR).glob("*.npz"))) == 1 + 1 + 2 + 2
         assert set(cells) == set(ladder.KINDS)
         assert cells["nn"] is None  # not trained here: an empty cell, not a number
         accel, residual, sysid = cells["accel"], cells["residual"], cells["sysid"]

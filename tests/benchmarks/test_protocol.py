@@ -8,6 +8,7 @@ import json
 import pytest
 
 from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.evaluation.cache import ROLLOUTS_DIR
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.records.results import BenchmarkProtocol, BenchmarkResults, load
 from pipeline.records.run import RUN_JSON
@@ -39,6 +40,8 @@ def test_every_learner_gets_the_same_search_and_seeds(bench):
     hnn_run = json.loads((out / "seed1" / "hnn" / RUN_JSON).read_text())
     assert hnn_run["train_config"]["integrator"] == "midpoint" and hnn_run["train_config"]["seed"] == 1
     assert json.loads((out / RESULTS_JSON).read_text()) == results
+    # every rollout made once: MuJoCo's floors for both seed folders, each seed's run in its own
+    assert len(list((out / ROLLOUTS_DIR).glob("*.npz"))) == 1 + len(results["models"]) * protocol.seeds
     record = load(out / RESULTS_JSON)
     assert isinstance(record, BenchmarkResults) and record.models["hnn"].setting == hnn["setting"]
 
