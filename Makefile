@@ -59,8 +59,10 @@ $(RAY_STAMP): $(STAMP)
 	touch $@
 
 # CI tests the Ray backend too (tests/execution/test_distributed.py), on a local instance of the machine's cores.
+# One pytest worker per logical CPU (pytest-xdist), each test file whole on one worker, so that a file's
+# module fixtures (its trained runs) are made once.
 test: setup $(RAY_STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n logical --dist loadfile
 
 lint: setup
 	$(PY) -m ruff check pipeline tests
