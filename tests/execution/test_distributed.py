@@ -146,8 +146,12 @@ def _tensors_equal(a, b) -> bool:
 @pytest.fixture(scope="module")
 def benchmarks(joint_h5, tmp_path_factory):
     root = tmp_path_factory.mktemp("bench")
+    # Ray first, as the CLI does it, with one session for every batch: Ray's tasks are many times slower to
+    # start after this process has trained in itself (measured here; the cause is not known), which the CLI
+    # never does before a Ray batch.
+    with distributed.connect():
+        remote = run_dataset(joint_h5, root / "ray" / "joint", TINY, mapper=distributed.ray_map()).to_dict()
     local = run_dataset(joint_h5, root / "local" / "joint", TINY).to_dict()
-    remote = run_dataset(joint_h5, root / "ray" / "joint", TINY, mapper=distributed.ray_map()).to_dict()
     return root, local, remote
 
 
