@@ -363,15 +363,19 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
 
 
 def _number(cell: Cell | None) -> str:
+    """A cell's median [range] and ratio; a seed that diverged is the range's end it sets (a median over seeds
+    most of which diverged is itself diverged)."""
     if cell is None or cell.median is None:
         return "diverged" if cell is not None else "-"
-    return f"{cell.median:.3g} [{cell.min:.2g}, {cell.max:.2g}]" + (f" {cell.ratio:.2g}x" if cell.ratio is not None
-                                                                     else "")
+    end = lambda x: "diverged" if x is None else f"{x:.2g}"  # noqa: E731
+    return f"{cell.median:.3g} [{end(cell.min)}, {end(cell.max)}]" + (f" {cell.ratio:.2g}x" if cell.ratio is not None
+                                                                         else "")
 
 
 def ladder_block(record: LadderRecord, split: str = "test") -> str:
-    """The README's table for one split: a row per learner by rung, a column per condition."""
-    conditions = record.conditions
+    """The README's table for one split: a row per learner by rung, a column per condition but the ablation's
+    (``ablation_block``)."""
+    conditions = [c for c in record.conditions if c.window_starts is None]
     lines = ["| given | learner | " + " | ".join(c.label for c in conditions) + " |",
              "|---|---|" + "---|" * len(conditions)]
     for rung in record.rungs:
@@ -441,7 +445,7 @@ def conclusion_block(record: LadderRecord, split: str = "test") -> str:
     not given the MJCF, and MuJoCo's own floor from the estimated state."""
     lines = []
     without_mjcf = [k for rung in record.rungs[:-1] for k in rung.learners]  # the last rung is given the MJCF
-    for c in record.conditions:
+    for c in (c for c in record.conditions if c.window_starts is None):  # the ablation: ablation_block
         cells = {k: v for k, v in record.cells[c.name][split].items() if v is not None and v.median is not None}
         if not cells:
             continue

@@ -96,6 +96,7 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     assert by_name[("q_only_vs_exact nn", "test")].status == "NOT EVALUATED"  # no number: never called met
     block = ladder.ladder_block(record)
     assert "| the nominal MJCF | sysid |" in block and "noisy q only, the plant" in block
+    assert "window starts" not in block and "window starts" not in ladder.conclusion_block(record)  # its own block
     assert ladder.targets_block(record).count("\n") == len(record.targets)
     ablation = ladder.ablation_block(record).splitlines()
     assert ablation[0] == ("| learner | nominal model, test | nominal model, test_ood | the plant, test | "
@@ -140,3 +141,11 @@ def test_on_exact_labels_a_ladder_of_prior_taking_kinds_alone_trains_nothing_in_
     assert [list(r.models) for r in out] == [["sysid"]] and not (tmp_path / "benchmark").exists()
     fit = json.loads((tmp_path / "exact" / "seed1" / "sysid" / "run.json").read_text())
     assert fit["train_config"]["observations"] == "exact"  # the column's own observations
+
+
+def test_a_cell_with_a_diverged_seed_shows_it_at_its_ranges_end():
+    from pipeline.records.ladder import Cell
+
+    assert ladder._number(Cell(median=1.28, min=0.2, max=None, ratio=2.0)) == "1.28 [0.2, diverged] 2x"
+    assert ladder._number(Cell(median=None, min=0.3, max=None, ratio=None)) == "diverged"
+    assert ladder._number(None) == "-"
