@@ -427,8 +427,9 @@ def evaluate_seeds(data: Path, root: Path, protocol: Protocol, *, mapper: Mapper
     sources: set[str] = set()
     for f in stale:
         for run in discover_runs(f, REGISTRY).runs:
-            if run_source(run) not in sources:  # a copied run (a deterministic kind's) is rolled out once
-                sources.add(run_source(run))
+            source = run_source(run)
+            if source not in sources:  # a copied run (a deterministic kind's) is rolled out once
+                sources.add(source)
                 jobs.append((f, (run.name,), cache, asked))
                 cost.append(2.0 if REGISTRY[run.kind].takes_prior else 1.0)
     say(f"{data}: evaluating {len(folders)} seed folders: {len(jobs)} sources to roll out")

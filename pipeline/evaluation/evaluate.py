@@ -162,7 +162,7 @@ def keep_rollouts(runs_dir: Path, sources: Sequence[str], cache: Path, *, device
     with open_runs(Path(runs_dir), device=device) as folder:
         found = [s for s in sources if s == FLOORS or s in folder.models]
         if found:
-            roll_out(folder, _inputs(folder, cfg), RolloutCache(cache), sources=found)
+            roll_out(folder, _inputs(folder, cfg, _protocol(folder, cfg)), RolloutCache(cache), sources=found)
     return found
 
 
@@ -218,15 +218,15 @@ def _rollout_seconds(rolled: Mapping[str, Rolled]) -> dict[str, float]:
     return dict(seconds)
 
 
-def _inputs(folder: RunsFolder, cfg: EvaluationConfig) -> list[SplitInputs]:
-    """Each asked split's selected trajectories and horizons, every selection checked before any work."""
+def _inputs(folder: RunsFolder, cfg: EvaluationConfig, protocol: EvaluationProtocol) -> list[SplitInputs]:
+    """Each asked split's selected trajectories and horizons (the targets' added, by ``protocol``), every selection
+    checked before any work."""
     ds, splits = folder.ds, cfg.splits
     missing = [s for s in splits if s not in ds.splits]
     if missing:
         raise ValueError(f"dataset {ds.path} has no split(s) {missing}: it has {list(ds.splits)}")
     selected = {split: select_trajectories(folder.excitation_kinds(split), cfg.excitation, cfg.max_trajectories,
                                            split) for split in splits}
-    protocol = _protocol(folder, cfg)
     extra = target_horizons(paper=protocol.paper, conservative=protocol.conservative,
                             duration_s=folder.duration(splits[0]))
     return [split_inputs(folder, split, indices, cfg.horizons_s, extra) for split, indices in selected.items()]
@@ -234,8 +234,8 @@ def _inputs(folder: RunsFolder, cfg: EvaluationConfig) -> list[SplitInputs]:
 
 def _evaluate(folder: RunsFolder, cfg: EvaluationConfig, cache: RolloutCache | None) -> EvaluationResults:
     """``evaluate_runs`` once its folder is resolved: the record (its targets still to judge), figures written."""
-    inputs = _inputs(folder, cfg)
     protocol = _protocol(folder, cfg)
+    inputs = _inputs(folder, cfg, protocol)
     rolled = roll_out(folder, inputs, cache)
     compared: dict[str, Compared] = {inp.split: compare_split(folder, inp, rolled[inp.split]) for inp in inputs}
     identified = _identified(folder)
