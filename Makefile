@@ -29,12 +29,12 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 MAKEFLAGS += --jobs=$(JOBS)
 # Runs side by side would interleave their output: each target's is kept together. The long stages that run
 # one command at a time over every core (the benchmark, the sweep, the ladder) print their progress as it comes.
-ONE_AT_A_TIME := benchmark sweep ladder bench scaling import-demo
+ONE_AT_A_TIME := benchmark sweep ladder bench profile scaling import-demo
 ifneq ($(filter-out $(ONE_AT_A_TIME),$(or $(MAKECMDGOALS),all)),)
 MAKEFLAGS += --output-sync=target
 endif
 
-.PHONY: all setup test lint models data export lerobot-check import-demo train evaluate replay bench scaling benchmark sweep ladder clean
+.PHONY: all setup test lint models data export lerobot-check import-demo train evaluate replay bench profile scaling benchmark sweep ladder clean
 # A failed recipe (a diverged training run, say) must not leave its target behind as if done.
 .DELETE_ON_ERROR:
 .SECONDEXPANSION:
@@ -192,6 +192,11 @@ recordings/%.rrd: $$(RUNS_$$*)
 
 bench: setup
 	$(PY) -m pipeline bench
+
+# docs/speed.md's profile block: where each learner's training step goes on every shipped model, and
+# torch.compile's step times and compile times on the finger (about 20 min on 2 cores, most of it compiling).
+profile: setup
+	$(PY) -m pipeline profile $(MODELS) --out docs/speed/profile.json --readme docs/speed.md
 
 # docs/scaling.md's table: the hand's trajectories per second per core with 1 and 2 Ray workers and
 # in process, the HDF5 write rate, and the file size per 1,000 trajectories (about 80 s on 2 cores), into the README.

@@ -16,6 +16,7 @@ from pipeline.cli.common import (
     LADDER_OOD_BLOCK,
     LADDER_TARGETS_BLOCK,
     MODELS_BLOCK,
+    PROFILE_BLOCK,
     RESULTS_BLOCK,
     SCALING_BLOCK,
     SWEEP_BLOCK,
@@ -24,8 +25,8 @@ from pipeline.cli.common import (
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK, SWEEP_BLOCK,
-                               LADDER_BLOCK, LADDER_OOD_BLOCK, LADDER_TARGETS_BLOCK,
+BLOCKS = {b.name: b for b in (MODELS_BLOCK, RESULTS_BLOCK, BENCHMARK_BLOCK, HEADLINE_BLOCK, SCALING_BLOCK,
+                               PROFILE_BLOCK, SWEEP_BLOCK, LADDER_BLOCK, LADDER_OOD_BLOCK, LADDER_TARGETS_BLOCK,
                                LADDER_CONCLUSION_BLOCK, LADDER_ABLATION_BLOCK)}
 # The benchmark's records the docs quote (make benchmark copies each dataset's results.json here).
 BENCHMARK_RECORDS = sorted((ROOT / "docs" / "benchmark").glob("*.json"))
@@ -97,3 +98,12 @@ def test_the_ladder_blocks_are_generated_from_the_record_in_docs():
     assert _block(page, LADDER_TARGETS_BLOCK) == targets_block(record)
     assert _block(page, LADDER_CONCLUSION_BLOCK) == conclusion_block(record)
     assert _block(page, LADDER_ABLATION_BLOCK) == ablation_block(record)
+
+
+def test_the_profile_block_is_generated_from_the_record_in_docs():
+    from pipeline.benchmarks.profile import profile_markdown
+    from pipeline.records.profile import load_profile
+
+    record = load_profile(ROOT / "docs" / "speed" / "profile.json")
+    assert _block(ROOT / "docs" / "speed.md", PROFILE_BLOCK) == profile_markdown(record), \
+        "stale: python -m pipeline profile --record docs/speed/profile.json --readme docs/speed.md"

@@ -16,7 +16,7 @@ STAGES = [
     ("codepaths", [{"codepaths"}]),  # the CPU code paths, pinned when the package is imported
     ("files", [{"files"}]),  # atomic writes: every stage's files
     ("options", [{"options"}]),  # a config field with its help: the flags are made from these
-    ("records", [{"codec"}, {"run"}, {"results"}, {"sweep", "ladder"}]),  # every JSON file as typed records
+    ("records", [{"codec"}, {"run"}, {"results", "profile"}, {"sweep", "ladder"}]),  # every JSON file as typed records
     ("sim", [{"models"}, {"constraints", "priors", "fitted_mjcf"}, {"mechanics", "tables"}, {"excitation"}, {"plan"},
              {"simulate"}, {"floors", "stepping"}]),
     ("execution", [{"local", "distributed", "progress"}]),  # where batches of jobs run, and their progress lines
@@ -34,7 +34,7 @@ STAGES = [
                     {"drawn"}, {"evaluate"}]),
     ("replay", [{"scene"}, {"content", "style", "stream"}, {"blueprint", "spatial", "plots"}, {"recording"},
                 {"replay"}]),
-    ("benchmarks", [{"speed", "protocol"}, {"sweep", "ladder"}, {"scaling"}]),
+    ("benchmarks", [{"speed", "protocol"}, {"profile", "sweep", "ladder"}, {"scaling"}]),
     ("api", [{"api"}]),  # the public Python API, re-exported lazily by pipeline/__init__.py
     ("cli", [{"common"}, {"data", "learning", "evaluation", "replay", "benchmarks"}, {"main"}]),
     ("__main__", [{"__main__"}]),

@@ -6,7 +6,9 @@ import dataclasses
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -14,6 +16,9 @@ import numpy as np
 from pipeline.data import generate as data
 from pipeline.sim import plan, simulate
 from pipeline.sim.models import Model
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,52 +72,72 @@ def load() -> str:
     return f"load {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} cores"
 
 
-def training_step_seconds(n: int, m: int, *, kinds: tuple[str, ...] | None = None, batch: int = 512,
-                          windows: int = 128, records: int = 8, repeats: int = 10) -> dict[str, dict[str, float]]:
-    """Seconds per optimiser step of each learner, {kind: {"one_sample": s, "multi_step": s}}, one thread.
-
-    ``one_sample``: the kind's own one-sample objective (``Learner.objective``) on one batch of
-    ``batch``; ``multi_step``: the multi-step loss over ``records`` records of ``windows`` windows, as
-    ``pipeline.training.train`` adds it (nn steps its learned map, the others integrate their field).
-    The same random data and hidden sizes for all kinds; the best of 3 rounds of ``repeats`` steps.
-    """
+def step_functions(kind: str, n: int, m: int, *, batch: int = 512, windows: int = 128, records: int = 8,
+                   compile_loss: bool = False) -> dict[str, Callable[[], torch.Tensor]]:
+    """One optimiser step of a fresh ``kind`` learner per objective, {"one_sample" | "multi_step": step}, each
+    returning its loss: ``one_sample`` the kind's own one-sample objective (``Learner.objective``) on one batch
+    of ``batch``; ``multi_step`` the multi-step loss over ``records`` records of ``windows`` windows, as
+    ``pipeline.training.train`` adds it (nn steps its learned map, the others integrate their field). The same
+    random data (seed 0) and hidden sizes for every kind. ``compile_loss``: each loss (the field, the integrator
+    and the loss) through ``torch.compile``, its optimiser step eager."""
     import torch
+    from torch.profiler import record_function
 
     from pipeline import learners
 
     torch.manual_seed(0)
     x, u, target = torch.randn(batch, 2 * n), torch.randn(batch, m), torch.randn(batch, 2 * n)
     xs, us = 0.1 * torch.randn(windows, records + 1, 2 * n), torch.randn(windows, records, m)
-    out: dict[str, dict[str, float]] = {}
-    for kind in kinds or tuple(learners.LEARNERS):
-        model = learners.build(kind, learners.LearnerConfig(n=n, m=m))
-        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model = learners.build(kind, learners.LearnerConfig(n=n, m=m))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
 
-        def one_sample(model: learners.Learner = model) -> torch.Tensor:
-            if model.objective == "next_state":
-                return learners.next_state_loss(model, x, u, target, 0.01)
-            return learners.derivative_loss(model, x, u, target)
+    def one_sample() -> torch.Tensor:
+        if model.objective == "next_state":
+            return learners.next_state_loss(model, x, u, target, 0.01)
+        return learners.derivative_loss(model, x, u, target)
 
-        def multi_step(model: learners.Learner = model) -> torch.Tensor:
-            return learners.rollout_loss(model, xs, us, 0.01)
+    def multi_step() -> torch.Tensor:
+        return learners.rollout_loss(model, xs, us, 0.01)
 
-        out[kind] = {}
-        for name, loss_fn in (("one_sample", one_sample), ("multi_step", multi_step)):
-            def step(loss_fn=loss_fn, opt: torch.optim.Optimizer = opt) -> None:
+    def stepper(loss_fn: Callable[[], torch.Tensor]) -> Callable[[], torch.Tensor]:
+        loss_fn = torch.compile(loss_fn) if compile_loss else loss_fn
+
+        def step() -> torch.Tensor:  # the ranges a profile splits the step by (pipeline/benchmarks/profile.py)
+            with record_function("forward"):
                 loss = loss_fn()
-                opt.zero_grad()
+            opt.zero_grad()
+            with record_function("backward"):
                 loss.backward()
+            with record_function("optimizer"):
                 opt.step()
+            return loss.detach()
+        return step
 
-            step()  # warm up
-            best = float("inf")
-            for _ in range(3):
-                t0 = time.perf_counter()
-                for _ in range(repeats):
-                    step()
-                best = min(best, (time.perf_counter() - t0) / repeats)
-            out[kind][name] = best
-    return out
+    return {"one_sample": stepper(one_sample), "multi_step": stepper(multi_step)}
+
+
+def best_seconds(step: Callable[[], object], *, repeats: int = 10, rounds: int = 3) -> float:
+    """Seconds per call of ``step`` after one call of warm-up: the best of ``rounds`` rounds of ``repeats``."""
+    step()
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            step()
+        best = min(best, (time.perf_counter() - t0) / repeats)
+    return best
+
+
+def training_step_seconds(n: int, m: int, *, kinds: tuple[str, ...] | None = None, batch: int = 512,
+                          windows: int = 128, records: int = 8, repeats: int = 10) -> dict[str, dict[str, float]]:
+    """Seconds per optimiser step of each learner, {kind: {"one_sample": s, "multi_step": s}}, one thread: the
+    steps of ``step_functions``, the best of 3 rounds of ``repeats`` steps."""
+    from pipeline import learners
+
+    return {kind: {name: best_seconds(step, repeats=repeats)
+                   for name, step in step_functions(kind, n, m, batch=batch, windows=windows,
+                                                    records=records).items()}
+            for kind in kinds or tuple(learners.LEARNERS)}
 
 
 def training_step_ratios(n: int, m: int, *, reference: str = "nn", **kwargs) -> dict[str, dict[str, float]]:

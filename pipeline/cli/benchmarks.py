@@ -1,5 +1,6 @@
-"""Stages of the benchmarks: ``bench`` (speed ratios), ``benchmark`` (every learner under one
-protocol, several seeds) and ``scaling`` (the data stage in process and on Ray)."""
+"""Stages of the benchmarks: ``bench`` (speed ratios), ``profile`` (where a training step goes),
+``benchmark`` (every learner under one protocol, several seeds) and ``scaling`` (the data stage in process
+and on Ray)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from pipeline.cli.common import (
     LADDER_CONCLUSION_BLOCK,
     LADDER_OOD_BLOCK,
     LADDER_TARGETS_BLOCK,
+    PROFILE_BLOCK,
     SCALING_BLOCK,
     SWEEP_BLOCK,
     UsageError,
@@ -260,6 +262,54 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trajectories", type=int, help="trajectories per data-generation benchmark")
     p.add_argument("--threads", type=int, default=0, help="threads for both sides (0: all cores)")
     p.set_defaults(run=_bench)
+
+
+def _profile(args: argparse.Namespace) -> int:
+    from pipeline import learners
+    from pipeline.benchmarks import profile
+    from pipeline.records.profile import load_profile
+    from pipeline.sim import constraints
+
+    if args.record is not None:
+        if args.model or args.learners or args.compile is not None or args.out is not None:
+            raise UsageError("--record rewrites --readme from a finished profile.json: it measures nothing")
+        PROFILE_BLOCK.emit(profile.profile_markdown(load_profile(args.record)), args.readme)
+        return 0
+    kinds = tuple(args.learners.split(",")) if args.learners else tuple(learners.LEARNERS)
+    unknown = [k for k in kinds if k not in learners.LEARNERS]
+    if unknown:
+        raise UsageError(f"--learners: unknown {', '.join(unknown)}; expected some of {', '.join(learners.LEARNERS)}")
+    references = set(profile.REFERENCE.values())
+    if references - set(kinds):
+        raise UsageError(f"--learners must include {' and '.join(sorted(references))}: every step time is given "
+                         f"over theirs")
+
+    def dims(spec: str) -> tuple[str, int, int]:
+        model = load(spec)
+        return model.name, len(constraints.reduction(model.mj).independent), model.mj.nu
+
+    record = profile.measure([dims(s) for s in args.model or model_names()], kinds,
+                             dims(args.compile or "finger") if args.compile != "" else None,
+                             progress=lambda text: print(text, flush=True))
+    if args.out is not None:
+        record.write(args.out)
+        print(f"wrote {args.out}", flush=True)
+    PROFILE_BLOCK.emit(profile.profile_markdown(record), args.readme)
+    return 0
+
+
+def add_profile(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("profile", help="where each learner's training step goes, per objective, and whether "
+                                       "torch.compile pays for its compile time")
+    p.add_argument("model", nargs="*", help="model names or MJCF paths to profile (default: every shipped model)")
+    p.add_argument("--learners", help="comma-separated learner kinds (default: every torch learner)")
+    p.add_argument("--compile", metavar="MODEL",
+                   help="the model torch.compile is measured on ('' for none; default finger)")
+    p.add_argument("--out", type=Path, help="write the record here (docs/speed/profile.json)")
+    p.add_argument("--record", type=Path, help="a finished profile.json: rewrite --readme's block from it")
+    p.add_argument("--readme", type=Path, help="rewrite the block between the profile markers in this file "
+                                               "(default: print it)")
+    p.set_defaults(run=_profile)
 
 
 def _scaling(args: argparse.Namespace) -> int:

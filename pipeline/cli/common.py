@@ -201,6 +201,7 @@ RESULTS_BLOCK = Block("results", "python -m pipeline results --readme FILE RUNS.
 BENCHMARK_BLOCK = Block("benchmark", "python -m pipeline results --readme FILE BENCHMARK...")
 HEADLINE_BLOCK = Block("headline", "python -m pipeline results --headline --readme FILE BENCHMARK...")
 SCALING_BLOCK = Block("scaling", "python -m pipeline scaling --readme FILE")
+PROFILE_BLOCK = Block("profile", "python -m pipeline profile --readme FILE --record PROFILE")
 SWEEP_BLOCK = Block("sweep", "python -m pipeline sweep --readme FILE --records SWEEP...")
 LADDER_BLOCK = Block("ladder", "python -m pipeline ladder --readme FILE --record LADDER")
 LADDER_OOD_BLOCK = Block("ladder_ood", "python -m pipeline ladder --readme FILE --record LADDER")

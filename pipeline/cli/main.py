@@ -39,7 +39,7 @@ exit status: 0 done; 1 a runtime error (a one-line 'error:' on stderr, nothing h
 STAGES: list[Callable[[argparse._SubParsersAction], None]] = [
     data.add_models, data.add_data, data.add_import, data.add_check, data.add_upgrade, data.add_export,
     learning.add_train,
-    evaluation.add_evaluate, evaluation.add_results, replay.add_replay, benchmarks.add_bench,
+    evaluation.add_evaluate, evaluation.add_results, replay.add_replay, benchmarks.add_bench, benchmarks.add_profile,
     benchmarks.add_benchmark, benchmarks.add_sweep, benchmarks.add_ladder, benchmarks.add_scaling,
 ]
 

@@ -302,7 +302,22 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
         drift = (m.learned_energy_drift or {}).get("test", {}).get(longest)
         cells += [_range(m.energy_error["test"][longest]), _range(drift) if drift else "-"]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + _cap_line(results)
+
+
+def _cap_line(results: BenchmarkResults) -> str:
+    """Which learners' seeds ended on the step cap rather than on a plateau: a comparison of equal budgets there,
+    not of converged models."""
+    every, some = [], []
+    for name, m in results.models.items():
+        capped = sum(s == "completed" for s in m.stopped)  # a run that ran every step of its budget
+        if capped == len(m.stopped):
+            every.append(name)
+        elif capped:
+            some.append(f"{name} ({capped}/{len(m.stopped)})")
+    cap = results.protocol.epochs * results.protocol.steps_per_epoch
+    return (f"\nOn the {cap}-step cap, not on a plateau: in every seed {', '.join(every) or 'none'}; "
+            f"in some {', '.join(some) or 'none'}.\n")
 
 
 # What a benchmark dataset judged on energy is judged on (``Protocol.judged_on``): its headline row is

@@ -227,3 +227,16 @@ def test_records_are_frozen(evaluated):
     r = results.load(evaluated["joint"])
     with pytest.raises(dataclasses.FrozenInstanceError):
         r.splits["test"].models["nn"].horizons["1s"].q_rmse.median = 0.0  # type: ignore[misc]
+
+
+def test_the_benchmark_table_names_the_learners_that_ran_to_the_cap():
+    record = results.load(DATA / "benchmark_v1.json")  # 2 seeds per learner, every one "completed"
+    first, second, *rest = record.models
+    plateau = "plateau at epoch 12 (best epoch 9)"
+    stopped = {first: ("completed", "completed"), second: ("completed", plateau),
+               **{n: (plateau, plateau) for n in rest}}
+    record = dataclasses.replace(record, models={n: dataclasses.replace(m, stopped=stopped[n])
+                                                 for n, m in record.models.items()})
+    cap = record.protocol.epochs * record.protocol.steps_per_epoch
+    assert benchmark_summary(record).splitlines()[-1] == \
+        f"On the {cap}-step cap, not on a plateau: in every seed {first}; in some {second} (1/2)."

@@ -1,0 +1,224 @@
+"""Where one training step's time goes, learner by learner and objective by objective, and whether
+``torch.compile`` pays for its compile time (``make profile``; docs/speed.md's profile block).
+
+The steps are ``speed.step_functions``' (the same data, sizes and objectives ``make bench`` times), on one
+thread. A profile splits a step into its forward pass, backward pass and optimiser step (each a
+``torch.profiler.record_function`` range) and lists the operators with the largest self time. The compile
+measurement runs each kind in fresh processes: once with an empty inductor cache (the compile a fresh clone
+pays on its first run) and once with the cache that run left (what every later run with the same shapes pays).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+
+from pipeline.benchmarks.speed import best_seconds, step_functions
+from pipeline.records.profile import (
+    MULTI_STEP_EVERY,
+    PROFILE_SCHEMA,
+    RUN_STEPS,
+    CompilePayoff,
+    ModelProfile,
+    Op,
+    ProfileRecord,
+    StepProfile,
+)
+
+OBJECTIVES = ("one_sample", "multi_step")
+PHASES = ("forward", "backward", "optimizer")
+
+
+def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top: int = 4) -> list[StepProfile]:
+    """Every kind's step under each objective: its time, its phases' shares and its ``top`` operators."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = []
+    try:
+        for kind in kinds:
+            fns = step_functions(kind, n, m)
+            for objective in OBJECTIVES:
+                step = fns[objective]
+                seconds = best_seconds(step)
+                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                    for _ in range(steps):
+                        with record_function("step"):
+                            step()
+                events = prof.key_averages()
+                total = next(e.cpu_time_total for e in events if e.key == "step")
+                phases = {e.key: e.cpu_time_total / total for e in events if e.key in PHASES}
+                ops = sorted((e for e in events if e.key.startswith("aten::")), key=lambda e: -e.self_cpu_time_total)
+                out.append(StepProfile(kind, objective, seconds, {p: phases.get(p, 0.0) for p in PHASES},
+                                       tuple(Op(e.key.removeprefix("aten::"), e.self_cpu_time_total / total,
+                                                e.count / steps) for e in ops[:top])))
+    finally:
+        torch.set_num_threads(before)
+    return out
+
+
+# Run in a fresh process per side: torch.compile's caches live in the process and in TORCHINDUCTOR_CACHE_DIR.
+_WORKER = """\
+import json, sys, torch
+torch.set_num_threads(1)
+import pipeline
+from pipeline.benchmarks.profile import _compile_side
+print(json.dumps(_compile_side(*json.loads(sys.argv[1]))))
+"""
+
+
+def _compile_side(kind: str, n: int, m: int, repeats: int) -> dict[str, dict[str, float]]:
+    """{"eager" | "compiled": {objective: s per step, objective + "_first": s of the first step, objective +
+    "_loss": the first step's loss}} for one kind, in this process."""
+    import torch
+
+    out: dict[str, dict[str, float]] = {}
+    for side in ("eager", "compiled"):
+        torch._dynamo.reset()
+        fns = step_functions(kind, n, m, compile_loss=side == "compiled")
+        out[side] = {}
+        for objective in OBJECTIVES:
+            t0 = time.perf_counter()
+            loss = fns[objective]()
+            out[side][objective + "_first"] = time.perf_counter() - t0
+            out[side][objective + "_loss"] = float(loss)
+            out[side][objective] = best_seconds(fns[objective], repeats=repeats)
+    return out
+
+
+def compile_payoff(n: int, m: int, kinds: Sequence[str], *, repeats: int = 10) -> list[CompilePayoff]:
+    """Each kind's ``CompilePayoff``: a process with an empty inductor cache, then one with the cache it left."""
+    out = []
+    for kind in kinds:
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+            sides = []
+            for _ in ("cold", "warm"):
+                done = subprocess.run([sys.executable, "-c", _WORKER, json.dumps([kind, n, m, repeats])], env=env,
+                                      check=True, capture_output=True, text=True)
+                sides.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        cold, warm = sides
+
+        def compile_time(side: dict[str, dict[str, float]]) -> float:
+            return sum(side["compiled"][o + "_first"] - side["eager"][o] for o in OBJECTIVES)
+
+        change = max(abs(cold["compiled"][o + "_loss"] / cold["eager"][o + "_loss"] - 1) for o in OBJECTIVES)
+        out.append(CompilePayoff(kind, {o: warm["eager"][o] for o in OBJECTIVES},
+                                 {o: warm["compiled"][o] for o in OBJECTIVES}, compile_time(cold),
+                                 compile_time(warm), change))
+    return out
+
+
+def _pct(share: float) -> str:
+    return f"{share:.0%}"
+
+
+# What each objective's step time is compared with (the speed targets of docs/speed.md): nn's one-sample step,
+# and node's multi-step step, the plain field learner integrated the same way.
+REFERENCE = {"one_sample": "nn", "multi_step": "node"}
+# The speed targets: the Hamiltonian family's one-sample step within 2x nn's, and every field learner's
+# multi-step step within 2x node's.
+TARGET_RATIO = 2.0
+ONE_SAMPLE_TARGETED = ("hnn", "phnn", "structured")
+
+
+def _targeted(kind: str, objective: str) -> bool:
+    from pipeline import learners
+
+    if objective == "one_sample":
+        return kind in ONE_SAMPLE_TARGETED
+    return kind != REFERENCE[objective] and learners.LEARNERS[kind].objective == "derivative"  # has a field
+
+
+def targets_line(profiles: Sequence[StepProfile]) -> str:
+    """The speed targets on one model's profiles: each targeted step's ratio, and which are missed."""
+    ref = {p.objective: p.seconds for p in profiles if p.kind == REFERENCE[p.objective]}
+    parts = []
+    for objective in OBJECTIVES:
+        judged = [(p.kind, p.seconds / ref[objective]) for p in profiles
+                  if p.objective == objective and objective in ref and _targeted(p.kind, objective)]
+        if judged:
+            missed = [k for k, r in judged if r > TARGET_RATIO]
+            parts.append(f"{objective.replace('_', '-')} step <= {TARGET_RATIO:g}x {REFERENCE[objective]}'s: "
+                         + ", ".join(f"{k} {r:.2f}" for k, r in judged)
+                         + (f" (missed: {', '.join(missed)})" if missed else " (met)"))
+    return "Targets: " + "; ".join(parts) + ".\n" if parts else ""
+
+
+def profile_block(profile: ModelProfile) -> str:
+    """One model's profiles as a markdown table: step time, its ratio to the objective's ``REFERENCE``, phases and
+    top operators; then the speed targets on them."""
+    ref = {p.objective: p.seconds for p in profile.steps if p.kind == REFERENCE[p.objective]}
+    lines = [f"**{profile.model}** (n={profile.n}, m={profile.m})", "",
+             "| learner | objective | ms per step | x reference's | forward | backward | optimiser | largest self "
+             "times (share of the step, calls per step) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for p in profile.steps:
+        ops = ", ".join(f"{op.name} {_pct(op.share)} ({op.calls:g})" for op in p.top)
+        ratio = f"{p.seconds / ref[p.objective]:.2f}" if p.objective in ref else "-"
+        lines.append(f"| {p.kind} | {p.objective.replace('_', '-')} | {p.seconds * 1e3:.3g} | {ratio} | "
+                     f"{_pct(p.phases['forward'])} | {_pct(p.phases['backward'])} | {_pct(p.phases['optimizer'])} "
+                     f"| {ops} |")
+    return "\n".join(lines) + "\n\n" + targets_line(profile.steps)
+
+
+def compile_block(model: str, payoffs: Sequence[CompilePayoff]) -> str:
+    """The compile measurement as a markdown table, with each kind's verdict on a benchmark run."""
+    lines = [f"**torch.compile on the {model}** (the loss, with the field and its integrator, compiled; the "
+             f"optimiser step eager; a benchmark run: {RUN_STEPS:,} steps, every {MULTI_STEP_EVERY}th with the "
+             f"multi-step loss)", "",
+             "| learner | one-sample ms: eager / compiled | multi-step ms: eager / compiled | compile s: empty cache "
+             "/ cached | saved per run s | pays on a run: first / later | loss's relative change |",
+             "|---|---|---|---|---|---|---|"]
+    for c in payoffs:
+        saved = c.saved_per_run
+        lines.append(
+            f"| {c.kind} | {c.eager_s['one_sample'] * 1e3:.3g} / {c.compiled_s['one_sample'] * 1e3:.3g} | "
+            f"{c.eager_s['multi_step'] * 1e3:.3g} / {c.compiled_s['multi_step'] * 1e3:.3g} | "
+            f"{c.cold_s:.3g} / {c.warm_s:.3g} | {saved:.3g} | {'yes' if saved > c.cold_s else 'no'} / "
+            f"{'yes' if saved > c.warm_s else 'no'} | {c.loss_change:.1e} |")
+    return "\n".join(lines) + "\n"
+
+
+def profile_markdown(record: ProfileRecord) -> str:
+    """docs/speed.md's profile block: where and under what load it was measured, each model's table, the
+    compile table."""
+    parts = [f"Measured on {record.machine.describe()}, {record.threads} torch thread"
+             f"{'s' if record.threads > 1 else ''}, {record.load}, {record.created_utc[:10]}.\n"]
+    parts += [profile_block(m) for m in record.models]
+    if record.compile_model is not None:
+        parts.append(compile_block(record.compile_model, record.compiled))
+    return "\n".join(parts)
+
+
+def measure(models: Sequence[tuple[str, int, int]], kinds: Sequence[str], compile_model: tuple[str, int, int] | None,
+            progress: Callable[[str], None] = lambda text: None) -> ProfileRecord:
+    """The profile record: every (name, n, m) of ``models`` profiled for every kind, and torch.compile measured
+    on ``compile_model`` (None: not measured)."""
+    from pipeline.benchmarks.speed import load
+    from pipeline.records.run import Machine
+
+    started = load()
+    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    profiles = []
+    for name, n, m in models:
+        progress(f"profiling {name}: {len(kinds)} learners, {len(OBJECTIVES)} objectives")
+        profiles.append(ModelProfile(name, n, m, tuple(profile_steps(n, m, kinds))))
+    compiled: list[CompilePayoff] = []
+    if compile_model is not None:
+        name, n, m = compile_model
+        for i, kind in enumerate(kinds):
+            progress(f"torch.compile on {name}: {kind} ({i + 1}/{len(kinds)}), with an empty inductor cache and "
+                     f"with the cache it left")
+            compiled += compile_payoff(n, m, (kind,))
+    return ProfileRecord(schema_version=PROFILE_SCHEMA, created_utc=created, machine=Machine.here(), load=started,
+                         threads=1, models=tuple(profiles), compile_model=None if compile_model is None else
+                         compile_model[0], compiled=tuple(compiled))

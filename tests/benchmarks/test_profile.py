@@ -1,0 +1,85 @@
+"""make profile: a step's phases and operators as torch's profiler counts them, the compile verdict's arithmetic,
+and the stage's block and its refusals."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline.benchmarks import profile
+from pipeline.cli.common import PROFILE_BLOCK
+from pipeline.cli.main import main
+from pipeline.records.profile import CompilePayoff, StepProfile, load_profile
+
+
+def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
+    one, multi = profile.profile_steps(2, 1, ["nn"], steps=3, top=50)
+    for p in (one, multi):
+        assert p.seconds > 0
+        assert all(0 < p.phases[phase] <= 1 for phase in profile.PHASES)
+        assert sum(p.phases.values()) <= 1 + 1e-9  # nested in the step, never overlapping
+        assert sum(op.share for op in p.top) <= 1 + 1e-9
+        assert [op.share for op in p.top] == sorted((op.share for op in p.top), reverse=True)
+    # nn is a 3-layer MLP (hidden 128, 128): one addmm per layer for its one-sample step's forward pass, and one
+    # per layer and record for the multi-step loss's 8 records.
+    calls = {op.name: op.calls for op in one.top}
+    assert calls["addmm"] == 3 and calls["tanh"] == 2
+    assert {op.name: op.calls for op in multi.top}["addmm"] == 3 * 8
+
+
+def test_a_compile_pays_when_a_runs_saving_exceeds_its_compile_time():
+    payoff = CompilePayoff("nn", eager_s={"one_sample": 3e-3, "multi_step": 10e-3},
+                                   compiled_s={"one_sample": 2e-3, "multi_step": 6e-3}, cold_s=30.0, warm_s=2.0,
+                                   loss_change=1e-7)
+    # 4,000 one-sample steps 1 ms faster and 1,000 multi-step ones 4 ms faster.
+    assert payoff.saved_per_run == pytest.approx(4000 * 1e-3 + 1000 * 4e-3)
+    row = profile.compile_block("finger", [payoff]).splitlines()[-1]
+    assert "| no / yes |" in row and row.startswith("| nn | 3 / 2 | 10 / 6 | 30 / 2 | 8 |")
+
+
+def test_the_stage_writes_its_record_and_block_with_the_step_ratios(tmp_path, capsys):
+    page, record = tmp_path / "speed.md", tmp_path / "profile.json"
+    page.write_text(f"before\n{PROFILE_BLOCK.begin}\nold\n{PROFILE_BLOCK.end}\nafter\n")
+    assert main(["profile", "joint", "--learners", "nn,node", "--compile", "", "--out", str(record),
+                 "--readme", str(page)]) == 0
+    text = page.read_text()
+    loaded = load_profile(record)
+    assert loaded.compile_model is None and [m.model for m in loaded.models] == ["joint"]
+    assert profile.profile_markdown(loaded) + PROFILE_BLOCK.end in text  # the block is the record's
+    page.write_text(f"{PROFILE_BLOCK.begin}\n{PROFILE_BLOCK.end}\n")
+    assert main(["profile", "--record", str(record), "--readme", str(page)]) == 0
+    assert profile.profile_markdown(loaded) in page.read_text()
+    assert text.startswith("before\n") and text.endswith("after\n") and "old" not in text
+    rows = [line for line in text.splitlines() if line.startswith("| nn |") or line.startswith("| node |")]
+    assert len(rows) == 4 and "| nn | one-sample |" in rows[0] and rows[0].split(" | ")[3] == "1.00"
+    assert "| node | multi-step |" in rows[3] and rows[3].split(" | ")[3] == "1.00"
+
+
+def test_the_stage_refuses_unknown_learners_and_missing_references(capsys):
+    assert main(["profile", "joint", "--learners", "nn,nope", "--compile", ""]) == 2
+    assert "unknown nope" in capsys.readouterr().err
+    assert main(["profile", "joint", "--learners", "nn,hnn", "--compile", ""]) == 2
+    assert "must include nn and node" in capsys.readouterr().err
+    assert main(["profile", "joint", "--record", "x.json"]) == 2
+    assert "measures nothing" in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_a_profile_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "profile.json"
+    path.write_text('{"schema_version": 1, "models": [{"model": "joint"}]}')
+    with pytest.raises(ValueError, match="profile.json: ProfileRecord: lacks") as err:
+        load_profile(path)
+    assert "\n" not in str(err.value)
+    path.write_text('{"cells": []}')
+    with pytest.raises(ValueError, match="not a profile record"):
+        load_profile(path)
+
+
+def test_the_speed_targets_judge_the_hamiltonian_one_sample_steps_and_every_fields_multi_step():
+    seconds = {("nn", "one_sample"): 1.0, ("nn", "multi_step"): 1.0, ("node", "one_sample"): 5.0,
+               ("node", "multi_step"): 3.0, ("hnn", "one_sample"): 1.5, ("hnn", "multi_step"): 7.0,
+               ("phnn", "one_sample"): 3.0, ("phnn", "multi_step"): 6.0}
+    phases = dict.fromkeys(profile.PHASES, 0.3)
+    line = profile.targets_line([StepProfile(k, o, s, phases, ()) for (k, o), s in seconds.items()])
+    # node's one-sample step is not judged (only the Hamiltonian family's is), nor nn's multi-step (no field).
+    assert line == ("Targets: one-sample step <= 2x nn's: hnn 1.50, phnn 3.00 (missed: phnn); "
+                    "multi-step step <= 2x node's: hnn 2.33, phnn 2.00 (missed: hnn).\n")
