@@ -21,13 +21,12 @@ from collections.abc import Callable, Sequence
 
 from pipeline.benchmarks.speed import best_seconds, step_functions
 from pipeline.records.profile import (
-    MULTI_STEP_EVERY,
     PROFILE_SCHEMA,
-    RUN_STEPS,
     CompilePayoff,
     ModelProfile,
     Op,
     ProfileRecord,
+    RunBudget,
     StepProfile,
 )
 
@@ -170,16 +169,25 @@ def profile_block(profile: ModelProfile) -> str:
     return "\n".join(lines) + "\n\n" + targets_line(profile.steps)
 
 
-def compile_block(model: str, payoffs: Sequence[CompilePayoff]) -> str:
+def run_budget() -> RunBudget:
+    """A benchmark run on exact labels: the protocol's budget, and the multi-step loss as training adds it."""
+    from pipeline.benchmarks.protocol import Protocol
+    from pipeline.training.config import TrainConfig
+
+    protocol = Protocol()
+    return RunBudget(protocol.epochs * protocol.steps_per_epoch, TrainConfig().rollout_every)
+
+
+def compile_block(model: str, payoffs: Sequence[CompilePayoff], run: RunBudget) -> str:
     """The compile measurement as a markdown table, with each kind's verdict on a benchmark run."""
     lines = [f"**torch.compile on the {model}** (the loss, with the field and its integrator, compiled; the "
-             f"optimiser step eager; a benchmark run: {RUN_STEPS:,} steps, every {MULTI_STEP_EVERY}th with the "
+             f"optimiser step eager; a benchmark run: {run.steps:,} steps, every {run.multi_step_every}th with the "
              f"multi-step loss)", "",
              "| learner | one-sample ms: eager / compiled | multi-step ms: eager / compiled | compile s: empty cache "
              "/ cached | saved per run s | pays on a run: first / later | loss's relative change |",
              "|---|---|---|---|---|---|---|"]
     for c in payoffs:
-        saved = c.saved_per_run
+        saved = run.saved(c)
         lines.append(
             f"| {c.kind} | {c.eager_s['one_sample'] * 1e3:.3g} / {c.compiled_s['one_sample'] * 1e3:.3g} | "
             f"{c.eager_s['multi_step'] * 1e3:.3g} / {c.compiled_s['multi_step'] * 1e3:.3g} | "
@@ -195,7 +203,7 @@ def profile_markdown(record: ProfileRecord) -> str:
              f"{'s' if record.threads > 1 else ''}, {record.load}, {record.created_utc[:10]}.\n"]
     parts += [profile_block(m) for m in record.models]
     if record.compile_model is not None:
-        parts.append(compile_block(record.compile_model, record.compiled))
+        parts.append(compile_block(record.compile_model, record.compiled, record.run))
     return "\n".join(parts)
 
 
@@ -221,4 +229,4 @@ def measure(models: Sequence[tuple[str, int, int]], kinds: Sequence[str], compil
             compiled += compile_payoff(n, m, (kind,))
     return ProfileRecord(schema_version=PROFILE_SCHEMA, created_utc=created, machine=Machine.here(), load=started,
                          threads=1, models=tuple(profiles), compile_model=None if compile_model is None else
-                         compile_model[0], compiled=tuple(compiled))
+                         compile_model[0], compiled=tuple(compiled), run=run_budget())

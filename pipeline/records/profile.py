@@ -12,9 +12,6 @@ from pipeline.records.codec import Record, read_json, write_json
 from pipeline.records.run import Machine
 
 PROFILE_SCHEMA = 1
-# A benchmark run on exact labels (pipeline/benchmarks/protocol.py's budget and TrainConfig's rollout_every):
-# at most 4,000 optimiser steps, each with the one-sample loss and every 4th with the multi-step loss too.
-RUN_STEPS, MULTI_STEP_EVERY = 4000, 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,15 +49,21 @@ class CompilePayoff(Record):
     warm_s: float  # the same with the cache the cold process left
     loss_change: float  # the largest relative difference of a compiled step's loss from the eager one's
 
-    def run_seconds(self, side: str) -> float:
-        """A benchmark run's step time on ``side`` (eager or compiled): RUN_STEPS one-sample steps, every
-        MULTI_STEP_EVERY-th with the multi-step loss too."""
-        s = self.eager_s if side == "eager" else self.compiled_s
-        return RUN_STEPS * s["one_sample"] + RUN_STEPS / MULTI_STEP_EVERY * s["multi_step"]
 
-    @property
-    def saved_per_run(self) -> float:
-        return self.run_seconds("eager") - self.run_seconds("compiled")
+@dataclasses.dataclass(frozen=True)
+class RunBudget(Record):
+    """A benchmark run on exact labels, as the compile verdict counts it: at most ``steps`` optimiser steps,
+    each with the one-sample loss and every ``multi_step_every``-th with the multi-step loss too."""
+
+    steps: int
+    multi_step_every: int
+
+    def saved(self, payoff: CompilePayoff) -> float:
+        """The seconds a run's steps save compiled."""
+        def run(s: Mapping[str, float]) -> float:
+            return self.steps * s["one_sample"] + self.steps / self.multi_step_every * s["multi_step"]
+
+        return run(payoff.eager_s) - run(payoff.compiled_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +76,7 @@ class ProfileRecord(Record):
     models: tuple[ModelProfile, ...]
     compile_model: str | None  # the model torch.compile was measured on; None: not measured
     compiled: tuple[CompilePayoff, ...]
+    run: RunBudget  # what the compile verdict counts a benchmark run as
 
     def write(self, path: Path) -> None:
         write_json(self, path)

@@ -8,7 +8,7 @@ import pytest
 from pipeline.benchmarks import profile
 from pipeline.cli.common import PROFILE_BLOCK
 from pipeline.cli.main import main
-from pipeline.records.profile import CompilePayoff, StepProfile, load_profile
+from pipeline.records.profile import CompilePayoff, RunBudget, StepProfile, load_profile
 
 
 def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
@@ -26,13 +26,23 @@ def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
     assert {op.name: op.calls for op in multi.top}["addmm"] == 3 * 8
 
 
+def test_a_benchmark_run_is_the_protocols_budget_with_trainings_multi_step_every():
+    from pipeline.benchmarks.protocol import Protocol
+    from pipeline.training.config import TrainConfig
+
+    run = profile.run_budget()
+    assert run.steps == Protocol().epochs * Protocol().steps_per_epoch
+    assert run.multi_step_every == TrainConfig().rollout_every
+
+
 def test_a_compile_pays_when_a_runs_saving_exceeds_its_compile_time():
     payoff = CompilePayoff("nn", eager_s={"one_sample": 3e-3, "multi_step": 10e-3},
                                    compiled_s={"one_sample": 2e-3, "multi_step": 6e-3}, cold_s=30.0, warm_s=2.0,
                                    loss_change=1e-7)
+    run = RunBudget(steps=4000, multi_step_every=4)
     # 4,000 one-sample steps 1 ms faster and 1,000 multi-step ones 4 ms faster.
-    assert payoff.saved_per_run == pytest.approx(4000 * 1e-3 + 1000 * 4e-3)
-    row = profile.compile_block("finger", [payoff]).splitlines()[-1]
+    assert run.saved(payoff) == pytest.approx(4000 * 1e-3 + 1000 * 4e-3)
+    row = profile.compile_block("finger", [payoff], run).splitlines()[-1]
     assert "| no / yes |" in row and row.startswith("| nn | 3 / 2 | 10 / 6 | 30 / 2 | 8 |")
 
 
