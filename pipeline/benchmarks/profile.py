@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from pipeline.benchmarks.speed import best_seconds, step_functions
+from pipeline.execution.progress import Countdown
 from pipeline.records.profile import (
     PROFILE_SCHEMA,
     CompilePayoff,
@@ -217,16 +218,21 @@ def measure(models: Sequence[tuple[str, int, int]], kinds: Sequence[str], compil
     started = load()
     created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     profiles = []
-    for name, n, m in models:
-        progress(f"profiling {name}: {len(kinds)} learners, {len(OBJECTIVES)} objectives")
+    progress(f"profiling {len(models)} model{'s' if len(models) > 1 else ''}: {len(kinds)} learners, "
+             f"{len(OBJECTIVES)} objectives each")
+    done = Countdown(progress, "models profiled", [0.0] * len(models))
+    for i, (name, n, m) in enumerate(models):
         profiles.append(ModelProfile(name, n, m, tuple(profile_steps(n, m, kinds))))
+        done(i)
     compiled: list[CompilePayoff] = []
     if compile_model is not None:
         name, n, m = compile_model
+        progress(f"torch.compile on {name}: {len(kinds)} learners, each with an empty inductor cache and with the "
+                 f"cache it left")
+        done = Countdown(progress, f"torch.compile on {name}: learners measured", [0.0] * len(kinds))
         for i, kind in enumerate(kinds):
-            progress(f"torch.compile on {name}: {kind} ({i + 1}/{len(kinds)}), with an empty inductor cache and "
-                     f"with the cache it left")
             compiled += compile_payoff(n, m, (kind,))
+            done(i)
     return ProfileRecord(schema_version=PROFILE_SCHEMA, created_utc=created, machine=Machine.here(), load=started,
                          threads=1, models=tuple(profiles), compile_model=None if compile_model is None else
                          compile_model[0], compiled=tuple(compiled), run=run_budget())
