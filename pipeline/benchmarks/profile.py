@@ -76,8 +76,8 @@ print(json.dumps(_compile_side(*json.loads(sys.argv[1]))))
 
 
 def _compile_side(kind: str, n: int, m: int, repeats: int) -> dict[str, dict[str, float]]:
-    """{"eager" | "compiled": {objective: s per step, objective + "_first": s of the first step, objective +
-    "_loss": the first step's loss}} for one kind, in this process."""
+    """{"eager" | "compiled": {objective: s per step, objective + "_first": s of the first step (Adam's state
+    made, and compiled), objective + "_loss": the first step's loss}} for one kind, in this process."""
     import torch
 
     out: dict[str, dict[str, float]] = {}
@@ -103,12 +103,15 @@ def compile_payoff(n: int, m: int, kinds: Sequence[str], *, repeats: int = 10) -
             sides = []
             for _ in ("cold", "warm"):
                 done = subprocess.run([sys.executable, "-c", _WORKER, json.dumps([kind, n, m, repeats])], env=env,
-                                      check=True, capture_output=True, text=True)
+                                      capture_output=True, text=True)
+                if done.returncode != 0:
+                    last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+                    raise RuntimeError(f"torch.compile of {kind} failed: {last}")
                 sides.append(json.loads(done.stdout.strip().splitlines()[-1]))
         cold, warm = sides
 
-        def compile_time(side: dict[str, dict[str, float]]) -> float:
-            return sum(side["compiled"][o + "_first"] - side["eager"][o] for o in OBJECTIVES)
+        def compile_time(side: dict[str, dict[str, float]]) -> float:  # first step against first step
+            return sum(side["compiled"][o + "_first"] - side["eager"][o + "_first"] for o in OBJECTIVES)
 
         change = max(abs(cold["compiled"][o + "_loss"] / cold["eager"][o + "_loss"] - 1) for o in OBJECTIVES)
         out.append(CompilePayoff(kind, {o: warm["eager"][o] for o in OBJECTIVES},
@@ -124,18 +127,18 @@ def _pct(share: float) -> str:
 # What each objective's step time is compared with (the speed targets of docs/speed.md): nn's one-sample step,
 # and node's multi-step step, the plain field learner integrated the same way.
 REFERENCE = {"one_sample": "nn", "multi_step": "node"}
-# The speed targets: the Hamiltonian family's one-sample step within 2x nn's, and every field learner's
-# multi-step step within 2x node's.
+# The speed targets: the Hamiltonian family's one-sample step within this ratio of nn's, and every field
+# learner's multi-step step within it of node's.
 TARGET_RATIO = 2.0
-ONE_SAMPLE_TARGETED = ("hnn", "phnn", "structured")
 
 
 def _targeted(kind: str, objective: str) -> bool:
     from pipeline import learners
 
+    cls = learners.LEARNERS[kind]
     if objective == "one_sample":
-        return kind in ONE_SAMPLE_TARGETED
-    return kind != REFERENCE[objective] and learners.LEARNERS[kind].objective == "derivative"  # has a field
+        return cls.family == "hamiltonian"
+    return kind != REFERENCE[objective] and cls.objective == "derivative"  # a learner with a vector field
 
 
 def targets_line(profiles: Sequence[StepProfile]) -> str:
@@ -159,7 +162,7 @@ def profile_block(profile: ModelProfile) -> str:
     ref = {p.objective: p.seconds for p in profile.steps if p.kind == REFERENCE[p.objective]}
     lines = [f"**{profile.model}** (n={profile.n}, m={profile.m})", "",
              "| learner | objective | ms per step | x reference's | forward | backward | optimiser | largest self "
-             "times (share of the step, calls per step) |",
+             "times (share, calls per step) |",
              "|---|---|---|---|---|---|---|---|"]
     for p in profile.steps:
         ops = ", ".join(f"{op.name} {_pct(op.share)} ({op.calls:g})" for op in p.top)
@@ -175,17 +178,17 @@ def run_budget() -> RunBudget:
     from pipeline.benchmarks.protocol import Protocol
     from pipeline.training.config import TrainConfig
 
-    protocol = Protocol()
-    return RunBudget(protocol.epochs * protocol.steps_per_epoch, TrainConfig().rollout_every)
+    return RunBudget(Protocol().max_steps, TrainConfig().rollout_every)
 
 
 def compile_block(model: str, payoffs: Sequence[CompilePayoff], run: RunBudget) -> str:
     """The compile measurement as a markdown table, with each kind's verdict on a benchmark run."""
     lines = [f"**torch.compile on the {model}** (the loss, with the field and its integrator, compiled; the "
-             f"optimiser step eager; a benchmark run: {run.steps:,} steps, every {run.multi_step_every}th with the "
-             f"multi-step loss)", "",
+             f"optimiser step eager; the saving is a run's at most: all {run.steps:,} steps, one in "
+             f"{run.multi_step_every} with the multi-step loss over the longest windows, and one compile of each "
+             f"loss)", "",
              "| learner | one-sample ms: eager / compiled | multi-step ms: eager / compiled | compile s: empty cache "
-             "/ cached | saved per run s | pays on a run: first / later | loss's relative change |",
+             "/ cached | saved per run s, at most | pays at best: first run / later runs | loss's relative change |",
              "|---|---|---|---|---|---|---|"]
     for c in payoffs:
         saved = run.saved(c)

@@ -155,6 +155,11 @@ class Protocol:
         return {k: v for k, v in out.items() if not unset.get(k, False)}
 
     @property
+    def max_steps(self) -> int:
+        """Each seed's step cap: the budget a run that never plateaus ends on."""
+        return self.epochs * self.steps_per_epoch
+
+    @property
     def pool_size(self) -> int:
         return self.workers or os.cpu_count() or 1
 

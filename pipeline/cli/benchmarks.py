@@ -27,7 +27,7 @@ from pipeline.cli.common import (
     given,
     ray_config,
 )
-from pipeline.sim.models import load, model_names
+from pipeline.sim.models import Model, load, model_names
 
 
 def _overrides(items: list[str]) -> tuple[tuple[str, tuple[tuple[str, object], ...]], ...]:
@@ -217,10 +217,17 @@ def add_benchmark(sub: argparse._SubParsersAction) -> None:
 BENCH_TRAJECTORIES = {"joint": 200, "finger": 60, "hand": 20}
 
 
+def _sizes(model: Model) -> tuple[int, int]:
+    """A model's learners' sizes: its independent coordinates and its controls."""
+    from pipeline.sim import constraints
+
+    return len(constraints.reduction(model.mj).independent), model.mj.nu
+
+
 def _bench(args: argparse.Namespace) -> int:
     from pipeline.benchmarks import speed as bench
     from pipeline.records.run import Machine
-    from pipeline.sim import constraints, plan
+    from pipeline.sim import plan
 
     for spec in args.model or model_names():
         model = load(spec)
@@ -229,11 +236,11 @@ def _bench(args: argparse.Namespace) -> int:
         print(bench.data_throughput(model, cfg).line() + f" | {bench.load()}", flush=True)
     for spec in args.model or model_names():
         model = load(spec)
-        n = len(constraints.reduction(model.mj).independent)
-        steps = bench.training_step_ratios(n, model.mj.nu)
+        n, m = _sizes(model)
+        steps = bench.training_step_ratios(n, m)
         for objective, what in (("one_sample", "one-sample objective, batch 512"),
                                 ("multi_step", "multi-step loss, 128 windows of 8 records")):
-            print(f"training step {model.name:>7} (n={n}, m={model.mj.nu}, {what}), time / nn's: "
+            print(f"training step {model.name:>7} (n={n}, m={m}, {what}), time / nn's: "
                   + ", ".join(f"{k} {v[objective]:.2f}" for k, v in steps.items()) + f" | {bench.load()}", flush=True)
         rollouts = bench.rollout_throughput_ratios(model)
         print(f"learned rollout {model.name:>5} (64 trajectories, 2 s), throughput / mujoco.rollout's: "
@@ -245,8 +252,7 @@ def _bench(args: argparse.Namespace) -> int:
           f"differences {step['jacobians'] / step['total']:.0%}, the forward records "
           f"{step['forward'] / step['total']:.0%} | {bench.load()}", flush=True)
     hand = load("hand")
-    n = len(constraints.reduction(hand.mj).independent)
-    cost = bench.code_path_cost(n, hand.mj.nu)
+    cost = bench.code_path_cost(*_sizes(hand))
     here = Machine.here()
     for side, what in (("pinned", f"pinned code paths (pipeline.codepaths; MKL's branch here: {here.mkl_branch})"),
                        ("any_cpu", "MKL_CBWR=COMPATIBLE (one MKL branch on every x86 CPU)")):
@@ -268,7 +274,6 @@ def _profile(args: argparse.Namespace) -> int:
     from pipeline import learners
     from pipeline.benchmarks import profile
     from pipeline.records.profile import load_profile
-    from pipeline.sim import constraints
 
     if args.record is not None:
         if args.model or args.learners or args.compile is not None or args.out is not None:
@@ -286,7 +291,7 @@ def _profile(args: argparse.Namespace) -> int:
 
     def dims(spec: str) -> tuple[str, int, int]:
         model = load(spec)
-        return model.name, len(constraints.reduction(model.mj).independent), model.mj.nu
+        return (model.name, *_sizes(model))
 
     record = profile.measure([dims(s) for s in args.model or model_names()], kinds,
                              dims(args.compile or "finger") if args.compile != "" else None,

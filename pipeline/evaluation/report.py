@@ -35,6 +35,7 @@ from pipeline.records.results import (
     Summary,
     Target,
 )
+from pipeline.records.run import COMPLETED
 
 RESULTS_JSON = "results.json"
 RESULTS_MD = "results.md"
@@ -277,7 +278,7 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
     proto, models = results.protocol, results.models
     lines = [f"**{results.dataset}** (benchmark: {proto.seeds} seeds per learner, setting chosen on val among "
              f"{len(proto.lr_factors)} learning rates and the multi-step loss; at most "
-             f"{proto.epochs * proto.steps_per_epoch} steps, plateau stopping)", ""]
+             f"{proto.max_steps} steps, plateau stopping)", ""]
     head = ["learner", "setting", "steps", "stopped", "train s"]
     plain = plain_learners(results)
     best: dict[str, tuple[str | None, float | None]] = {}
@@ -292,7 +293,7 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
     head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, m in models.items():
-        plateaus = sum(s.startswith("plateau") for s in m.stopped)  # "completed": the step cap
+        plateaus = sum(s.startswith("plateau") for s in m.stopped)  # COMPLETED: the step cap
         cells = [name, m.setting, f"{int(np.median(m.steps))}", f"plateau {plateaus}/{len(m.stopped)}",
                  f"{np.median(m.seconds):.0f}"]
         for split in results.splits:
@@ -310,14 +311,13 @@ def _cap_line(results: BenchmarkResults) -> str:
     not of converged models."""
     every, some = [], []
     for name, m in results.models.items():
-        capped = sum(s == "completed" for s in m.stopped)  # a run that ran every step of its budget
-        if capped == len(m.stopped):
+        capped = sum(s == COMPLETED for s in m.stopped)
+        if capped and capped == len(m.stopped):
             every.append(name)
         elif capped:
             some.append(f"{name} ({capped}/{len(m.stopped)})")
-    cap = results.protocol.epochs * results.protocol.steps_per_epoch
-    return (f"\nOn the {cap}-step cap, not on a plateau: in every seed {', '.join(every) or 'none'}; "
-            f"in some {', '.join(some) or 'none'}.\n")
+    return (f"\nOn the {results.protocol.max_steps}-step cap, not on a plateau: in every seed "
+            f"{', '.join(every) or 'none'}; in some {', '.join(some) or 'none'}.\n")
 
 
 # What a benchmark dataset judged on energy is judged on (``Protocol.judged_on``): its headline row is
@@ -377,7 +377,7 @@ def benchmark_headline(results: Sequence[BenchmarkResults], *, split: str = "tes
         lines.append("")
     proto = results[0].protocol
     lines.append(f"Median over {proto.seeds} seeds [their range]; each learner's setting chosen on val by the "
-                 f"same search, at most {proto.epochs * proto.steps_per_epoch} gradient steps.")
+                 f"same search, at most {proto.max_steps} gradient steps.")
     return "\n".join(lines) + "\n"
 
 

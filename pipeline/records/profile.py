@@ -45,21 +45,23 @@ class CompilePayoff(Record):
     kind: str
     eager_s: Mapping[str, float]  # per step, by objective
     compiled_s: Mapping[str, float]
-    cold_s: float  # both objectives' first compiled steps, less their eager time, with an empty inductor cache
+    cold_s: float  # both objectives' first compiled steps less their first eager ones, with an empty inductor cache
     warm_s: float  # the same with the cache the cold process left
     loss_change: float  # the largest relative difference of a compiled step's loss from the eager one's
 
 
 @dataclasses.dataclass(frozen=True)
 class RunBudget(Record):
-    """A benchmark run on exact labels, as the compile verdict counts it: at most ``steps`` optimiser steps,
-    each with the one-sample loss and every ``multi_step_every``-th with the multi-step loss too."""
+    """A benchmark run on exact labels at its longest, as the compile verdict counts it: ``steps`` optimiser
+    steps, each with the one-sample loss and one in ``multi_step_every`` with the multi-step loss too. A run
+    stops sooner on a plateau, and a chosen setting without the multi-step loss saves only on its one-sample
+    steps: the saving is at most this."""
 
     steps: int
     multi_step_every: int
 
     def saved(self, payoff: CompilePayoff) -> float:
-        """The seconds a run's steps save compiled."""
+        """The most seconds a run's steps save compiled."""
         def run(s: Mapping[str, float]) -> float:
             return self.steps * s["one_sample"] + self.steps / self.multi_step_every * s["multi_step"]
 

@@ -340,6 +340,11 @@ class BenchmarkProtocol(Record):
     search: str | None = absent()  # grid or halving; absent: grid
     halving_min_epochs: int | None = absent()  # halving's first rung; absent under grid
 
+    @property
+    def max_steps(self) -> int:
+        """Each seed's step cap: the budget a run that never plateaus ends on."""
+        return self.epochs * self.steps_per_epoch
+
 
 @dataclasses.dataclass(frozen=True)
 class BenchmarkModel(Record):

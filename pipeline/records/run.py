@@ -25,6 +25,9 @@ STATES = ("momentum", "velocity")  # a learner's second coordinate: p (or p_ind)
 OBSERVATION_MODES = ("exact", "q")  # what a run is given: the simulator's states and rates, or observed q and controls
 
 
+COMPLETED = "completed"  # a run's ``stopped`` when it took every step of its budget: the cap, not a plateau
+
+
 @dataclasses.dataclass(frozen=True)
 class Machine(Record):
     """What a time or a number was measured on (``pipeline.codepaths.machine``): the CPU's model and maker, the

@@ -28,7 +28,7 @@ import torch
 
 from pipeline import learners
 from pipeline.codepaths import code_paths
-from pipeline.records.run import RUN_JSON, Best, Epoch, FreeStarts, LrSearch, Machine, RunRecord, read_run
+from pipeline.records.run import COMPLETED, RUN_JSON, Best, Epoch, FreeStarts, LrSearch, Machine, RunRecord, read_run
 from pipeline.runs.checkpoint import (
     CHECKPOINT,
     DTYPES,
@@ -350,7 +350,7 @@ def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfi
         if stale_epochs(state.history, cfg) >= cfg.patience:
             kind = "early stop" if cfg.stop == "best" else "plateau"
             return f"{kind} at epoch {epoch} (best epoch {state.best['epoch']})"
-    return "completed"
+    return COMPLETED
 
 
 def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = False,

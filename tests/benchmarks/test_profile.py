@@ -3,11 +3,15 @@ and the stage's block and its refusals."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+
 import pytest
 
 from pipeline.benchmarks import profile
 from pipeline.cli.common import PROFILE_BLOCK
 from pipeline.cli.main import main
+from pipeline.learners import LearnerConfig
 from pipeline.records.profile import CompilePayoff, RunBudget, StepProfile, load_profile
 
 
@@ -19,20 +23,44 @@ def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
         assert sum(p.phases.values()) <= 1 + 1e-9  # nested in the step, never overlapping
         assert sum(op.share for op in p.top) <= 1 + 1e-9
         assert [op.share for op in p.top] == sorted((op.share for op in p.top), reverse=True)
-    # nn is a 3-layer MLP (hidden 128, 128): one addmm per layer for its one-sample step's forward pass, and one
-    # per layer and record for the multi-step loss's 8 records.
+    # nn is one MLP: one addmm per layer in its one-sample step's forward pass, one tanh per hidden layer, and
+    # one addmm per layer and record in the multi-step loss over 8 records.
+    hidden = len(LearnerConfig(n=2, m=1).hidden)
     calls = {op.name: op.calls for op in one.top}
-    assert calls["addmm"] == 3 and calls["tanh"] == 2
-    assert {op.name: op.calls for op in multi.top}["addmm"] == 3 * 8
+    assert calls["addmm"] == hidden + 1 and calls["tanh"] == hidden
+    assert {op.name: op.calls for op in multi.top}["addmm"] == (hidden + 1) * 8
 
 
-def test_a_benchmark_run_is_the_protocols_budget_with_trainings_multi_step_every():
-    from pipeline.benchmarks.protocol import Protocol
-    from pipeline.training.config import TrainConfig
+def test_compile_times_are_first_steps_against_first_steps_and_the_loss_change_the_larger(monkeypatch):
+    sides = iter([  # what the worker prints: a process with an empty cache, then one with the cache it left
+        {"eager": {"one_sample": 0.002, "one_sample_first": 0.01, "one_sample_loss": 1.0,
+                   "multi_step": 0.02, "multi_step_first": 0.05, "multi_step_loss": 2.0},
+         "compiled": {"one_sample": 0.001, "one_sample_first": 30.01, "one_sample_loss": 1.0 + 1e-7,
+                      "multi_step": 0.01, "multi_step_first": 60.05, "multi_step_loss": 2.0 - 6e-7}},
+        {"eager": {"one_sample": 0.003, "one_sample_first": 0.01, "one_sample_loss": 1.0,
+                   "multi_step": 0.03, "multi_step_first": 0.05, "multi_step_loss": 2.0},
+         "compiled": {"one_sample": 0.0015, "one_sample_first": 2.01, "one_sample_loss": 1.0,
+                      "multi_step": 0.015, "multi_step_first": 3.05, "multi_step_loss": 2.0}}])
 
-    run = profile.run_budget()
-    assert run.steps == Protocol().epochs * Protocol().steps_per_epoch
-    assert run.multi_step_every == TrainConfig().rollout_every
+    def worker(*args, **kwargs):
+        return subprocess.CompletedProcess(args, 0, stdout="a warning\n" + json.dumps(next(sides)) + "\n", stderr="")
+
+    monkeypatch.setattr(subprocess, "run", worker)
+    (payoff,) = profile.compile_payoff(2, 1, ["nn"])
+    assert payoff.cold_s == pytest.approx(90.0) and payoff.warm_s == pytest.approx(5.0)
+    assert payoff.loss_change == pytest.approx(3e-7)
+    # the step times are the cached process's, the one a later run is
+    assert payoff.eager_s == {"one_sample": 0.003, "multi_step": 0.03}
+    assert payoff.compiled_s == {"one_sample": 0.0015, "multi_step": 0.015}
+
+
+def test_a_failed_compile_says_why_in_one_line(monkeypatch):
+    def worker(*args, **kwargs):
+        return subprocess.CompletedProcess(args, 1, stdout="", stderr="Traceback ...\nInductorError: no compiler\n")
+
+    monkeypatch.setattr(subprocess, "run", worker)
+    with pytest.raises(RuntimeError, match="^torch.compile of nn failed: InductorError: no compiler$"):
+        profile.compile_payoff(2, 1, ["nn"])
 
 
 def test_a_compile_pays_when_a_runs_saving_exceeds_its_compile_time():
@@ -48,7 +76,7 @@ def test_a_compile_pays_when_a_runs_saving_exceeds_its_compile_time():
 
 def test_the_stage_writes_its_record_and_block_with_the_step_ratios(tmp_path, capsys):
     page, record = tmp_path / "speed.md", tmp_path / "profile.json"
-    page.write_text(f"before\n{PROFILE_BLOCK.begin}\nold\n{PROFILE_BLOCK.end}\nafter\n")
+    page.write_text(f"before\n{PROFILE_BLOCK.begin}\nOLD BLOCK TEXT\n{PROFILE_BLOCK.end}\nafter\n")
     assert main(["profile", "joint", "--learners", "nn,node", "--compile", "", "--out", str(record),
                  "--readme", str(page)]) == 0
     text = page.read_text()
@@ -58,7 +86,7 @@ def test_the_stage_writes_its_record_and_block_with_the_step_ratios(tmp_path, ca
     page.write_text(f"{PROFILE_BLOCK.begin}\n{PROFILE_BLOCK.end}\n")
     assert main(["profile", "--record", str(record), "--readme", str(page)]) == 0
     assert profile.profile_markdown(loaded) in page.read_text()
-    assert text.startswith("before\n") and text.endswith("after\n") and "old" not in text
+    assert text.startswith("before\n") and text.endswith("after\n") and "OLD BLOCK TEXT" not in text
     rows = [line for line in text.splitlines() if line.startswith("| nn |") or line.startswith("| node |")]
     assert len(rows) == 4 and "| nn | one-sample |" in rows[0] and rows[0].split(" | ")[3] == "1.00"
     assert "| node | multi-step |" in rows[3] and rows[3].split(" | ")[3] == "1.00"
