@@ -23,6 +23,7 @@ from pipeline.evaluation.targets import (
     best_reference,
     plain_learners,
 )
+from pipeline.execution.progress import duration
 from pipeline.records.results import (
     BenchmarkResults,
     EvaluationResults,
@@ -276,9 +277,12 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
     seeds (with their range), and its ratio to the best plain learner's (accel included) and to the
     best of nn and node."""
     proto, models = results.protocol, results.models
+    # Every time in the docs says what it was measured on; an older record does not say.
+    where = ("" if results.machine is None else f"; {duration(results.seconds)} on {results.machine.describe()}, "
+             f"the runs it found finished not counted")
     lines = [f"**{results.dataset}** (benchmark: {proto.seeds} seeds per learner, setting chosen on val among "
              f"{len(proto.lr_factors)} learning rates and the multi-step loss; at most "
-             f"{proto.max_steps} steps, plateau stopping)", ""]
+             f"{proto.max_steps} steps, plateau stopping{where})", ""]
     head = ["learner", "setting", "steps", "stopped", "train s"]
     plain = plain_learners(results)
     best: dict[str, tuple[str | None, float | None]] = {}

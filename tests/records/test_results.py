@@ -240,3 +240,14 @@ def test_the_benchmark_table_names_the_learners_that_ran_to_the_cap():
     cap = record.protocol.epochs * record.protocol.steps_per_epoch
     assert benchmark_summary(record).splitlines()[-1] == \
         f"On the {cap}-step cap, not on a plateau: in every seed {first}; in some {second} (1/2)."
+
+
+def test_the_benchmark_table_says_how_long_it_took_and_on_what_where_the_record_says():
+    from pipeline.records.run import Machine
+
+    record = results.load(DATA / "benchmark_v1.json")
+    assert record.machine is None and benchmark_summary(record).splitlines()[0].endswith("plateau stopping)")
+    timed = dataclasses.replace(record, seconds=125.0, machine=Machine(cpu="AMD EPYC", vendor="AuthenticAMD", cores=2,
+                                                                      mkl_branch="AVX2"))
+    assert benchmark_summary(timed).splitlines()[0].endswith(
+        "; 2 min 5 s on AMD EPYC, 2 cores, the runs it found finished not counted)")
