@@ -76,8 +76,8 @@ print(json.dumps(_compile_side(*json.loads(sys.argv[1]))))
 
 
 def _compile_side(kind: str, n: int, m: int, repeats: int) -> dict[str, dict[str, float]]:
-    """{"eager" | "compiled": {objective: s per step, objective + "_first": s of the first step (Adam's state
-    made, and compiled), objective + "_loss": the first step's loss}} for one kind, in this process."""
+    """{"eager" | "compiled": {objective: s per step, objective + "_first": s of the first step (compiled, on the
+    compiled side), objective + "_loss": the first step's loss}} for one kind, in this process."""
     import torch
 
     out: dict[str, dict[str, float]] = {}
@@ -110,8 +110,8 @@ def compile_payoff(n: int, m: int, kinds: Sequence[str], *, repeats: int = 10) -
                 sides.append(json.loads(done.stdout.strip().splitlines()[-1]))
         cold, warm = sides
 
-        def compile_time(side: dict[str, dict[str, float]]) -> float:  # first step against first step
-            return sum(side["compiled"][o + "_first"] - side["eager"][o + "_first"] for o in OBJECTIVES)
+        def compile_time(side: dict[str, dict[str, float]]) -> float:  # what the first steps add to a run's time
+            return sum(side["compiled"][o + "_first"] - side["eager"][o] for o in OBJECTIVES)
 
         change = max(abs(cold["compiled"][o + "_loss"] / cold["eager"][o + "_loss"] - 1) for o in OBJECTIVES)
         out.append(CompilePayoff(kind, {o: warm["eager"][o] for o in OBJECTIVES},

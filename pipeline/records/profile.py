@@ -45,7 +45,7 @@ class CompilePayoff(Record):
     kind: str
     eager_s: Mapping[str, float]  # per step, by objective
     compiled_s: Mapping[str, float]
-    cold_s: float  # both objectives' first compiled steps less their first eager ones, with an empty inductor cache
+    cold_s: float  # both objectives' first compiled steps less an eager step each, with an empty inductor cache
     warm_s: float  # the same with the cache the cold process left
     loss_change: float  # the largest relative difference of a compiled step's loss from the eager one's
 

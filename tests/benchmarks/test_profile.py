@@ -31,7 +31,7 @@ def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
     assert {op.name: op.calls for op in multi.top}["addmm"] == (hidden + 1) * 8
 
 
-def test_compile_times_are_first_steps_against_first_steps_and_the_loss_change_the_larger(monkeypatch):
+def test_compile_times_are_what_the_first_steps_add_and_the_loss_change_the_larger(monkeypatch):
     sides = iter([  # what the worker prints: a process with an empty cache, then one with the cache it left
         {"eager": {"one_sample": 0.002, "one_sample_first": 0.01, "one_sample_loss": 1.0,
                    "multi_step": 0.02, "multi_step_first": 0.05, "multi_step_loss": 2.0},
@@ -47,7 +47,8 @@ def test_compile_times_are_first_steps_against_first_steps_and_the_loss_change_t
 
     monkeypatch.setattr(subprocess, "run", worker)
     (payoff,) = profile.compile_payoff(2, 1, ["nn"])
-    assert payoff.cold_s == pytest.approx(90.0) and payoff.warm_s == pytest.approx(5.0)
+    # the first compiled steps less an eager step each: (30.01 - 0.002) + (60.05 - 0.02), (2.01 - 0.003) + ...
+    assert payoff.cold_s == pytest.approx(30.008 + 60.03) and payoff.warm_s == pytest.approx(2.007 + 3.02)
     assert payoff.loss_change == pytest.approx(3e-7)
     # the step times are the cached process's, the one a later run is
     assert payoff.eager_s == {"one_sample": 0.003, "multi_step": 0.03}
