@@ -375,7 +375,7 @@ def _number(cell: Cell | None) -> str:
 def ladder_block(record: LadderRecord, split: str = "test") -> str:
     """The README's table for one split: a row per learner by rung, a column per condition but the ablation's
     (``ablation_block``)."""
-    conditions = [c for c in record.conditions if c.window_starts is None]
+    conditions = [c for c in record.conditions if not c.ablation]
     lines = ["| given | learner | " + " | ".join(c.label for c in conditions) + " |",
              "|---|---|" + "---|" * len(conditions)]
     for rung in record.rungs:
@@ -403,7 +403,7 @@ def ladder_block(record: LadderRecord, split: str = "test") -> str:
 def ablation_block(record: LadderRecord) -> str:
     """What the free window starts buy each learner: per ablated column and split, its cell from free starts, from
     the smoother's, and their ratio (below 1: the free starts are better)."""
-    pairs = [(free_column(c, record.conditions), c) for c in record.conditions if c.window_starts is not None]
+    pairs = [(free_column(c, record.conditions), c) for c in record.conditions if c.ablation]
     if not pairs:
         return "This record holds no ablation of the window starts.\n"
     heads = [f"{free.label.removeprefix('noisy q only, ')}, {split}" for free, _ in pairs for split in JUDGED_SPLITS]
@@ -445,7 +445,7 @@ def conclusion_block(record: LadderRecord, split: str = "test") -> str:
     not given the MJCF, and MuJoCo's own floor from the estimated state."""
     lines = []
     without_mjcf = [k for rung in record.rungs[:-1] for k in rung.learners]  # the last rung is given the MJCF
-    for c in (c for c in record.conditions if c.window_starts is None):  # the ablation: ablation_block
+    for c in (c for c in record.conditions if not c.ablation):  # the ablation's: ablation_block
         cells = {k: v for k, v in record.cells[c.name][split].items() if v is not None and v.median is not None}
         if not cells:
             continue

@@ -13,13 +13,11 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 
-from pipeline.benchmarks.speed import best_seconds, step_functions
+from pipeline.benchmarks.speed import best_seconds, process_json, step_functions
 from pipeline.execution.progress import Countdown
 from pipeline.records.profile import (
     PROFILE_SCHEMA,
@@ -33,6 +31,7 @@ from pipeline.records.profile import (
 
 OBJECTIVES = ("one_sample", "multi_step")
 PHASES = ("forward", "backward", "optimizer")
+THREADS = 1  # torch threads of every step measured: the same under any load, as a run's
 
 
 def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top: int = 4) -> list[StepProfile]:
@@ -41,7 +40,7 @@ def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top:
     from torch.profiler import ProfilerActivity, profile, record_function
 
     before = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(THREADS)
     out = []
     try:
         for kind in kinds:
@@ -67,8 +66,7 @@ def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top:
 
 # Run in a fresh process per side: torch.compile's caches live in the process and in TORCHINDUCTOR_CACHE_DIR.
 _WORKER = """\
-import json, sys, torch
-torch.set_num_threads(1)
+import json, sys
 import pipeline
 from pipeline.benchmarks.profile import _compile_side
 print(json.dumps(_compile_side(*json.loads(sys.argv[1]))))
@@ -80,6 +78,7 @@ def _compile_side(kind: str, n: int, m: int, repeats: int) -> dict[str, dict[str
     compiled side), objective + "_loss": the first step's loss}} for one kind, in this process."""
     import torch
 
+    torch.set_num_threads(THREADS)
     out: dict[str, dict[str, float]] = {}
     for side in ("eager", "compiled"):
         torch._dynamo.reset()
@@ -102,12 +101,7 @@ def compile_payoff(n: int, m: int, kinds: Sequence[str], *, repeats: int = 10) -
             env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
             sides = []
             for _ in ("cold", "warm"):
-                done = subprocess.run([sys.executable, "-c", _WORKER, json.dumps([kind, n, m, repeats])], env=env,
-                                      capture_output=True, text=True)
-                if done.returncode != 0:
-                    last = (done.stderr.strip().splitlines() or ["no output"])[-1]
-                    raise RuntimeError(f"torch.compile of {kind} failed: {last}")
-                sides.append(json.loads(done.stdout.strip().splitlines()[-1]))
+                sides.append(process_json(_WORKER, env, f"torch.compile of {kind}", json.dumps([kind, n, m, repeats])))
         cold, warm = sides
 
         def compile_time(side: dict[str, dict[str, float]]) -> float:  # what the first steps add to a run's time
@@ -237,5 +231,5 @@ def measure(models: Sequence[tuple[str, int, int]], kinds: Sequence[str], compil
             compiled += compile_payoff(n, m, (kind,))
             done(i)
     return ProfileRecord(schema_version=PROFILE_SCHEMA, created_utc=created, machine=Machine.here(), load=started,
-                         threads=1, models=tuple(profiles), compile_model=None if compile_model is None else
+                         threads=THREADS, models=tuple(profiles), compile_model=None if compile_model is None else
                          compile_model[0], compiled=tuple(compiled), run=run_budget())

@@ -6,9 +6,9 @@ import dataclasses
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -146,12 +146,25 @@ def training_step_ratios(n: int, m: int, *, reference: str = "nn", **kwargs) -> 
     return {kind: {k: v / seconds[reference][k] for k, v in s.items()} for kind, s in seconds.items()}
 
 
+def process_json(script: str, env: Mapping[str, str], what: str, *args: str) -> Any:
+    """What a fresh Python process running ``script`` (with ``args``) prints as JSON on its last line; a process
+    that fails is a one-line RuntimeError naming ``what`` and the last line of its stderr."""
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", script, *args], env=dict(env), capture_output=True, text=True)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"{what} failed: {last}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def code_path_cost(n: int, m: int,
                    kinds: tuple[str, ...] = ("nn", "structured")) -> dict[str, dict[str, dict[str, float]]]:
     """Step time under the pinned code paths (``pipeline.codepaths``), and under MKL's one branch for every x86
     CPU (``MKL_ANY_CPU``), over each library's own choice for this CPU: {"pinned" | "any_cpu": {kind: {objective:
     ratio}}}. Each side in a fresh process, since the paths are fixed at torch's first use."""
-    import json
     import subprocess
     import sys
 
@@ -168,8 +181,7 @@ def code_path_cost(n: int, m: int,
     runs = {}
     for side, env in (("pinned", {**free, **CODE_PATHS}), ("any_cpu", {**free, **CODE_PATHS, "MKL_CBWR": MKL_ANY_CPU}),
                       ("own", {**free, "MKL_CBWR": "AUTO", "ATEN_CPU_CAPABILITY": own_aten})):
-        done = subprocess.run([sys.executable, "-c", script], env=env, check=True, capture_output=True, text=True)
-        runs[side] = json.loads(done.stdout.strip().splitlines()[-1])
+        runs[side] = process_json(script, env, "the step timing")
     return {side: {k: {o: runs[side][k][o] / runs["own"][k][o] for o in runs["own"][k]} for k in kinds}
             for side in ("pinned", "any_cpu")}
 

@@ -36,6 +36,11 @@ class Condition(Record):
     # declared to sysid). Absent before.
     declared: Mapping[str, Mapping[str, Any]] | None = absent()
 
+    @property
+    def ablation(self) -> bool:
+        """One of the ablation's columns (its window starts fixed), shown in its own block."""
+        return self.window_starts is not None
+
 
 @dataclasses.dataclass(frozen=True)
 class Rung(Record):
