@@ -15,7 +15,8 @@ import json
 import os
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import TypeVar
 
 from pipeline.benchmarks.speed import best_seconds, process_json, step_functions
 from pipeline.execution.progress import Countdown
@@ -32,10 +33,32 @@ from pipeline.records.profile import (
 OBJECTIVES = ("one_sample", "multi_step")
 PHASES = ("forward", "backward", "optimizer")
 THREADS = 1  # torch threads of every step measured: the same under any load, as a run's
+ROUNDS = 5  # the rounds every step of a model is timed in, interleaved
+Key = TypeVar("Key")
 
 
-def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top: int = 4) -> list[StepProfile]:
-    """Every kind's step under each objective: its time, its phases' shares and its ``top`` operators."""
+def timed_rounds(steps: Mapping[Key, Callable[[], object]], *, repeats: int = 10,
+                 rounds: int = ROUNDS) -> dict[Key, tuple[float, ...]]:
+    """Seconds per call of each step in each of ``rounds`` rounds of ``repeats`` calls, after one call of
+    warm-up. Each round times every step once, in turn: a load that comes and goes during the measurement
+    falls on every step of a round alike, so the ratio of two steps within a round is what the load leaves
+    of it, and the rounds' spread of that ratio is how far one measurement can be trusted."""
+    for step in steps.values():
+        step()
+    out: dict[Key, list[float]] = {key: [] for key in steps}
+    for _ in range(rounds):
+        for key, step in steps.items():
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                step()
+            out[key].append((time.perf_counter() - t0) / repeats)
+    return {key: tuple(seconds) for key, seconds in out.items()}
+
+
+def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top: int = 4,
+                  repeats: int = 10, rounds: int = ROUNDS) -> list[StepProfile]:
+    """Every kind's step under each objective: its time in every round (``timed_rounds``, all the kinds'
+    steps interleaved), its phases' shares and its ``top`` operators."""
     import torch
     from torch.profiler import ProfilerActivity, profile, record_function
 
@@ -43,22 +66,21 @@ def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top:
     torch.set_num_threads(THREADS)
     out = []
     try:
-        for kind in kinds:
-            fns = step_functions(kind, n, m)
-            for objective in OBJECTIVES:
-                step = fns[objective]
-                seconds = best_seconds(step)
-                with profile(activities=[ProfilerActivity.CPU]) as prof:
-                    for _ in range(steps):
-                        with record_function("step"):
-                            step()
-                events = prof.key_averages()
-                total = next(e.cpu_time_total for e in events if e.key == "step")
-                phases = {e.key: e.cpu_time_total / total for e in events if e.key in PHASES}
-                ops = sorted((e for e in events if e.key.startswith("aten::")), key=lambda e: -e.self_cpu_time_total)
-                out.append(StepProfile(kind, objective, seconds, {p: phases.get(p, 0.0) for p in PHASES},
-                                       tuple(Op(e.key.removeprefix("aten::"), e.self_cpu_time_total / total,
-                                                e.count / steps) for e in ops[:top])))
+        fns = {(kind, objective): step for kind in kinds for objective, step in step_functions(kind, n, m).items()}
+        times = timed_rounds(fns, repeats=repeats, rounds=rounds)
+        for (kind, objective), step in fns.items():
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                for _ in range(steps):
+                    with record_function("step"):
+                        step()
+            events = prof.key_averages()
+            total = next(e.cpu_time_total for e in events if e.key == "step")
+            phases = {e.key: e.cpu_time_total / total for e in events if e.key in PHASES}
+            ops = sorted((e for e in events if e.key.startswith("aten::")), key=lambda e: -e.self_cpu_time_total)
+            out.append(StepProfile(kind, objective, min(times[kind, objective]), times[kind, objective],
+                                   {p: phases.get(p, 0.0) for p in PHASES},
+                                   tuple(Op(e.key.removeprefix("aten::"), e.self_cpu_time_total / total,
+                                            e.count / steps) for e in ops[:top])))
     finally:
         torch.set_num_threads(before)
     return out
@@ -135,32 +157,54 @@ def _targeted(kind: str, objective: str) -> bool:
     return kind != REFERENCE[objective] and cls.objective == "derivative"  # a learner with a vector field
 
 
+def _references(profiles: Sequence[StepProfile]) -> dict[str, StepProfile]:
+    return {p.objective: p for p in profiles if p.kind == REFERENCE[p.objective]}
+
+
+def _ratio(step: StepProfile, reference: StepProfile) -> str:
+    """The ratio of the two steps' best times, and the range of their ratio over the rounds."""
+    ratios = step.ratios(reference)
+    return f"{step.seconds / reference.seconds:.2f} ({min(ratios):.2f}-{max(ratios):.2f})"
+
+
+def verdict(step: StepProfile, reference: StepProfile) -> str:
+    """``met`` where the step is within ``TARGET_RATIO`` of the reference's in every round, ``missed`` where it is
+    beyond it in every round, and ``unsettled`` where the rounds fall on both sides."""
+    ratios = step.ratios(reference)
+    if max(ratios) <= TARGET_RATIO:
+        return "met"
+    return "missed" if min(ratios) > TARGET_RATIO else "unsettled"
+
+
 def targets_line(profiles: Sequence[StepProfile]) -> str:
-    """The speed targets on one model's profiles: each targeted step's ratio, and which are missed."""
-    ref = {p.objective: p.seconds for p in profiles if p.kind == REFERENCE[p.objective]}
+    """The speed targets on one model's profiles: each targeted step's ratio (of the best times, with its range
+    over the rounds), and which are missed in every round or unsettled by them."""
+    ref = _references(profiles)
     parts = []
     for objective in OBJECTIVES:
-        judged = [(p.kind, p.seconds / ref[objective]) for p in profiles
+        judged = [(p, verdict(p, ref[objective])) for p in profiles
                   if p.objective == objective and objective in ref and _targeted(p.kind, objective)]
         if judged:
-            missed = [k for k, r in judged if r > TARGET_RATIO]
+            named = [f"{word}: {', '.join(p.kind for p, v in judged if v == word)}" for word in ("missed", "unsettled")
+                     if any(v == word for _, v in judged)]
             parts.append(f"{objective.replace('_', '-')} step <= {TARGET_RATIO:g}x {REFERENCE[objective]}'s: "
-                         + ", ".join(f"{k} {r:.2f}" for k, r in judged)
-                         + (f" (missed: {', '.join(missed)})" if missed else " (met)"))
+                         + ", ".join(f"{p.kind} {_ratio(p, ref[objective])}" for p, _ in judged)
+                         + (f" ({'; '.join(named)})" if named else " (met)"))
     return "Targets: " + "; ".join(parts) + ".\n" if parts else ""
 
 
 def profile_block(profile: ModelProfile) -> str:
-    """One model's profiles as a markdown table: step time, its ratio to the objective's ``REFERENCE``, phases and
-    top operators; then the speed targets on them."""
-    ref = {p.objective: p.seconds for p in profile.steps if p.kind == REFERENCE[p.objective]}
+    """One model's profiles as a markdown table: step time, its ratio to the objective's ``REFERENCE`` (with the
+    ratio's range over the rounds), phases and top operators; then the speed targets on them."""
+    ref = _references(profile.steps)
+    rounds = len(profile.steps[0].rounds) if profile.steps else 0
     lines = [f"**{profile.model}** (n={profile.n}, m={profile.m})", "",
-             "| learner | objective | ms per step | x reference's | forward | backward | optimiser | largest self "
-             "times (share, calls per step) |",
+             f"| learner | objective | ms per step | x reference's: best ({rounds} rounds' range) | forward | "
+             f"backward | optimiser | largest self times (share, calls per step) |",
              "|---|---|---|---|---|---|---|---|"]
     for p in profile.steps:
         ops = ", ".join(f"{op.name} {_pct(op.share)} ({op.calls:g})" for op in p.top)
-        ratio = f"{p.seconds / ref[p.objective]:.2f}" if p.objective in ref else "-"
+        ratio = _ratio(p, ref[p.objective]) if p.objective in ref else "-"
         lines.append(f"| {p.kind} | {p.objective.replace('_', '-')} | {p.seconds * 1e3:.3g} | {ratio} | "
                      f"{_pct(p.phases['forward'])} | {_pct(p.phases['backward'])} | {_pct(p.phases['optimizer'])} "
                      f"| {ops} |")

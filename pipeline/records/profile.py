@@ -11,7 +11,7 @@ from pathlib import Path
 from pipeline.records.codec import Record, read_json, write_json
 from pipeline.records.run import Machine
 
-PROFILE_SCHEMA = 1
+PROFILE_SCHEMA = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,9 +25,19 @@ class Op(Record):
 class StepProfile(Record):
     kind: str
     objective: str  # one_sample or multi_step
-    seconds: float  # per step, measured without the profiler
+    seconds: float  # per step, measured without the profiler: the best of ``rounds``
+    # Per step in each round, in round order. A model's rounds interleave its steps (every step once per round),
+    # so the ratio of two steps within one round shares the round's load: ``StepProfile.ratios``.
+    rounds: tuple[float, ...]
     phases: Mapping[str, float]  # the share of the profiled step in its forward, backward and optimizer ranges
     top: tuple[Op, ...]  # the operators with the largest self time, largest first
+
+    def ratios(self, reference: StepProfile) -> tuple[float, ...]:
+        """This step's time over ``reference``'s, round by round."""
+        if len(self.rounds) != len(reference.rounds):
+            raise ValueError(f"{self.kind} and {reference.kind} were timed in {len(self.rounds)} and "
+                             f"{len(reference.rounds)} rounds: not the same rounds")
+        return tuple(s / r for s, r in zip(self.rounds, reference.rounds, strict=True))
 
 
 @dataclasses.dataclass(frozen=True)

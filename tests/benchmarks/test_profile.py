@@ -16,9 +16,9 @@ from pipeline.records.profile import CompilePayoff, RunBudget, StepProfile, load
 
 
 def test_a_step_splits_into_phases_within_it_and_counts_the_mlps_layers():
-    one, multi = profile.profile_steps(2, 1, ["nn"], steps=3, top=50)
+    one, multi = profile.profile_steps(2, 1, ["nn"], steps=3, top=50, repeats=2, rounds=2)
     for p in (one, multi):
-        assert p.seconds > 0
+        assert p.seconds == min(p.rounds) > 0 and len(p.rounds) == 2
         assert all(0 < p.phases[phase] <= 1 for phase in profile.PHASES)
         assert sum(p.phases.values()) <= 1 + 1e-9  # nested in the step, never overlapping
         assert sum(op.share for op in p.top) <= 1 + 1e-9
@@ -89,8 +89,9 @@ def test_the_stage_writes_its_record_and_block_with_the_step_ratios(tmp_path, ca
     assert profile.profile_markdown(loaded) in page.read_text()
     assert text.startswith("before\n") and text.endswith("after\n") and "OLD BLOCK TEXT" not in text
     rows = [line for line in text.splitlines() if line.startswith("| nn |") or line.startswith("| node |")]
-    assert len(rows) == 4 and "| nn | one-sample |" in rows[0] and rows[0].split(" | ")[3] == "1.00"
-    assert "| node | multi-step |" in rows[3] and rows[3].split(" | ")[3] == "1.00"
+    # the references' own ratios are 1 in every round
+    assert len(rows) == 4 and "| nn | one-sample |" in rows[0] and rows[0].split(" | ")[3] == "1.00 (1.00-1.00)"
+    assert "| node | multi-step |" in rows[3] and rows[3].split(" | ")[3] == "1.00 (1.00-1.00)"
 
 
 def test_the_stage_refuses_unknown_learners_and_missing_references(capsys):
@@ -104,7 +105,7 @@ def test_the_stage_refuses_unknown_learners_and_missing_references(capsys):
 
 def test_a_file_that_is_not_a_profile_is_refused_in_one_line(tmp_path):
     path = tmp_path / "profile.json"
-    path.write_text('{"schema_version": 1, "models": [{"model": "joint"}]}')
+    path.write_text('{"schema_version": 2, "models": [{"model": "joint"}]}')
     with pytest.raises(ValueError, match="profile.json: ProfileRecord: lacks") as err:
         load_profile(path)
     assert "\n" not in str(err.value)
@@ -118,7 +119,34 @@ def test_the_speed_targets_judge_the_hamiltonian_one_sample_steps_and_every_fiel
                ("node", "multi_step"): 3.0, ("hnn", "one_sample"): 1.5, ("hnn", "multi_step"): 7.0,
                ("phnn", "one_sample"): 3.0, ("phnn", "multi_step"): 6.0}
     phases = dict.fromkeys(profile.PHASES, 0.3)
-    line = profile.targets_line([StepProfile(k, o, s, phases, ()) for (k, o), s in seconds.items()])
+    line = profile.targets_line([StepProfile(k, o, s, (s, s), phases, ()) for (k, o), s in seconds.items()])
     # node's one-sample step is not judged (only the Hamiltonian family's is), nor nn's multi-step (no field).
-    assert line == ("Targets: one-sample step <= 2x nn's: hnn 1.50, phnn 3.00 (missed: phnn); "
-                    "multi-step step <= 2x node's: hnn 2.33, phnn 2.00 (missed: hnn).\n")
+    assert line == ("Targets: one-sample step <= 2x nn's: hnn 1.50 (1.50-1.50), phnn 3.00 (3.00-3.00) "
+                    "(missed: phnn); multi-step step <= 2x node's: hnn 2.33 (2.33-2.33), phnn 2.00 (2.00-2.00) "
+                    "(missed: hnn).\n")
+
+
+def test_a_target_is_judged_round_by_round_and_unsettled_where_the_rounds_disagree():
+    phases = dict.fromkeys(profile.PHASES, 0.3)
+    nn = StepProfile("nn", "one_sample", 1.0, (1.0, 2.0, 1.5), phases, ())
+    # a load on the second round doubles both steps: their ratio in it is the others'
+    steady = StepProfile("hnn", "one_sample", 1.9, (1.9, 3.8, 2.85), phases, ())
+    # the best times' ratio (2.1 / 1.0) is over 2, but not in the second round's
+    mixed = StepProfile("phnn", "one_sample", 2.1, (2.1, 3.9, 3.2), phases, ())
+    beyond = StepProfile("structured", "one_sample", 2.2, (2.2, 4.5, 3.6), phases, ())
+    assert steady.ratios(nn) == pytest.approx((1.9, 1.9, 1.9))
+    assert [profile.verdict(p, nn) for p in (steady, mixed, beyond)] == ["met", "unsettled", "missed"]
+    line = profile.targets_line([nn, steady, mixed, beyond])
+    assert line == ("Targets: one-sample step <= 2x nn's: hnn 1.90 (1.90-1.90), phnn 2.10 (1.95-2.13), "
+                    "structured 2.20 (2.20-2.40) (missed: structured; unsettled: phnn).\n")
+    with pytest.raises(ValueError, match="not the same rounds"):
+        StepProfile("hnn", "one_sample", 1.0, (1.0,), phases, ()).ratios(nn)
+
+
+def test_the_rounds_interleave_every_step_once_per_round():
+    calls = []
+    steps = {key: (lambda key=key: calls.append(key)) for key in ("a", "b")}
+    times = profile.timed_rounds(steps, repeats=2, rounds=3)
+    assert calls == ["a", "b"] + ["a", "a", "b", "b"] * 3  # a warm-up call each, then round by round
+    assert {key: len(t) for key, t in times.items()} == {"a": 3, "b": 3}
+    assert all(s > 0 for t in times.values() for s in t)
