@@ -46,7 +46,8 @@ def evaluated(joint_h5, tmp_path_factory, fast):
         load_model("joint"), conservative_protocol=True, trajectories=12, seconds=2.0, seed=5))
     for kind in ("nn", "hnn"):
         train(config(kind, **short), conservative, root / "joint_conservative" / kind)
-    evaluate_runs(root / "joint", horizons_s=(0.5, 1.0), max_trajectories=2)
+    # numbers only on the damped joint (its figures are the evaluation tests'), figures on the conservative set
+    evaluate_runs(root / "joint", horizons_s=(0.5, 1.0), max_trajectories=2, figures=False)
     evaluate_runs(root / "joint_conservative", horizons_s=(0.5,), max_trajectories=2)
     return {name: root / name / RESULTS_JSON for name in ("joint", "joint_conservative")}
 
