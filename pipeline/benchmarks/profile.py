@@ -15,10 +15,9 @@ import json
 import os
 import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
-from typing import TypeVar
+from collections.abc import Callable, Sequence
 
-from pipeline.benchmarks.speed import best_seconds, process_json, step_functions
+from pipeline.benchmarks.speed import best_seconds, process_json, step_functions, timed_rounds
 from pipeline.execution.progress import Countdown
 from pipeline.records.profile import (
     PROFILE_SCHEMA,
@@ -34,25 +33,6 @@ OBJECTIVES = ("one_sample", "multi_step")
 PHASES = ("forward", "backward", "optimizer")
 THREADS = 1  # torch threads of every step measured: the same under any load, as a run's
 ROUNDS = 5  # the rounds every step of a model is timed in, interleaved
-Key = TypeVar("Key")
-
-
-def timed_rounds(steps: Mapping[Key, Callable[[], object]], *, repeats: int = 10,
-                 rounds: int = ROUNDS) -> dict[Key, tuple[float, ...]]:
-    """Seconds per call of each step in each of ``rounds`` rounds of ``repeats`` calls, after one call of
-    warm-up. Each round times every step once, in turn: a load that comes and goes during the measurement
-    falls on every step of a round alike, so the ratio of two steps within a round is what the load leaves
-    of it, and the rounds' spread of that ratio is how far one measurement can be trusted."""
-    for step in steps.values():
-        step()
-    out: dict[Key, list[float]] = {key: [] for key in steps}
-    for _ in range(rounds):
-        for key, step in steps.items():
-            t0 = time.perf_counter()
-            for _ in range(repeats):
-                step()
-            out[key].append((time.perf_counter() - t0) / repeats)
-    return {key: tuple(seconds) for key, seconds in out.items()}
 
 
 def profile_steps(n: int, m: int, kinds: Sequence[str], *, steps: int = 10, top: int = 4,

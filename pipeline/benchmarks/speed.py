@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import mujoco
 import numpy as np
@@ -19,6 +22,8 @@ from pipeline.sim.models import Model
 
 if TYPE_CHECKING:
     import torch
+
+Key = TypeVar("Key")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,16 +121,27 @@ def step_functions(kind: str, n: int, m: int, *, batch: int = 512, windows: int 
     return {"one_sample": stepper(one_sample), "multi_step": stepper(multi_step)}
 
 
+def timed_rounds(steps: Mapping[Key, Callable[[], object]], *, repeats: int = 10,
+                 rounds: int = 3) -> dict[Key, tuple[float, ...]]:
+    """Seconds per call of each step in each of ``rounds`` rounds of ``repeats`` calls, after one call of
+    warm-up. Each round times every step once, in turn: a load that comes and goes during the measurement
+    falls on every step of a round alike, so the ratio of two steps within a round is what the load leaves
+    of it, and the rounds' spread of that ratio is how far one measurement can be trusted."""
+    for step in steps.values():
+        step()
+    out: dict[Key, list[float]] = {key: [] for key in steps}
+    for _ in range(rounds):
+        for key, step in steps.items():
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                step()
+            out[key].append((time.perf_counter() - t0) / repeats)
+    return {key: tuple(seconds) for key, seconds in out.items()}
+
+
 def best_seconds(step: Callable[[], object], *, repeats: int = 10, rounds: int = 3) -> float:
     """Seconds per call of ``step`` after one call of warm-up: the best of ``rounds`` rounds of ``repeats``."""
-    step()
-    best = float("inf")
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            step()
-        best = min(best, (time.perf_counter() - t0) / repeats)
-    return best
+    return min(timed_rounds({"step": step}, repeats=repeats, rounds=rounds)["step"])
 
 
 def training_step_seconds(n: int, m: int, *, kinds: tuple[str, ...] | None = None, batch: int = 512,
@@ -149,10 +165,6 @@ def training_step_ratios(n: int, m: int, *, reference: str = "nn", **kwargs) -> 
 def process_json(script: str, env: Mapping[str, str], what: str, *args: str) -> Any:
     """What a fresh Python process running ``script`` (with ``args``) prints as JSON on its last line; a process
     that fails is a one-line RuntimeError naming ``what`` and the last line of its stderr."""
-    import json
-    import subprocess
-    import sys
-
     done = subprocess.run([sys.executable, "-c", script, *args], env=dict(env), capture_output=True, text=True)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -165,9 +177,6 @@ def code_path_cost(n: int, m: int,
     """Step time under the pinned code paths (``pipeline.codepaths``), and under MKL's one branch for every x86
     CPU (``MKL_ANY_CPU``), over each library's own choice for this CPU: {"pinned" | "any_cpu": {kind: {objective:
     ratio}}}. Each side in a fresh process, since the paths are fixed at torch's first use."""
-    import subprocess
-    import sys
-
     from pipeline.codepaths import CODE_PATHS, MKL_ANY_CPU
 
     script = ("import json, sys, torch; torch.set_num_threads(1); import pipeline; "
