@@ -46,7 +46,8 @@ def rollout_key(folder: RunsFolder, source: str, selection: Mapping[str, np.ndar
         "format": CACHE_FORMAT, "source": source, "dataset": folder.runs[0].record.dataset.sha256,
         "coordinates": folder.coordinates.to_dict(), "observed": folder.observed,
         "start_record": folder.start_record, "device": folder.device,
-        "estimator": {"prefix_s": estimate.PREFIX_S, "eps": estimate.EPS, "perturbation": floors.PERTURBATION},
+        "estimator": {"prefix_s": estimate.PREFIX_S, "eps": estimate.EPS, "iterations": estimate.ITERATIONS,
+                      "ftol": estimate.FTOL, "xtol": estimate.XTOL, "perturbation": floors.PERTURBATION},
         "selection": {split: [int(i) for i in idx] for split, idx in selection.items()}, "steps": int(steps),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()

@@ -87,7 +87,7 @@ def val_rmse(roll: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray], d
         q0, v0 = sensors.estimate_state(target[:, : sensors.STATE_WINDOW], ds.dt)
         prefix = ctrl[:, : t0 + 1]
         q0, v0 = estimate.fit_mujoco_start(
-            mj, lambda q, v: roll(q, v, np.tile(prefix, (len(q) // n, 1, 1))), target[:, : t0 + 1], q0, v0)
+            mj, lambda q, v, rows: roll(q, v, prefix[rows]), target[:, : t0 + 1], q0, v0)
         steps = min(steps, target.shape[1] - 1 - t0)
         q = roll(q0, v0, ctrl[:, : t0 + steps + 1])[:, t0:]
     else:

@@ -292,12 +292,14 @@ class RunsFolder:
         return Start(qpos=qpos, qvel=qvel, arrays={}, estimate=estimate_at, ctrl=joined["ctrl_obs"][:, t0:],
                      prefix=prefix, observed=joined[q_key][:, : t0 + 1])
 
-    def _full(self, guess: Start, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every joint's state with the folder's coordinates set to (q, q') and the equalities to the rest."""
-        copies = len(q) // len(guess.qpos)
-        qpos, qvel = np.tile(guess.qpos, (copies, 1)), np.tile(guess.qvel, (copies, 1))
+    def _full(self, guess: Start, q: np.ndarray, v: np.ndarray,
+              rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Every joint's state of the guess's trajectories ``rows`` (default all) with the folder's coordinates
+        set to (q, q') and the equalities to the rest."""
         if not self.coordinates.reduced:
             return q, v
+        rows = np.arange(len(guess.qpos)) if rows is None else rows
+        qpos, qvel = guess.qpos[rows], guess.qvel[rows]
         red = constraints.reduction(self.mj)
         qpos[:, self.mj.jnt_qposadr[red.independent]] = q
         qvel[:, self.mj.jnt_dofadr[red.independent]] = v
@@ -307,14 +309,10 @@ class RunsFolder:
         """The prefix's first record's state that ``roll`` (a Start, records -> q) best fits the prefix from,
         as a Start of the whole rollout from that record (``estimate.fit_start``)."""
         t0, guess = self.start_record, start.prefix
-        n_traj = len(guess.qpos)
 
-        def prefix_rollout(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-            copies = len(q) // n_traj
-            qpos, qvel = self._full(guess, q, v)
-            rows = Start(qpos=qpos, qvel=qvel, arrays={}, estimate=(q, v),
-                         ctrl=np.tile(guess.ctrl[:, : t0 + 1], (copies, 1, 1)))
-            return roll(rows, t0)
+        def prefix_rollout(q: np.ndarray, v: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            qpos, qvel = self._full(guess, q, v, rows)
+            return roll(Start(qpos=qpos, qvel=qvel, arrays={}, estimate=(q, v), ctrl=guess.ctrl[rows, : t0 + 1]), t0)
 
         q0, v0 = estimate.fit_start(prefix_rollout, start.observed, *guess.estimate, eps=eps)
         qpos, qvel = self._full(guess, q0, v0)

@@ -226,9 +226,8 @@ def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windo
     q0, v0 = sensors.estimate_state(target[:, : sensors.STATE_WINDOW], ds.dt)
     layout = simulate.state_layout(mj)
 
-    def roll(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        states = floors.mujoco_rollout(mj, qpos, qvel, np.tile(u, (len(qpos) // len(u), 1, 1)), windows.every,
-                                       threads=cfg.threads)
+    def roll(qpos: np.ndarray, qvel: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        states = floors.mujoco_rollout(mj, qpos, qvel, u[rows], windows.every, threads=cfg.threads)
         return states[..., slice(*layout["qpos"])]
 
     q0, v0 = estimate.fit_mujoco_start(mj, roll, target, q0, v0, iterations=START_ITERATIONS)

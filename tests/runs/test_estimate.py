@@ -19,7 +19,10 @@ def _joint(n: int, seed: int):
     rng = np.random.default_rng(seed)
     q0, v0 = rng.uniform(-0.5, 0.5, (n, 1)), rng.uniform(-1, 1, (n, 1))
     ctrl = rng.uniform(-1, 1, (n, RECORDS, 1))
-    roll = lambda q, v: rollout(mj, q, v, np.tile(ctrl, (len(q) // n, 1, 1)), EVERY)[0]  # noqa: E731
+
+    def roll(q: np.ndarray, v: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        return rollout(mj, q, v, ctrl if rows is None else ctrl[rows], EVERY)[0]
+
     return roll, q0, v0
 
 
@@ -44,6 +47,26 @@ def test_on_noisy_angles_the_fit_beats_the_smoother_at_the_judged_start():
     fit_error = np.median(np.abs(fitted_v_at_t0 - true_v_at_t0))
     smoother_error = np.median(np.abs(smoothed_v[:, 0] - true_v_at_t0))
     assert fit_error < smoother_error / 5
+
+
+def test_a_settled_fit_stops_rolling_out_and_ends_where_the_full_budget_would():
+    roll, q0, v0 = _joint(8, seed=3)
+    truth = roll(q0, v0)
+    observed = truth + np.random.default_rng(4).normal(0, 1e-3, truth.shape)
+    guess = sensors.estimate_state(observed[:, : sensors.STATE_WINDOW], DT)
+    batches = []
+
+    def counted(q, v, rows):
+        batches.append(len(rows))
+        return roll(q, v, rows)
+
+    q, v = estimate.fit_start(counted, observed, *guess)
+    q_all, v_all = estimate.fit_start(roll, observed, *guess, ftol=0.0, xtol=0.0)  # every iteration, every row
+    per_iteration = 2 * q0.shape[1] + 1  # each trajectory and its perturbed copies, then its trial step
+    assert len(batches) < 1 + 2 * estimate.ITERATIONS  # the batch emptied before the cap
+    assert sum(batches) < 8 * (1 + per_iteration * estimate.ITERATIONS)
+    np.testing.assert_allclose(roll(q, v), roll(q_all, v_all), atol=1e-9)
+    np.testing.assert_allclose(q, q_all, atol=1e-9)
 
 
 def test_the_prefix_is_the_same_length_for_every_record_interval():
