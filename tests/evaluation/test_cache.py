@@ -11,6 +11,7 @@ import pytest
 from pipeline.evaluation.cache import FLOORS, RolloutCache, rollout_key, run_source
 from pipeline.evaluation.evaluate import evaluate_runs, keep_rollouts
 from pipeline.kinds import REGISTRY
+from pipeline.runs import estimate
 from pipeline.runs.folder import RunsFolder
 from pipeline.training.train import config, train
 
@@ -58,7 +59,7 @@ def test_rollouts_kept_ahead_are_those_the_evaluation_reads(joint_h5, tmp_path, 
     assert evaluate_runs(runs, cache=cache, **ASKED).to_dict()["splits"] == fresh.to_dict()["splits"]
 
 
-def test_a_rollout_is_kept_under_everything_that_makes_it(joint_h5, tmp_path, fast):
+def test_a_rollout_is_kept_under_everything_that_makes_it(joint_h5, tmp_path, fast, monkeypatch):
     runs = _trained(joint_h5, tmp_path / "runs", fast)
     shutil.copytree(runs / "nn", tmp_path / "copy" / "nn")
     train(config("nn", **{**fast, "epochs": 2, "seed": 1}), joint_h5, tmp_path / "other" / "nn")
@@ -75,6 +76,10 @@ def test_a_rollout_is_kept_under_everything_that_makes_it(joint_h5, tmp_path, fa
                     rollout_key(folder, run_source(nn), selection, steps + 1),
                     rollout_key(folder, FLOORS, selection, steps),
                     rollout_key(folder, run_source(folder.runs[1]), selection, steps)}) == 6
+        for constant in ("PREFIX_S", "EPS", "ITERATIONS", "FTOL", "XTOL"):  # the start estimator's own
+            with monkeypatch.context() as m:
+                m.setattr(estimate, constant, getattr(estimate, constant) * 2)
+                assert rollout_key(folder, run_source(nn), selection, steps) != key, constant
 
 
 def test_an_unreadable_entry_is_made_again(tmp_path):
