@@ -67,6 +67,7 @@ def test_a_settled_fit_stops_rolling_out_and_ends_where_the_full_budget_would():
     assert sum(batches) < 8 * (1 + per_iteration * estimate.ITERATIONS)
     np.testing.assert_allclose(roll(q, v), roll(q_all, v_all), atol=1e-9)
     np.testing.assert_allclose(q, q_all, atol=1e-9)
+    np.testing.assert_allclose(v, v_all, atol=1e-8)
 
 
 def test_the_prefix_is_the_same_length_for_every_record_interval():
