@@ -63,6 +63,9 @@ from pipeline.training.tuning import Tried, halving, winner
 DEFAULT_SETTING = "default"  # the setting of a kind with nothing to search
 SEARCHES = ("grid", "halving")
 HALVING_REDUCTION = 3  # each rung keeps the best third
+# What follows each of a dataset's batches, named in its progress lines: their time to go is the batch's alone.
+AFTER_SEARCH = "the seed runs and their evaluation"
+AFTER_SEEDS = "the seed folders' evaluation"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,7 +296,8 @@ def _halving(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind]
                            for r in rolls for f in factors)
         jobs.append(HalvingJob(data, root / HALVING_DIR / kind.name, kind.name, candidates,
                                protocol.halving_min_epochs))
-    countdown = None if progress is None else Countdown(progress, f"{Path(data).stem}: searches", [0.0] * len(jobs))
+    countdown = None if progress is None else Countdown(progress, f"{Path(data).stem}: searches", [0.0] * len(jobs),
+                                                        then=AFTER_SEARCH)
     done = mapper(_halving_job, jobs, protocol.pool_size, countdown)
     out = {}
     for job, tried in zip(jobs, done, strict=True):
@@ -305,11 +309,12 @@ def _halving(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind]
 
 
 def _countdown(say: Callable[[str], None] | None, what: str, jobs: Sequence[Job],
-               expected: Sequence[float] | None = None) -> Countdown | None:
+               expected: Sequence[float] | None = None, then: str = "") -> Countdown | None:
     """A progress line per finished job of the batch (none without ``say``); the runs already there count as done."""
     if say is None:
         return None
-    return Countdown(say, what, expected or [0.0] * len(jobs), already=[(j.out / RUN_JSON).is_file() for j in jobs])
+    return Countdown(say, what, expected or [0.0] * len(jobs), already=[(j.out / RUN_JSON).is_file() for j in jobs],
+                     then=then)
 
 
 def search(data: Path, root: Path, protocol: Protocol, kinds: Sequence[Kind], *, priors: Mapping[str, str | None],
@@ -337,13 +342,15 @@ def _grid(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind], p
     observed = protocol.observations == "q"
     first_rollout = protocol.rollout_steps if observed else 0
     first = [job(k, f, first_rollout) for k in tunable for f in protocol.lr_factors]
+    rollout_kinds = [k for k in tunable if protocol.rollout_steps and k.multi_step and not observed]
+    then = f"the multi-step search runs, {AFTER_SEARCH}" if rollout_kinds else AFTER_SEARCH
     records = dict(zip([(j.kind, j.out.name) for j in first],
                        mapper(_train_job, first, protocol.pool_size,
-                              _countdown(progress, f"{Path(data).stem}: search runs", first)), strict=True))
+                              _countdown(progress, f"{Path(data).stem}: search runs", first, then=then)),
+                       strict=True))
     best_lr = {k.name: min(protocol.lr_factors, key=lambda f, k=k: _val(records[(k.name,
                                                                                    _setting_name(f, first_rollout))]))
                for k in tunable}
-    rollout_kinds = [k for k in tunable if protocol.rollout_steps and k.multi_step and not observed]
     second = [job(k, best_lr[k.name], protocol.rollout_steps) for k in rollout_kinds]
     # A kind's multi-step run costs in proportion to its one-sample runs: the slowest start first.
     expected = [max(records[(k.name, _setting_name(f, first_rollout))].seconds for f in protocol.lr_factors)
@@ -351,7 +358,7 @@ def _grid(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind], p
     records.update(zip([(j.kind, j.out.name) for j in second],
                        longest_first(mapper, _train_job, second, protocol.pool_size, expected,
                                      _countdown(progress, f"{Path(data).stem}: multi-step search runs", second,
-                                                expected)), strict=True))
+                                                expected, then=AFTER_SEARCH)), strict=True))
     out = {}
     for kind in tunable:
         candidates = {name: _val(r) for (k, name), r in records.items() if k == kind.name}
@@ -376,7 +383,7 @@ def train_seeds(data: Path, root: Path, protocol: Protocol, chosen: Mapping[str,
             jobs.append(Job(data, root / f"seed{seed}" / name, name, options))
     cost = [(expected or {}).get(j.kind, 0.0) for j in jobs]
     records = longest_first(mapper, _train_job, jobs, protocol.pool_size, cost,
-                            _countdown(progress, f"{Path(data).stem}: seed runs", jobs, cost))
+                            _countdown(progress, f"{Path(data).stem}: seed runs", jobs, cost, then=AFTER_SEEDS))
     out: dict[str, list[RunRecord]] = {name: [] for name in chosen}
     for j, r in zip(jobs, records, strict=True):
         out[j.kind].append(r)
@@ -439,7 +446,8 @@ def evaluate_seeds(data: Path, root: Path, protocol: Protocol, *, mapper: Mapper
                 cost.append(2.0 if REGISTRY[run.kind].takes_prior else 1.0)
     say(f"{data}: evaluating {len(folders)} seed folders: {len(jobs)} sources to roll out")
     longest_first(mapper, _keep_rollouts, jobs, protocol.pool_size, cost,
-                  None if progress is None else Countdown(say, f"{Path(data).stem}: sources rolled out", cost))
+                  None if progress is None else Countdown(say, f"{Path(data).stem}: sources rolled out", cost,
+                                                          then="each seed folder's evaluation from them"))
     return mapper(_evaluate_seed, [(f, {**asked, "cache": cache}) for f in folders], protocol.pool_size,
                   None if progress is None else Countdown(say, f"{Path(data).stem}: seed folders evaluated",
                                                           [0.0] * len(folders)))

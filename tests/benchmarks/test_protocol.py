@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.benchmarks.protocol import AFTER_SEARCH, AFTER_SEEDS, Protocol, run_dataset
 from pipeline.evaluation.cache import ROLLOUTS_DIR
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.records.results import BenchmarkProtocol, BenchmarkResults, load
@@ -21,11 +21,12 @@ TINY = dict(learners=("nn", "hnn"), seeds=2, lr_factors=(1.0, 3.0), rollout_step
 def bench(joint_h5, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "joint"
     protocol = Protocol(**TINY, overrides=(("hnn", (("integrator", "midpoint"),)),))
-    return out, protocol, run_dataset(joint_h5, out, protocol).to_dict()
+    lines: list[str] = []
+    return out, protocol, run_dataset(joint_h5, out, protocol, progress=lines.append).to_dict(), lines
 
 
 def test_every_learner_gets_the_same_search_and_seeds(bench):
-    out, protocol, results = bench
+    out, protocol, results, _ = bench
     assert set(results["models"]) == {"nn", "hnn"}
     nn, hnn = results["models"]["nn"], results["models"]["hnn"]
     assert set(nn["search"]) == {"lr1x_roll0", "lr3x_roll0"}  # nn has no field: no multi-step candidate
@@ -44,6 +45,21 @@ def test_every_learner_gets_the_same_search_and_seeds(bench):
     assert len(list((out / ROLLOUTS_DIR).glob("*.npz"))) == 1 + len(results["models"]) * protocol.seeds
     record = load(out / RESULTS_JSON)
     assert isinstance(record, BenchmarkResults) and record.models["hnn"].setting == hnn["setting"]
+
+
+def test_each_batchs_time_to_go_names_what_the_dataset_does_after_it(bench):
+    lines = bench[3]
+
+    def batch(what: str) -> list[str]:
+        return [line for line in lines if line.startswith(f"joint: {what}: ")]
+
+    for what, then in (("search runs", f"the multi-step search runs, {AFTER_SEARCH}"),
+                       ("multi-step search runs", AFTER_SEARCH), ("seed runs", AFTER_SEEDS)):
+        counted = batch(what)
+        assert counted, what
+        assert all(line.endswith(f" to go before {then}") for line in counted[:-1]), counted
+        assert counted[-1].endswith(" done")  # the last says only that its batch is done
+    assert not any(" before " in line for line in batch("seed folders evaluated"))  # nothing follows
 
 
 def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_first_rung(joint_h5, tmp_path):
@@ -78,7 +94,7 @@ def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_fi
 
 
 def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
-    out, protocol, results = bench
+    out, protocol, results, _ = bench
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob(RUN_JSON)}
     again = run_dataset(joint_h5, out, protocol).to_dict()
     assert {p: p.stat().st_mtime_ns for p in out.rglob(RUN_JSON)} == stamps
@@ -88,7 +104,7 @@ def test_a_finished_benchmark_resumes_without_training_again(bench, joint_h5):
 def test_a_run_trained_again_is_evaluated_again(bench, joint_h5):
     import shutil
 
-    out, protocol, results = bench
+    out, protocol, results, _ = bench
     seed = out / "seed0"
     evaluated = (seed / RESULTS_JSON).stat().st_mtime_ns
     untouched = (out / "seed1" / RESULTS_JSON).stat().st_mtime_ns
@@ -156,7 +172,7 @@ def test_the_headline_is_each_learners_ratio_to_the_best_plain_one_and_hnns_ener
     from pipeline.evaluation.report import benchmark_headline
     from pipeline.records import results as records
 
-    out, _, raw = bench
+    out, _, raw, _ = bench
     record = records.load(out / "results.json")
     text = benchmark_headline([record])
     nn, hnn = (raw["models"][k]["q_rmse"]["test"]["5s"] for k in ("nn", "hnn"))
