@@ -20,8 +20,8 @@ SMOOTHER = "smoother"  # the estimators by name, as results.json records them
 PREFIX_FIT = "prefix_fit"
 ITERATIONS = 10  # Levenberg-Marquardt iterations: 2n unknowns converge in a few
 EPS = 1e-6  # forward differences' step on (q, q'), in float64
-# A trajectory's fit stops once a step gains this little of its cost or moves its state this little: Gauss-Newton
-# on forward differences of EPS contracts by about EPS per iteration there, so what is left is float64 rounding.
+# A trajectory's fit stops once a step gains this little of its cost or moves its state this little: what further
+# iterations change is then at float64's rounding (tests/runs/test_estimate.py holds it to the full budget's fit).
 FTOL = 1e-10
 XTOL = 1e-10
 
