@@ -20,8 +20,9 @@ SMOOTHER = "smoother"  # the estimators by name, as results.json records them
 PREFIX_FIT = "prefix_fit"
 ITERATIONS = 10  # Levenberg-Marquardt iterations: 2n unknowns converge in a few
 EPS = 1e-6  # forward differences' step on (q, q'), in float64
-# A trajectory's fit stops once a step gains this little of its cost or moves its state this little: what further
-# iterations change is then at float64's rounding (tests/runs/test_estimate.py holds it to the full budget's fit).
+# A trajectory's fit stops once a step gains this little of its cost or moves its state this little: further
+# iterations would move the state far less than any encoder's noise (tests/runs/test_estimate.py holds the
+# settled fit to the full budget's).
 FTOL = 1e-10
 XTOL = 1e-10
 
