@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "pipeline"
+KIND = "<a kind>"  # every file of pipeline/kinds but its __init__ (the registry): a new kind edits nothing here
 
 # The stages, bottom to top (a folder each), and inside each its modules bottom to top. A module may
 # import from earlier stages, and from earlier modules of its own stage, never from a later one.
@@ -21,15 +22,17 @@ STAGES = [
              {"simulate"}, {"floors", "stepping"}]),
     ("execution", [{"local", "distributed", "progress"}]),  # where batches of jobs run, and their progress lines
     # logs are read, imported, and written as a logger would (which the LeRobot export reuses)
-    ("data", [{"schema", "sensors"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"}, {"logger"},
-              {"export"}]),
+    ("data", [{"schema", "sensors"}, {"writer"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"},
+              {"logger"}, {"export"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     # run folders: written by training, read after
-    ("runs", [{"checkpoint", "predictions", "estimate"}, {"kind"}, {"folder"}]),
+    ("runs", [{"curves", "options"}, {"checkpoint", "predictions", "estimate"}, {"prior", "validation"}, {"writer"},
+              {"kind"}, {"folder"}]),
     # the fitting only
-    ("training", [{"curves", "splits"}, {"config"}, {"start", "sysid", "shooting", "residual"}, {"train"}, {"tuning"}]),
-    # every kind of model, one file each; __init__: the registry
-    ("kinds", [{"learned", "sysid"}, {"residual"}, {"__init__"}]),
+    ("training", [{"splits", "schedule"}, {"config", "sysid_config"}, {"start", "sysid_parameters", "shooting"},
+                  {"sysid", "residual"}, {"train"}, {"tuning"}]),
+    # every kind of model, one file each (KIND: any of them, none importing another); __init__: the registry
+    ("kinds", [{KIND}, {"__init__"}]),
     ("evaluation", [{"metrics", "cache"}, {"identification", "figures"}, {"targets"}, {"report"}, {"compare"},
                     {"drawn"}, {"evaluate"}]),
     ("replay", [{"scene"}, {"content", "style", "stream"}, {"blueprint", "spatial", "plots"}, {"recording"},
@@ -51,6 +54,8 @@ def _module(path: Path) -> tuple[str, str]:
     parts = path.relative_to(PACKAGE).with_suffix("").parts
     if parts[0] == "learners":
         return "learners", "learners"
+    if parts[0] == "kinds" and parts[1] != "__init__":
+        return "kinds", KIND
     if len(parts) == 1:
         return parts[0], parts[0]
     return parts[0], parts[1]
@@ -62,6 +67,8 @@ def _resolve(dotted: list[str]) -> tuple[str, str] | None:
         return None
     if dotted[0] == "learners":
         return "learners", "learners"
+    if dotted[0] == "kinds" and len(dotted) > 1:
+        return "kinds", KIND
     if len(dotted) == 1:
         return (dotted[0], dotted[0]) if (dotted[0], dotted[0]) in RANK else (dotted[0], "__init__")
     return dotted[0], dotted[1]
@@ -75,8 +82,8 @@ def _imports(path: Path) -> set[tuple[str, str]]:
             dotted = node.module.split(".")[1:]
             if len(dotted) == 1 and dotted[0] != "learners" and (dotted[0], dotted[0]) not in RANK:
                 # from pipeline.sim import plan: a module; from pipeline.kinds import REGISTRY: the package's own
-                out.update((dotted[0], alias.name if (PACKAGE / dotted[0] / f"{alias.name}.py").is_file()
-                            else "__init__") for alias in node.names)
+                out.update(_resolve([dotted[0], alias.name]) if (PACKAGE / dotted[0] / f"{alias.name}.py").is_file()
+                           else (dotted[0], "__init__") for alias in node.names)
             elif not dotted:  # from pipeline import sim, learners (not __version__, a constant)
                 out.update(r for alias in node.names if not alias.name.startswith("__")
                            and (r := _resolve([alias.name])) is not None)
@@ -109,6 +116,30 @@ def test_imports_come_from_earlier_stages_and_modules(path):
         assert imported in RANK, f"{module} imports {imported}, which has no place"
         assert RANK[imported] < RANK[module], f"{'.'.join(module)} {RANK[module]} imports " \
                                               f"{'.'.join(imported)} {RANK[imported]}: a later module"
+
+
+def _kind_imports(path: Path) -> set[str]:
+    """The kind files of pipeline/kinds a file imports, by name."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("pipeline.kinds"):
+            dotted = node.module.split(".")[2:]
+            out.update(dotted[:1] if dotted else
+                       {a.name for a in node.names if (PACKAGE / "kinds" / f"{a.name}.py").is_file()})
+    return out
+
+
+@pytest.mark.parametrize("path", sorted(p for p in (PACKAGE / "kinds").glob("*.py") if p.name != "__init__.py"),
+                         ids=lambda p: p.stem)
+def test_a_kind_imports_no_other_kind(path):
+    assert _kind_imports(path) <= {path.stem}, f"{path.stem} imports the kind(s) {_kind_imports(path) - {path.stem}}"
+
+
+def test_the_kind_check_finds_a_kind_importing_another(tmp_path):
+    """The check above can fail: a kind file importing another kind is found."""
+    path = tmp_path / "toy.py"
+    path.write_text("from pipeline.kinds.sysid import rollout\nfrom pipeline.kinds import learned\n")
+    assert _kind_imports(path) == {"sysid", "learned"}
 
 
 def test_the_learners_import_nothing_else_of_the_package():

@@ -186,9 +186,9 @@ def test_the_ladder_runs_on_the_imported_file(logs, tmp_path, capsys):
     from pipeline.benchmarks import ladder
     from pipeline.records.ladder import load_ladder
 
-    budget = ["--set", "sysid:trajectories=1", "--set", "sysid:max_iters=1", "--set", "sysid:threads=1",
+    budget = ["--set", "sysid:trajectories=1", "--set", "sysid:max_iters=1", "--set", "sysid:rollout_threads=1",
               "--set", "residual:steps=2", "--set", "residual:windows=2", "--set", "residual:window_s=0.1",
-              "--set", "residual:validate_every=2", "--set", "residual:threads=1"]
+              "--set", "residual:validate_every=2", "--set", "residual:rollout_threads=1"]
     argv = ["ladder", "--data", str(logs["csv"]), "--prior", str(PRIOR), "--out", str(tmp_path / "ladder"),
             "--learners", "accel,sysid,residual", "--seeds", "1", "--lr-factors", "1", "--rollout-steps", "2",
             "--search-epochs", "1", "--epochs", "1", "--steps-per-epoch", "2", "--patience", "1", "--workers", "1",

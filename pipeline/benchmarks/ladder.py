@@ -42,13 +42,13 @@ from pipeline.records.run import RUN_JSON, Machine, read_run
 from pipeline.sim.floors import FROM_ESTIMATE, FROM_SMOOTHER
 
 LADDER_JSON = "ladder.json"
-RUNGS = (
-    Rung("nothing", ("nn", "node", "accel")),
-    Rung("energy structure", ("hnn", "phnn", "structured")),
-    Rung("the topology", ("physical",)),
-    Rung("the nominal MJCF", ("sysid", "residual")),
-)
+# One rung per thing a kind is given beside the data (``Kind.given``), in the order the registry first meets each.
+RUNGS = tuple(Rung(given, REGISTRY.where(lambda k, g=given: k.given == g))
+              for given in dict.fromkeys(k.given for k in REGISTRY.values()))
 KINDS = tuple(k for rung in RUNGS for k in rung.learners)
+# The learners the ladder's own targets compare: the fitted MJCF and the residual on top of it.
+FIT = REGISTRY.where(lambda k: k.fits_prior)[0]
+RESIDUAL = REGISTRY.where(lambda k: k.takes_prior and not k.fits_prior)[0]
 HORIZON = horizon_label(REFERENCE_HORIZON_S)
 CONDITIONS = (
     Condition("exact_nominal", "exact labels, nominal model", "nominal", "exact"),
@@ -63,7 +63,7 @@ CONDITIONS = (
     # What a researcher who knows the finger's tendons can go slack declares (the plant's slack, not its value):
     # does it move the fit toward the floor?
     Condition("q_plant_slack", "noisy q only, the plant, its tendons' slack declared to sysid", "plant", "q",
-              declared={"sysid": {"slack": "flexor,extensor"}}),
+              declared={FIT: {"slack": "flexor,extensor"}}),
 )
 EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED, PLANT_SLACK = (c.name for c in CONDITIONS)
 TRUTH, OBSERVED = "the exact truth", "the observed q"  # what the cells are judged against
@@ -74,8 +74,6 @@ DATA_CONDITIONS = (
     Condition("q_data_smoothed", "noisy q only, the data, smoother's window starts", "data", "q",
               window_starts="smoothed"),
 )
-# The learners the ladder's own targets compare: the fitted MJCF and the residual on top of it.
-FIT, RESIDUAL = RUNGS[-1].learners
 
 
 def _with(protocol: Protocol, kinds: Sequence[str], **fields: Any) -> Protocol:
@@ -207,7 +205,7 @@ def table(conditions: Mapping[str, Sequence[BenchmarkResults]]) -> dict[str, dic
         for split in JUDGED_SPLITS:
             spreads = {k: models[k].q_rmse[split][HORIZON] for k in KINDS
                        if k in models and split in models[k].q_rmse}
-            plain = [s.median for k, s in spreads.items() if models[k].family == "plain" and s.median is not None]
+            plain = [s.median for k, s in spreads.items() if REGISTRY[k].reference and s.median is not None]
             best = min(plain) if plain else None
             out[name][split] = {k: None if k not in spreads else
                                 Cell(spreads[k].median, spreads[k].min, spreads[k].max,
@@ -240,8 +238,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                    "parameter's error (%)", max(fit_errors.values()) if fit_errors else None, 2.0,
                    cells[NOMINAL]["test"][FIT] is not None)]
     median = lambda c: None if c is None else c.median  # noqa: E731
-    structured_families = ("hamiltonian", "physical")  # judged against the plain ones
-    structured = [k for k in KINDS if REGISTRY[k].family in structured_families]
+    structured = [k for k in KINDS if REGISTRY[k].structured]  # judged against the plain ones
     for split in JUDGED_SPLITS:
         exact, nominal, plant = cells[EXACT][split], cells[NOMINAL][split], cells[PLANT][split]
         out.append(_target("sysid_vs_floor", split, "sysid on the nominal model from noisy q over MuJoCo from the "
@@ -268,7 +265,8 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
         out.append(_target("residual_vs_plain", split, "residual on the plant over the best plain learner",
                            None if plant[RESIDUAL] is None else plant[RESIDUAL].ratio, 0.2,
                            plant[RESIDUAL] is not None))
-        for kind in KINDS:
+        # A kind given the MJCF is exact on exact labels of its own model (a fit of zero error): no ratio to take.
+        for kind in (k for k in KINDS if not REGISTRY[k].takes_prior):
             out.append(_target(f"q_only_vs_exact {kind}", split, f"{kind} trained on noisy q over itself on exact "
                                f"labels, nominal model", _ratio(median(nominal[kind]), median(exact[kind])), 2.0,
                                nominal[kind] is not None and exact[kind] is not None))

@@ -33,7 +33,7 @@ def add_models(sub: argparse._SubParsersAction) -> None:
 def _data(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from pipeline.data import dataset
+    from pipeline.data import dataset, writer
     from pipeline.data import generate as data
     from pipeline.sim import plan, simulate
 
@@ -47,7 +47,7 @@ def _data(args: argparse.Namespace) -> int:
     total = sum(plan.split_sizes(cfg).values())
     with contextlib.ExitStack() as stack:
         if ray_cfg is not None:
-            dataset.check_output(args.out, overwrite=args.overwrite)  # a bad path: before Ray starts
+            writer.check_output(args.out, overwrite=args.overwrite)  # a bad path: before Ray starts
             stack.enter_context(distributed.connect(ray_cfg))  # before the file: no temporary while Ray starts
         bar = stack.enter_context(tqdm(total=total, desc=f"{model.name} rollouts", unit="traj", disable=args.quiet,
                                        leave=False))

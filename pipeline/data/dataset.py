@@ -1,8 +1,9 @@
-"""Versioned, self-describing HDF5 datasets of ground-truth rollouts: writer and lazy reader.
+"""Versioned, self-describing HDF5 datasets of ground-truth rollouts or recorded logs: the lazy reader.
 
-Layout (schema version 2, documented in docs/data.md):
+``pipeline.data.writer`` writes every file. Layout (schema version 2, documented in docs/data.md):
 
-    /model_xml                  the model's MJCF text, the model as simulated (string dataset)
+    /model_xml                  the model's MJCF text (string dataset): the model as simulated, or an import's MJCF
+                                as its user wrote it
     /paper_table                (750, 4) [q, p, q', p'], single-joint models only
     /constraint_matrix          (nv, n_ind) constant d q / d q_ind, affine joint equalities only
     /<split>/time               (T,) s
@@ -18,31 +19,27 @@ Layout (schema version 2, documented in docs/data.md):
                                 ``simulated`` (or absent) where the exact arrays are stored, ``none``
                                 in an observation-only file (``pipeline import``: a real finger's logs),
                                 which holds ``q_obs``, ``q_obs_ind`` and ``ctrl_obs`` alone
+
+``model_sha256`` means one thing in every file: the sha256 of the ``/model_xml`` text as stored (UTF-8), which
+``pipeline check`` verifies.
 """
 
 from __future__ import annotations
 
-import contextlib
-import datetime
 import json
 import os
-import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import h5py
-import mujoco
 import numpy as np
 
-from pipeline.data import schema, sensors
-from pipeline.files import atomic_path
+from pipeline.data.schema import SCHEMA_VERSION, DatasetError
+from pipeline.data.writer import write as write  # the in-memory writer, where the reader's callers look for it
 from pipeline.records.run import Coordinates, TrainedOn
-from pipeline.sim import constraints
-from pipeline.sim.models import Model, actuator_names, joint_names
-from pipeline.sim.plan import SPLITS, DataConfig, Plan
+from pipeline.sim.plan import SPLITS, DataConfig
 
-SCHEMA_VERSION = 2
 UPGRADABLE = (1,)  # versions ``python -m pipeline upgrade`` turns into this one
 SPLIT_ARRAYS = (
     "q", "qdot", "qacc", "p", "pdot", "ctrl", "qfrc_passive", "qfrc_actuator", "qfrc_bias", "qfrc_constraint",
@@ -56,152 +53,6 @@ COORDINATES = ("auto", "independent", "full")
 TRUTH_SIMULATED, TRUTH_NONE = "simulated", "none"
 # What an observation-only file holds per split: the observations, and the times and provenance of its records.
 OBSERVED_ARRAYS = ("q_obs", "q_obs_ind", "ctrl_obs")
-
-
-class DatasetError(ValueError):
-    """A dataset file that cannot be read as this schema (one-line message naming the file)."""
-
-
-def check_output(path: Path, *, overwrite: bool) -> Path:
-    """Validates an output path before any work is done.
-
-    Raises:
-        DatasetError: an existing file without ``overwrite``, a missing or unwritable folder.
-    """
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise DatasetError(f"{path} exists: pass --overwrite to replace it")
-    if path.is_dir():
-        raise DatasetError(f"{path} is a directory, expected a file path")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise DatasetError(f"cannot write {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise DatasetError(f"cannot write {path}: folder {parent} is not writable")
-    return path
-
-
-def _versions() -> dict[str, str]:
-    import pipeline
-
-    return {"pipeline": pipeline.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
-            "h5py": h5py.__version__, "python": sys.version.split()[0]}
-
-
-class Writer:
-    """Streams a dataset into a temporary file beside ``path``, renamed into place on success.
-
-    Use as a context manager and ``put`` pieces of trajectories as they are simulated; an
-    exception inside the block leaves no partial file and any existing ``path`` untouched.
-    """
-
-    def __init__(self, path: Path, model: Model, cfg: DataConfig, plan: Plan, *, overwrite: bool = False,
-                 paper_table: np.ndarray | None = None):
-        self.path = check_output(path, overwrite=overwrite)
-        self.model, self.cfg, self.plan, self.paper_table = model, cfg, plan, paper_table
-        self._stack = contextlib.ExitStack()
-        self._f: h5py.File | None = None
-        self._red = constraints.reduction(model.mj)
-
-    def __enter__(self) -> Writer:
-        with contextlib.ExitStack() as stack:
-            tmp = stack.enter_context(atomic_path(self.path))
-            self._f = stack.enter_context(h5py.File(tmp, "w"))
-            self._header()
-            self._stack = stack.pop_all()
-        return self
-
-    def __exit__(self, *exc) -> bool | None:
-        return self._stack.__exit__(*exc)
-
-    def _header(self) -> None:
-        f, model, cfg = self._f, self.model, self.cfg
-        mj = model.mj
-        red = self._red
-        jnames = joint_names(mj)
-        dt = mj.opt.timestep * cfg.record_every
-        f.attrs.update(
-            schema_version=SCHEMA_VERSION,
-            model_name=model.name,
-            model_sha256=model.sha256,
-            mujoco_version=mujoco.__version__,
-            timestep=mj.opt.timestep,
-            record_every=cfg.record_every,
-            record_dt=dt,
-            integrator=mujoco.mjtIntegrator(mj.opt.integrator).name.removeprefix("mjINT_"),
-            seed=cfg.seed,
-            config=cfg.to_json(),
-            joint_names=jnames,
-            actuator_names=actuator_names(mj),
-            independent_joints=[jnames[j] for j in red.independent],
-            versions=json.dumps(_versions(), sort_keys=True),
-            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        )
-        f.create_dataset("model_xml", data=model.xml, dtype=h5py.string_dtype())
-        if self.paper_table is not None:
-            d = f.create_dataset("paper_table", data=self.paper_table)
-            d.attrs["columns"] = ["q", "p", "qdot", "pdot"]
-            d.attrs["units"] = [schema.describe(mj, k)["units"][0] for k in ("q", "p", "qdot", "pdot")]
-            d.attrs["dt"] = dt
-        matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
-        if matrix is not None:
-            d = f.create_dataset("constraint_matrix", data=matrix)
-            d.attrs["rows"] = schema.describe(mj, "q")["names"]
-            d.attrs["columns"] = schema.describe(mj, "q_ind", red)["names"]
-        for split in SPLITS:
-            n = len(self.plan.qpos0[split])
-            if n == 0:
-                continue
-            g = f.create_group(split)
-            T = self.plan.ctrl[split].shape[1]
-            g.create_dataset("time", data=dt * np.arange(T)).attrs.update(schema.describe(mj, "time"))
-            excitation = [json.dumps(e, sort_keys=True) for e in self.plan.excitation[split]]
-            g.create_dataset("excitation", data=excitation, dtype=h5py.string_dtype())
-            g.attrs["trajectories"] = n
-
-    def put(self, split: str, lo: int, hi: int, arrays: Mapping[str, np.ndarray]) -> None:
-        """Writes trajectories lo..hi-1 of ``split``; datasets are created on first use."""
-        g = self._f[split]
-        n = int(g.attrs["trajectories"])
-        if sensors.observed(self.cfg):
-            independent = None if self._red.is_trivial else self.model.mj.jnt_qposadr[self._red.independent]
-            arrays = {**arrays, **sensors.observe(self.cfg, split, lo, arrays, independent)}
-        for key, arr in arrays.items():
-            if key not in g:
-                shape = (n, *arr.shape[1:])
-                d = g.create_dataset(key, shape=shape, dtype=np.float64, chunks=(1, *arr.shape[1:]),  # one per chunk
-                                     compression="gzip", compression_opts=1, shuffle=True)
-                d.attrs.update(schema.describe(self.model.mj, key, self._red))
-                if key in sensors.OBSERVATIONS:
-                    d.attrs.update(sensors.describe(self.cfg, key))
-            g[key][lo:hi] = arr
-
-
-def write(
-    path: Path,
-    model: Model,
-    cfg: DataConfig,
-    splits: Mapping[str, Mapping[str, np.ndarray]],
-    plan: Plan,
-    *,
-    overwrite: bool = False,
-    paper_table: np.ndarray | None = None,
-) -> Path:
-    """Writes in-memory splits atomically (see ``Writer``).
-
-    Args:
-        path: the ``.h5`` file to write.
-        model: the model the data came from (its MJCF text and hash are stored).
-        cfg: the generation config (stored as JSON).
-        splits: {split: arrays} from ``pipeline.sim.simulate.generate``.
-        plan: the plan that produced them (excitation parameters are stored).
-        overwrite: replace an existing file.
-        paper_table: optional (750, 4) table for single-joint models.
-    """
-    with Writer(path, model, cfg, plan, overwrite=overwrite, paper_table=paper_table) as w:
-        for split, arrays in splits.items():
-            w.put(split, 0, len(arrays["q"]), arrays)
-    return w.path
 
 
 class Dataset:

@@ -3,7 +3,7 @@
 ``prepare`` turns a model and the user's choices into what is simulated (the model itself, or its
 conservative variant under the conservative protocol) and its config; ``generate_file`` writes
 it. The pieces are ``pipeline.sim.plan`` (what), ``pipeline.sim.simulate`` (how) and
-``pipeline.data.dataset`` (the file format).
+``pipeline.data.writer`` (the file format).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from typing import Any
 import h5py
 
 from pipeline.data import schema
-from pipeline.data.dataset import PER_TRAJECTORY, SCHEMA_VERSION, UPGRADABLE, DatasetError, Writer, check_output
+from pipeline.data.dataset import PER_TRAJECTORY, SCHEMA_VERSION, UPGRADABLE, DatasetError
+from pipeline.data.writer import Header, Writer, check_output
 from pipeline.files import atomic_path
 from pipeline.sim import models, simulate
 from pipeline.sim.models import Model, check_supported, conservative
@@ -69,7 +70,7 @@ def generate_file(path: Path, model: Model, cfg: DataConfig, *, overwrite: bool 
     check_output(path, overwrite=overwrite)
     p = plan(model, cfg)
     table = simulate.paper_table(model, record_every=cfg.record_every) if model.mj.nv == 1 else None
-    with Writer(path, model, cfg, p, overwrite=overwrite, paper_table=table) as w, \
+    with Writer(path, Header.simulated(model, cfg, p, paper_table=table), overwrite=overwrite) as w, \
             contextlib.closing(chunks(model, cfg, p)) as stream:
         for split, lo, hi, arrays in stream:
             w.put(split, lo, hi, arrays)

@@ -35,20 +35,18 @@ each source's sha256, the mapping, the units, the resampling and the trajectorie
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import h5py
 import mujoco
 import numpy as np
 
-from pipeline.data import schema, sensors
-from pipeline.data.dataset import SCHEMA_VERSION, TRUTH_NONE, _versions, check_output
+from pipeline.data import sensors
+from pipeline.data.dataset import TRUTH_NONE
 from pipeline.data.logs import Episode, Log, LogError, read_log
-from pipeline.files import atomic_path
+from pipeline.data.writer import Header, Writer, check_output, text_sha256
 from pipeline.sim import constraints
 from pipeline.sim.models import Model, actuator_names, check_supported, joint_names
 from pipeline.sim.plan import SPLITS
@@ -425,55 +423,29 @@ def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportCon
     done = _trajectories(mj, logs, cfg)
     splits = assign(len(done.trajectories), cfg)
     xml = Path(model.path).read_text()  # as the user wrote it: sysid's fitted.xml keeps its layout and comments
-    provenance = {**done.provenance, "model": {"path": str(model.path), "name": model.name, "sha256": _digest(xml)},
+    provenance = {**done.provenance, "model": {"path": str(model.path), "name": model.name, "sha256": text_sha256(xml)},
                   "splits": splits}
-    _write(out, mj, model.name, xml, cfg, done, splits, provenance)
+    _write(out, model, xml, cfg, done, splits, provenance, overwrite=overwrite)
     return Imported(path=out, splits={s: len(v) for s, v in splits.items()},
                     records=provenance["resampling"]["records"], dt=done.dt, provenance=provenance)
 
 
-def _digest(text: str) -> str:
-    import hashlib
-
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _write(out: Path, mj: mujoco.MjModel, name: str, xml: str, cfg: ImportConfig, done: _Resampled,
-           splits: Mapping[str, list[int]], provenance: dict) -> None:
-    trajectories, dt, every = done.trajectories, done.dt, done.every
+def _write(out: Path, model: Model, xml: str, cfg: ImportConfig, done: _Resampled, splits: Mapping[str, list[int]],
+           provenance: dict, *, overwrite: bool) -> None:
+    """The observations through the one writer (``pipeline.data.writer``), a trajectory at a time."""
+    mj, trajectories = model.mj, done.trajectories
     red = constraints.reduction(mj)
-    jnames = joint_names(mj)
-    with atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs.update(
-            schema_version=SCHEMA_VERSION, truth=TRUTH_NONE, model_name=name, model_sha256=_digest(xml),
-            mujoco_version=mujoco.__version__, timestep=mj.opt.timestep, record_every=every, record_dt=dt,
-            integrator=mujoco.mjtIntegrator(mj.opt.integrator).name.removeprefix("mjINT_"), seed=cfg.seed,
-            config=cfg.to_json(), joint_names=jnames, actuator_names=actuator_names(mj),
-            independent_joints=[jnames[j] for j in red.independent], versions=json.dumps(_versions(), sort_keys=True),
-            created_utc=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            provenance=json.dumps(provenance, sort_keys=True))
-        f.create_dataset("model_xml", data=xml, dtype=h5py.string_dtype())
-        matrix = None if red.is_trivial else constraints.linear_matrix(mj, red)
-        if matrix is not None:
-            d = f.create_dataset("constraint_matrix", data=matrix)
-            d.attrs["rows"] = schema.describe(mj, "q")["names"]
-            d.attrs["columns"] = schema.describe(mj, "q_ind", red)["names"]
-        independent = mj.jnt_qposadr[red.independent]
+    recorded = {key: {"observation_of": of, "noise_model": RECORDED_NOISE} for key, of in sensors.OBSERVATIONS.items()}
+    header = Header(model_name=model.name, model_xml=xml, mj=mj, record_every=done.every, seed=cfg.seed,
+                    config=cfg.to_json(), excitation={s: [{**trajectories[i].source, "index": i} for i in indices]
+                                                      for s, indices in splits.items()},
+                    records={s: len(trajectories[indices[0]].q) for s, indices in splits.items()}, truth=TRUTH_NONE,
+                    provenance=provenance, attributes=recorded)
+    with Writer(out, header, overwrite=overwrite) as w:
         for split, indices in splits.items():
-            g = f.create_group(split)
-            g.attrs["trajectories"] = len(indices)
-            chosen = [trajectories[i] for i in indices]
-            records = len(chosen[0].q)
-            g.create_dataset("time", data=dt * np.arange(records)).attrs.update(schema.describe(mj, "time"))
-            g.create_dataset("excitation", data=[json.dumps({**t.source, "index": i}, sort_keys=True)
-                                                 for i, t in zip(indices, chosen, strict=True)],
-                             dtype=h5py.string_dtype())
-            q = np.stack([t.q for t in chosen])
-            arrays = {"q_obs": q, "ctrl_obs": np.stack([t.ctrl for t in chosen])}
-            if not red.is_trivial:
-                arrays["q_obs_ind"] = q[..., independent]
-            for key, values in arrays.items():
-                d = g.create_dataset(key, data=values, chunks=(1, *values.shape[1:]), compression="gzip",
-                                     compression_opts=1, shuffle=True)
-                d.attrs.update(schema.describe(mj, key, red))
-                d.attrs.update(observation_of=sensors.OBSERVATIONS[key], noise_model=RECORDED_NOISE)
+            for k, i in enumerate(indices):
+                q = trajectories[i].q[None]
+                arrays = {"q_obs": q, "ctrl_obs": trajectories[i].ctrl[None]}
+                if not red.is_trivial:
+                    arrays["q_obs_ind"] = q[..., mj.jnt_qposadr[red.independent]]
+                w.put(split, k, k + 1, arrays)

@@ -17,6 +17,13 @@ from pipeline.sim import constraints
 from pipeline.sim.models import actuator_names, joint_names
 from pipeline.sim.simulate import STATE_SPEC, state_layout
 
+SCHEMA_VERSION = 2  # the layout of docs/data.md that ``pipeline.data.writer`` writes and ``dataset.Dataset`` reads
+
+
+class DatasetError(ValueError):
+    """A dataset file that cannot be read as this schema, or written (one-line message naming the file)."""
+
+
 _HINGE, _SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 # Per quantity of a hinge dof and of a slide dof.
 _DOF_UNITS = {

@@ -15,12 +15,12 @@ import numpy as np
 
 from pipeline.data.dataset import TRUTH_NONE
 from pipeline.evaluation.targets import (
-    ENERGY_LEARNER,
-    NN_NODE,
     PAPER_HORIZON_S,
     REFERENCE_HORIZON_S,
     best_model,
     best_reference,
+    first_order,
+    having,
     plain_learners,
 )
 from pipeline.execution.progress import duration
@@ -85,7 +85,7 @@ def _split_table(split: str, rec: SplitResults, models: Mapping[str, ModelInfo],
     ref = next((h for h in horizons if h.requested_s == REFERENCE_HORIZON_S), horizons[-1])  # as _reference
     rl = ref.label
     rs = _horizon_head(ref)
-    plain = [n for n, m in models.items() if m.family == "plain" and n in rec.models]
+    plain = [n for n, m in models.items() if m.kind in having("reference") and n in rec.models]
     best = best_model(rec, plain, rl) if plain else None
     head = (["model"] + [f"q RMSE {_horizon_head(h)} (rad)" for h in horizons]
             + [f"IQR {rs} (rad)", f"q MAE {rs} (rad)", f"p RMSE {rs} (N m s)", f"energy error {rs}",
@@ -289,9 +289,9 @@ def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_
     old: dict[str, float | None] = {}
     for split in results.splits:
         best[split] = best_reference(results, split, horizon, plain)
-        old[split] = best_reference(results, split, horizon, NN_NODE)[1]
+        old[split] = best_reference(results, split, horizon, first_order())[1]
         head += [f"{split} {horizon} q RMSE: median [range]", f"{split} x best plain ({best[split][0]})",
-                 f"{split} x best of {', '.join(NN_NODE)}"]
+                 f"{split} x best of {', '.join(first_order())}"]
     # Free responses of a conservative system are judged on energy after their whole length.
     longest = results.horizons[-1]
     head += [f"test energy error at {longest}: median [range]", f"own H drift at {longest}"]
@@ -365,14 +365,15 @@ def benchmark_headline(results: Sequence[BenchmarkResults], *, split: str = "tes
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     if energy:
-        lines += ["| conservative system | after | hnn's relative energy error | best plain learner's | "
-                  "hnn / best plain |", "|---|---|---|---|---|"]
+        judged = next(iter(having("energy_judged")), None)
+        lines += [f"| conservative system | after | {judged}'s relative energy error | best plain learner's | "
+                  f"{judged} / best plain |", "|---|---|---|---|---|"]
         for r in energy:
             longest = r.horizons[-1]
             plain = {k: m.energy_error[split][longest].median for k, m in r.models.items()
-                     if m.family == "plain" and m.energy_error[split][longest].median is not None}
+                     if k in plain_learners(r) and m.energy_error[split][longest].median is not None}
             best = min(plain, key=plain.get) if plain else None
-            hnn = r.models.get(ENERGY_LEARNER)
+            hnn = r.models.get(judged)
             own = hnn.energy_error[split][longest] if hnn is not None else None
             cells = [f"**{r.dataset}**", longest, _range(own) if own else "-",
                      f"{_g(plain[best])} ({best})" if best else "n/a",

@@ -20,7 +20,7 @@ sets its protocol names (``Protocol.judged_on``, ``BENCHMARK_TARGET_SETS``):
 
 - ``vs_plain``: structured, phnn and physical against the best plain learner benchmarked
   (``plain_learners``: nn, node and accel) at ``REFERENCE_HORIZON_S`` (``BENCHMARK_RATIO_TARGETS``);
-  the ratio to the best of ``NN_NODE`` alone is recorded beside it;
+  the ratio to the best of the first-order plain networks (``first_order``) alone is recorded beside it;
 - ``identified``: the physical learner's largest error (%) of a separately identifiable parameter,
   at most ``IDENTIFIED_TARGET_PCT``;
 - ``hnn_energy``: hnn's relative energy error after the whole trajectory, at most
@@ -43,10 +43,19 @@ PAPER_HORIZON_S = 10.0  # the paper protocol's comparison horizon
 TARGET_RATIO = 0.5
 PAPER_TARGET_RATIO = 0.2
 CONSERVATIVE_ENERGY_TARGET = 1e-3  # hnn's relative energy error after the whole trajectory without damping
-STRUCTURED_FAMILIES = ("hamiltonian", "physical")  # judged against the plain family
-# The learners some targets are about, by definition: the paper's baseline, the conservative Hamiltonian
-# network whose energy is judged, and the physical model whose identification is.
-PAPER_BASELINE, ENERGY_LEARNER, IDENTIFIED_LEARNER = "nn", "hnn", "physical"
+
+
+def having(trait: str) -> tuple[str, ...]:
+    """The registered kinds with a trait (``Kind``'s attributes: ``reference``, ``structured``, ``paper_baseline``,
+    ``energy_judged``, ``identifies``, ...), in the registry's order: who each target is about is the kinds' data."""
+    from pipeline.kinds import REGISTRY
+
+    return REGISTRY.where(lambda k: bool(getattr(k, trait)))
+
+
+def _one(trait: str) -> str | None:
+    """The kind with a trait that one kind has (the paper's baseline, say); None where none has it."""
+    return next(iter(having(trait)), None)
 
 
 def target_horizons(*, paper: bool, conservative: bool, duration_s: float) -> list[float]:
@@ -126,34 +135,40 @@ def targets(results: EvaluationResults) -> list[Target]:
     on its own target); the accuracy target is the damped, actuated models'.
     """
     models, protocol = results.models, results.protocol
-    structured = [n for n, m in models.items() if m.family in STRUCTURED_FAMILIES]
-    plain = [n for n, m in models.items() if m.family == "plain"]
-    nn = [n for n, m in models.items() if m.kind == PAPER_BASELINE]
+    structured = [n for n, m in models.items() if m.kind in having("structured")]
+    plain = [n for n, m in models.items() if m.kind in having("reference")]
+    baseline = _one("paper_baseline")
+    nn = [n for n, m in models.items() if m.kind == baseline]
     out = []
     if not protocol.conservative:
         out += [_ratio_target(results, "hamiltonian_vs_plain", s, REFERENCE_HORIZON_S, structured, plain,
                               "best plain", TARGET_RATIO) for s in JUDGED_SPLITS]
     if protocol.paper:
         out += [_ratio_target(results, "paper_hamiltonian_vs_nn", s, PAPER_HORIZON_S, structured, nn,
-                              PAPER_BASELINE, PAPER_TARGET_RATIO) for s in JUDGED_SPLITS]
+                              str(baseline), PAPER_TARGET_RATIO) for s in JUDGED_SPLITS]
     if protocol.conservative:
-        hnns = [n for n, m in models.items() if m.kind == ENERGY_LEARNER]
+        hnns = [n for n, m in models.items() if m.kind in having("energy_judged")]
         out += [_energy_target(split, rec, hnns, plain) for split, rec in results.splits.items()]
     return out
 
 
 # ----------------------------------------------------------------------------- the benchmark's targets
 
-# (name, learner, split, threshold) of the vs_plain set: the learner's median over seeds of its
-# median q RMSE at REFERENCE_HORIZON_S over the best plain learner's (plain_learners).
-BENCHMARK_RATIO_TARGETS = (
-    ("structured_vs_plain", "structured", "test", 1.0), ("structured_vs_plain", "structured", "test_ood", 0.5),
-    ("phnn_vs_plain", "phnn", "test", 2.0),
-    ("physical_vs_plain", "physical", "test", 0.2), ("physical_vs_plain", "physical", "test_ood", 0.2),
-)
-# The first-order plain networks: a second reference beside the best plain learner, which may be accel
-# (second order, q' exact, q'' an MLP: still no energy and no structure).
-NN_NODE = ("nn", "node")
+
+def ratio_targets() -> tuple[tuple[str, str, str, float], ...]:
+    """(name, learner, split, threshold) of the vs_plain set, as each kind declares them (``Kind.vs_plain``): the
+    learner's median over seeds of its median q RMSE at REFERENCE_HORIZON_S over the best plain learner's
+    (``plain_learners``)."""
+    from pipeline.kinds import REGISTRY
+
+    return tuple((t.name, name, t.split, t.bound) for name, kind in REGISTRY.items() for t in kind.vs_plain)
+
+
+def first_order() -> tuple[str, ...]:
+    """The first-order plain networks: a second reference beside the best plain learner, which may be a second-order
+    one (q' exact, q'' an MLP: still no energy and no structure)."""
+    return having("first_order")
+
 IDENTIFIED_TARGET_PCT = 5.0  # the physical learner's separately identifiable parameters
 BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after the whole trajectory
 HNN_ENERGY_RATIO = 0.01  # hnn's energy error at least 100x below the best plain learner's
@@ -166,8 +181,8 @@ def _inf(value: float | None) -> float:
 
 
 def plain_learners(rec: BenchmarkResults) -> tuple[str, ...]:
-    """The benchmarked learners of the plain family (as their records say, never by name)."""
-    return tuple(k for k, m in rec.models.items() if m.family == "plain")
+    """The benchmarked candidates for the best plain reference (``Kind.reference``)."""
+    return tuple(k for k in rec.models if k in having("reference"))
 
 
 def best_reference(rec: BenchmarkResults, split: str, label: str,
@@ -184,7 +199,7 @@ def best_reference(rec: BenchmarkResults, split: str, label: str,
 def _vs_plain(rec: BenchmarkResults) -> list[Target]:
     label = horizon_label(REFERENCE_HORIZON_S)
     out = []
-    for name, kind, split, threshold in BENCHMARK_RATIO_TARGETS:
+    for name, kind, split, threshold in ratio_targets():
         base = dict(name=name, split=split, threshold=threshold, measure="ratio")
         details: dict[str, Any] = {"dataset": rec.dataset, "model": kind, "horizon_s": REFERENCE_HORIZON_S}
         if kind not in rec.models:
@@ -192,7 +207,7 @@ def _vs_plain(rec: BenchmarkResults) -> list[Target]:
             continue
         value = rec.models[kind].q_rmse[split][label].median
         best, reference = best_reference(rec, split, label, plain_learners(rec))
-        old_best, old_reference = best_reference(rec, split, label, NN_NODE)
+        old_best, old_reference = best_reference(rec, split, label, first_order())
         ratio = None if best is None or value is None else value / _inf(reference)
         old_ratio = None if old_best is None or value is None else value / _inf(old_reference)
         details.update(q_rmse=value, reference_model=best, reference_q_rmse=reference,
@@ -202,7 +217,7 @@ def _vs_plain(rec: BenchmarkResults) -> list[Target]:
 
 
 def _identified(rec: BenchmarkResults) -> list[Target]:
-    physical = rec.models.get(IDENTIFIED_LEARNER)
+    physical = rec.models.get(_one("identifies"))
     worst = None if physical is None else physical.identified_worst_pct
     return [Target("physical_identified", "train", IDENTIFIED_TARGET_PCT, "error_pct",
                    value=None if worst is None else worst.median,
@@ -210,31 +225,33 @@ def _identified(rec: BenchmarkResults) -> list[Target]:
 
 
 def _hnn_energy(rec: BenchmarkResults) -> list[Target]:
-    details: dict[str, Any] = {"dataset": rec.dataset, "model": ENERGY_LEARNER}
+    energy = _one("energy_judged")
+    details: dict[str, Any] = {"dataset": rec.dataset, "model": energy}
     base = dict(name="hnn_energy_100_periods", split="test", threshold=BENCHMARK_ENERGY_TARGET,
                 measure="energy_error")
-    if ENERGY_LEARNER not in rec.models:
+    if energy not in rec.models:
         return [Target(**base, reason=_NOT_BENCHMARKED, details=details)]
     longest = rec.horizons[-1]
     details.update(horizon=longest, plain={k: m.energy_error["test"][longest].median
-                                           for k, m in rec.models.items() if m.family == "plain"})
-    return [Target(**base, value=rec.models[ENERGY_LEARNER].energy_error["test"][longest].median, details=details)]
+                                           for k, m in rec.models.items() if k in plain_learners(rec)})
+    return [Target(**base, value=rec.models[energy].energy_error["test"][longest].median, details=details)]
 
 
 def _hnn_energy_vs_plain(rec: BenchmarkResults) -> list[Target]:
     """hnn's energy error after the whole trajectory over the best plain learner's."""
+    energy = _one("energy_judged")
     base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=HNN_ENERGY_RATIO, measure="ratio")
-    details: dict[str, Any] = {"dataset": rec.dataset, "model": ENERGY_LEARNER}
-    if ENERGY_LEARNER not in rec.models:
+    details: dict[str, Any] = {"dataset": rec.dataset, "model": energy}
+    if energy not in rec.models:
         return [Target(**base, reason=_NOT_BENCHMARKED, details=details)]
     longest = rec.horizons[-1]
     errors = {k: m.energy_error["test"][longest].median for k, m in rec.models.items()}
-    plain = {k: v for k, v in errors.items() if rec.models[k].family == "plain" and v is not None}
+    plain = {k: v for k, v in errors.items() if k in plain_learners(rec) and v is not None}
     if not plain:
         return [Target(**base, reason="no plain learner benchmarked", details=details)]
     best = min(plain, key=plain.get)
-    value = errors[ENERGY_LEARNER] / plain[best] if errors[ENERGY_LEARNER] is not None and plain[best] > 0 else None
-    details.update(horizon=longest, energy_error=errors[ENERGY_LEARNER], reference_model=best,
+    value = errors[energy] / plain[best] if errors[energy] is not None and plain[best] > 0 else None
+    details.update(horizon=longest, energy_error=errors[energy], reference_model=best,
                    reference_energy_error=plain[best])
     return [Target(**base, value=value, details=details)]
 

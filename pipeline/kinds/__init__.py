@@ -14,7 +14,7 @@ from pipeline.kinds import learned, residual, sysid
 from pipeline.runs.folder import RunsFolder
 from pipeline.runs.kind import Registry
 
-REGISTRY = Registry([*learned.KINDS, sysid.Sysid(), residual.Residual()])
+REGISTRY = Registry([*learned.LEARNED, sysid.Sysid(), residual.Residual()])
 
 
 def open_runs(path: Path, *, models: Sequence[str] | None = None, device: str = "cpu") -> RunsFolder:

@@ -1,7 +1,7 @@
 """The torch learners (``pipeline.learners.LEARNERS``) as kinds: each trained by the one training loop
 (``training.train``), loaded from its checkpoint's weights, rolled out by its own integrator.
 
-A learner starts from its own state: the recorded one in its coordinates (``Start.arrays``, momenta or
+A learner starts from its own state: the recorded one in its coordinates (``RolloutStart.arrays``, momenta or
 velocities as its class says), or, from observations, its own map of an estimated (q, q') to that state.
 Its rollout is compared in (q, p) with p MuJoCo's momenta: a velocity-state learner's q' mapped through
 M(q), and from observations, whose momentum is the learner's own, M(q) times the rate of its predicted q.
@@ -10,7 +10,7 @@ M(q), and from observations, whose momentum is the learner's own, M(q) times the
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -18,16 +18,24 @@ import numpy as np
 import torch
 
 from pipeline import learners
+from pipeline.data.dataset import sha256
+from pipeline.learners.direct import Accel, NeuralODE, NextStateMLP
+from pipeline.learners.hamiltonian import HNN, PHNN
+from pipeline.learners.physical import Physical
+from pipeline.learners.structured import Structured
 from pipeline.records.run import RunRecord
 from pipeline.runs.checkpoint import CHECKPOINT, DTYPES, LAST, Checkpoint, read_checkpoint
-from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
+from pipeline.runs.kind import Frame, Kind, Prediction, Predictor, Progress, RolloutStart, Threshold
 from pipeline.runs.predictions import learned_energy, predict, state_from_velocity, vector_field
 from pipeline.training import train as training
 from pipeline.training import tuning
-from pipeline.training.config import AUTO, TRAIN_FIELDS, TrainConfig
+from pipeline.training.config import AUTO, STRUCTURAL, TrainConfig
+
+# What each torch learner is given beside the data: the knowledge ladder's rungs.
+NOTHING, ENERGY, TOPOLOGY = "nothing", "energy structure", "the topology"
 
 
-class LearnedModel(Model):
+class LearnedPredictor(Predictor):
     """A trained learner in eval mode."""
 
     def __init__(self, learner: learners.Learner):
@@ -38,7 +46,7 @@ class LearnedModel(Model):
         # float32's roundoff (1e-7) needs a larger step than float64's for a Jacobian good to 1e-4
         self.difference_step = 1e-3 if next(learner.parameters()).dtype == torch.float32 else 1e-6
 
-    def rollout(self, start: Start, steps: int, frame: Frame) -> Prediction:
+    def rollout(self, start: RolloutStart, steps: int, frame: Frame) -> Prediction:
         t0 = time.perf_counter()
         if start.estimate is not None:
             x0 = state_from_velocity(self.learner, *start.estimate)
@@ -84,26 +92,45 @@ def load_learner(run_dir: Path, *, device: str = "cpu", dtype: torch.dtype | Non
 
 
 class Learned(Kind):
-    """One torch learner class (``TrainConfig``'s options), trained by the shared loop."""
+    """One torch learner class (``TrainConfig``'s options), trained by the shared loop.
+
+    Args:
+        cls: the learner class (its own metadata: family, learning rates, the options it uses).
+        given: what it is given beside the data.
+        traits: what else the stages ask of it (``Kind``'s attributes of the same names: ``reference``,
+            ``structured``, ``first_order``, ``paper_baseline``, ``vs_plain``, ...).
+    """
 
     options = TrainConfig
 
-    def __init__(self, cls: type[learners.Learner]):
+    TRAITS = frozenset({"reference", "structured", "first_order", "paper_baseline", "energy_judged", "identifies",
+                        "step_reference", "vs_plain"})
+
+    def __init__(self, cls: type[learners.Learner], *, given: str, **traits: Any):
+        unknown = set(traits) - self.TRAITS
+        if unknown:
+            raise TypeError(f"{cls.kind}: no trait(s) {sorted(unknown)}: expected some of {sorted(self.TRAITS)}")
         self.cls = cls
         self.name = cls.kind
         self.family = cls.family
+        self.given = given
+        for name, value in traits.items():
+            setattr(self, name, value)
         self.default_lr = cls.default_lr
         self.multi_step = cls.has_vector_field  # the multi-step loss integrates a field
         self.takes_prior = cls.takes_prior
+        # No prior, no MuJoCo rollouts in training, and the structural options of the other learners.
+        self.unused = frozenset({"prior", "rollout_threads", *(set(STRUCTURAL) - cls.options)})
 
     def configure(self, options: Mapping[str, Any], *, preset: str | None = None) -> TrainConfig:
-        return training.config(self.name, preset=preset, **{k: v for k, v in options.items() if k in TRAIN_FIELDS})
+        self.check_options(options)
+        return training.config(self.name, preset=preset, **options)
 
     def train(self, config: TrainConfig, data: Path, out: Path, *, resume: bool = False,
-              progress: Callable[[Mapping[str, Any]], None] | None = None) -> RunRecord:
+              progress: Progress | None = None) -> RunRecord:
         """Trains the run; with ``lr`` auto, at the learning rate a search on val chooses first
         (``training.tuning``), which its run.json records."""
-        searched = None
+        searched, key = None, self.key(config, sha256(data))
         if config.lr == AUTO:
             if resume and (Path(out) / LAST).is_file() and not (Path(out) / tuning.LR_SEARCH_JSON).is_file():
                 raise ValueError(f"cannot resume {out} with --lr auto: it was trained at a learning rate of its own "
@@ -111,10 +138,11 @@ class Learned(Kind):
             config, searched = tuning.search_lr(config, Path(data), Path(out), resume=resume)
         elif not resume:  # a fresh run at a rate of its own: an earlier run's search must not outlive it
             (Path(out) / tuning.LR_SEARCH_JSON).unlink(missing_ok=True)
-        return training.train(config, Path(data), Path(out), resume=resume, progress=progress, lr_search=searched)
+        return training.train(config, Path(data), Path(out), resume=resume, progress=progress, lr_search=searched,
+                              key=key)
 
-    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> LearnedModel:
-        return LearnedModel(build_learner(checkpoint, device=device))
+    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> LearnedPredictor:
+        return LearnedPredictor(build_learner(checkpoint, device=device))
 
     def summary(self, record: RunRecord) -> str:
         reason = f"{self.name}: {record.start.reason}\n" if record.start is not None and record.start.reason else ""
@@ -126,4 +154,20 @@ class Learned(Kind):
         return reason + super().summary(record)
 
 
-KINDS = tuple(Learned(cls) for cls in learners.LEARNERS.values())
+# Every torch learner, in the order of tables: plain first, then the learned energies, then physics. Each
+# structured one's benchmark targets: its median q RMSE at the reference horizon over the best plain learner's, at
+# most the bound, on each split.
+LEARNED = (
+    Learned(NextStateMLP, given=NOTHING, reference=True, first_order=True, paper_baseline=True,
+            step_reference=("one_sample",)),
+    # the plain field learner, integrated as every field learner is: the multi-step steps' reference
+    Learned(NeuralODE, given=NOTHING, reference=True, first_order=True, step_reference=("multi_step",)),
+    Learned(Accel, given=NOTHING, reference=True),
+    Learned(HNN, given=ENERGY, structured=True, energy_judged=True),
+    Learned(PHNN, given=ENERGY, structured=True, vs_plain=(Threshold("phnn_vs_plain", "test", 2.0),)),
+    Learned(Structured, given=ENERGY, structured=True,
+            vs_plain=(Threshold("structured_vs_plain", "test", 1.0),
+                      Threshold("structured_vs_plain", "test_ood", 0.5))),
+    Learned(Physical, given=TOPOLOGY, structured=True, identifies=True,
+            vs_plain=(Threshold("physical_vs_plain", "test", 0.2), Threshold("physical_vs_plain", "test_ood", 0.2))),
+)

@@ -8,10 +8,8 @@ Its prior is an MJCF file or a MuJoCo-backed run folder (a sysid fit: ``--prior 
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -19,22 +17,25 @@ import mujoco
 import numpy as np
 import torch
 
-from pipeline.codepaths import code_paths
 from pipeline.data.dataset import Dataset, coordinates
-from pipeline.kinds.sysid import val_rmse
-from pipeline.records.run import RUN_JSON, Best, Epoch, Machine, RunRecord
-from pipeline.runs.checkpoint import CHECKPOINT, LAST, Checkpoint, mjcf_text, save_checkpoint
-from pipeline.runs.kind import Frame, Kind, Model, Prediction, Start
-from pipeline.sim import constraints, priors, stepping
+from pipeline.records.run import Best, Epoch, RunRecord
+from pipeline.runs import prior as priors
+from pipeline.runs.checkpoint import Checkpoint
+from pipeline.runs.kind import Frame, Kind, Prediction, Predictor, Progress, RolloutStart
+from pipeline.runs.validation import mujoco_val_rmse
+from pipeline.runs.writer import RunWriter
+from pipeline.sim import constraints, stepping
 from pipeline.sim.models import from_xml
 from pipeline.training.residual import Correction, ResidualConfig, fit, rollout
 
+GIVEN = "the nominal MJCF"
 
-class ResidualModel(Model):
+
+class ResidualPredictor(Predictor):
     """The prior stepped by MuJoCo with the trained correction's force."""
 
-    def __init__(self, mj: mujoco.MjModel, correction: Correction, record_every: int, threads: int = 0):
-        self.records = stepping.MjRecords(mj, record_every, threads=threads)
+    def __init__(self, records: stepping.MjRecords, correction: Correction):
+        self.records = records
         self.correction = correction.eval()
 
     def states(self, qpos0: np.ndarray, qvel0: np.ndarray, ctrl: np.ndarray,
@@ -47,7 +48,7 @@ class ResidualModel(Model):
                         steps).numpy()
         return x[..., : mj.nq], x[..., mj.nq :]
 
-    def rollout(self, start: Start, steps: int, frame: Frame) -> Prediction:
+    def rollout(self, start: RolloutStart, steps: int, frame: Frame) -> Prediction:
         t0 = time.perf_counter()
         qpos, qvel = self.states(start.qpos, start.qvel, start.ctrl, steps)
         q, v = frame.in_coordinates(qpos, qvel)
@@ -58,22 +59,34 @@ def _correction(mj: mujoco.MjModel, cfg: ResidualConfig) -> Correction:
     return Correction(mj.nq, mj.nv, mj.ntendon, mj.nu, cfg.hidden, cfg.activation)
 
 
+def _records(prior: priors.Prior, ds: Dataset, cfg: ResidualConfig) -> stepping.MjRecords:
+    """The prior's stepper at the dataset's record interval, checked to be differentiable and to divide it."""
+    stepping.check_model(prior.mj)
+    every = int(ds.attrs["record_every"])
+    if round(ds.dt / prior.mj.opt.timestep) != every:
+        raise ValueError(f"{prior.where}: its timestep {prior.mj.opt.timestep:g} s does not divide the dataset's "
+                         f"records ({ds.dt:g} s) into {every} steps")
+    return stepping.MjRecords(prior.mj, every, threads=cfg.rollout_threads)
+
+
 class Residual(Kind):
     """A prior MJCF plus a learned generalised force, both in MuJoCo's step (``ResidualConfig``)."""
 
     name = "residual"
-    family = "mjcf"  # given the nominal MJCF
+    family = "mjcf"
+    given = GIVEN
     tunable = False  # its budget is its own (steps of finite-differenced MuJoCo), as sysid's is
     multi_step = False  # always trained on the multi-step output error
+    benchmarked = False  # it needs a prior: the ladder's
     takes_prior = True
     options = ResidualConfig
 
     def configure(self, options: Mapping[str, Any], *, preset: str | None = None) -> ResidualConfig:
-        fields = {f.name for f in dataclasses.fields(ResidualConfig)}
-        return ResidualConfig(**{k: v for k, v in options.items() if k in fields})
+        self.check_options(options)
+        return ResidualConfig(**options)
 
     def train(self, config: ResidualConfig, data: Path, out: Path, *, resume: bool = False,
-              progress: Callable[[Mapping[str, Any]], None] | None = None) -> RunRecord:
+              progress: Progress | None = None) -> RunRecord:
         """Trains the correction on the prior (the dataset's own model without one) and writes its run folder; a
         resume trains again (a run is a function of its seed).
 
@@ -85,60 +98,46 @@ class Residual(Kind):
         cfg = config
         with Dataset(data) as ds:
             ds.check_finite()
-            xml = ds.model_xml
-            if cfg.prior is not None:
-                xml = mjcf_text(cfg.prior)
-                priors.check_prior(xml, ds.model_xml, where=cfg.prior, data=str(ds.path))
-            mj = from_xml(xml)
-            stepping.check_model(mj)
-            every = int(ds.attrs["record_every"])
-            if round(ds.dt / mj.opt.timestep) != every:
-                raise ValueError(f"--prior {cfg.prior}: its timestep {mj.opt.timestep:g} s does not divide the "
-                                 f"dataset's records ({ds.dt:g} s) into {every} steps")
-            checking = ResidualModel(mj, _correction(mj, cfg), every, cfg.threads)
+            prior = priors.resolve(cfg.prior, ds.model_xml, data=str(ds.path))
+            records = _records(prior, ds, cfg)
+            checking = ResidualPredictor(records, _correction(prior.mj, cfg))
 
             def validate(correction: Correction) -> float:
                 checking.correction = correction
                 with torch.no_grad():
-                    return val_rmse(lambda q0, v0, u: checking.states(q0, v0, u, u.shape[1] - 1)[0], ds,
-                                    cfg.observations, cfg.val_trajectories, cfg.val_horizon_s, mj)
+                    return mujoco_val_rmse(lambda q0, v0, u: checking.states(q0, v0, u, u.shape[1] - 1)[0], ds,
+                                           cfg.observations, cfg.val_trajectories, cfg.val_horizon_s, prior.mj)
 
-            result = fit(xml, ds, cfg, validate, progress=progress)
-            read = ["q_obs", "ctrl_obs"] if cfg.observations == "q" else ["q", "qdot", "ctrl"]
+            read = ["q_obs", "ctrl_obs"] if cfg.observed else ["q", "qdot", "ctrl"]
             provenance = ds.trained_on(read, coordinates(ds))
+            writer = RunWriter(out, self.key(cfg, provenance.sha256), progress=progress)
+            result = fit(prior, ds, cfg, validate, records, progress=writer.epoch)
+        mj = prior.mj
         learner_config = {"n": len(coordinates(ds).joints), "m": mj.nu, "nq": mj.nq, "nv": mj.nv,
                           "ntendon": mj.ntendon, "continuity_rms": result.continuity_rms,
                           "output_scale": result.output_scale}
-        train_config = {"kind": self.name, **dataclasses.asdict(cfg),
-                        "prior_sha256": hashlib.sha256(xml.encode()).hexdigest(), "preset": None}
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / RUN_JSON).unlink(missing_ok=True)  # the old record must not outlive the old run
-        (out / LAST).unlink(missing_ok=True)
-        save_checkpoint(out / CHECKPOINT, Checkpoint(kind=self.name, xml=xml, prior_xml=xml, weights=result.weights,
-                                                     epoch=result.best_step, train_config=train_config,
-                                                     learner_config=learner_config,
-                                                     dataset=provenance.to_dict()).payload())
+        train_config = {"kind": self.name, **cfg.to_dict(), "preset": None}
+        writer.begin()
+        writer.checkpoint(Checkpoint(kind=self.name, xml=prior.xml, prior_xml=prior.xml, weights=result.weights,
+                                     epoch=result.best_step, train_config=train_config,
+                                     learner_config=learner_config, dataset=provenance.to_dict()).payload())
         history = tuple(Epoch(epoch=step, train_loss=loss, **({"val_rollout_rmse": val} if val is not None else {}))
                         for step, loss, val in result.history)
-        run = RunRecord(train_config=train_config, learner_config=learner_config, dataset=provenance,
-                        history=history, best=Best(epoch=result.best_step, val_rollout_rmse=result.best_val),
-                        stopped=result.stopped, seconds=result.seconds, final=history[-1], code_paths=code_paths(),
-                        machine=Machine.here(), torch=torch.__version__, mujoco=mujoco.__version__)
-        run.write(out)
-        return run
+        return writer.finish(train_config=train_config, learner_config=learner_config, dataset=provenance,
+                             history=history, best=Best(epoch=result.best_step, val_rollout_rmse=result.best_val),
+                             stopped=result.stopped, seconds=result.seconds, final=history[-1],
+                             prior=prior.record())
 
-    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> ResidualModel:
+    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> ResidualPredictor:
         if checkpoint.xml is None:
             raise ValueError("a residual run of an earlier form (physical's closed form read from a prior, with no "
                              "MJCF in its checkpoint): train it again")
-        cfg = self.configure({k: v for k, v in checkpoint.train_config.items() if k not in ("kind", "prior_sha256",
-                                                                                             "preset")})
+        cfg = ResidualConfig.from_dict(checkpoint.train_config)
         mj = from_xml(checkpoint.xml)
         correction = _correction(mj, cfg)
         correction.load_state_dict(checkpoint.weights)
         every = record.dataset.record_every or round(record.dataset.dt / mj.opt.timestep)
-        return ResidualModel(mj, correction, every, cfg.threads)
+        return ResidualPredictor(stepping.MjRecords(mj, every, threads=cfg.rollout_threads), correction)
 
     def summary(self, record: RunRecord) -> str:
         gap = record.learner_config.get("continuity_rms")

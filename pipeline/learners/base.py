@@ -45,6 +45,8 @@ class Learner(nn.Module):
             (None: ``default_lr``).
         default_options: training options (``TrainConfig`` fields) this kind uses unless told
             otherwise, each measured to help it on the default data's validation split.
+        options: the structural training options it uses (``constant_g``, ``init``, ``constant_force``, ``hold``,
+            ``quadratic_init``, ``separable``): the others do nothing to it, and a run asked for one is refused.
         state: the second half of x: ``"momentum"`` (x = (q, p), the Hamiltonian family's canonical
             coordinates) or ``"velocity"`` (x = (q, q'), second-order models).
         has_vector_field: whether ``vector_field`` exists (all but ``nn``).
@@ -64,6 +66,7 @@ class Learner(nn.Module):
     state: ClassVar[str] = "momentum"
     topology: ClassVar[bool] = False
     default_options: ClassVar[dict[str, Any]] = {}
+    options: ClassVar[frozenset[str]] = frozenset()
     has_vector_field: ClassVar[bool] = True
     has_hamiltonian: ClassVar[bool] = False
     uses_control: ClassVar[bool] = True

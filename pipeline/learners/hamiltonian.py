@@ -254,6 +254,7 @@ class HNN(HamiltonianLearner):
     # T(p) + V(q) started near a quadratic starts as an oscillator at the data's own time scale, and
     # it is what lets phnn learn the finger at all (docs/training.md, training methods).
     default_options: ClassVar[dict] = {"quadratic_init": True, "separable": True}
+    options: ClassVar[frozenset[str]] = frozenset({"quadratic_init", "separable"})
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)
@@ -306,6 +307,7 @@ class PHNN(HNN):
 
     kind: ClassVar[str] = "phnn"
     uses_control: ClassVar[bool] = True
+    options: ClassVar[frozenset[str]] = frozenset({"quadratic_init", "separable", "constant_g"})
     # As structured's (structured.py): from observed angles its dissipation grew as fast at 1e-2.
     observed_lr: ClassVar[float] = 3e-3
 

@@ -87,6 +87,7 @@ class Physical(HamiltonianLearner):
     # (docs/training.md, training methods). "auto": the least-squares start where the training
     # split has free responses enough to fit it, else the random one.
     default_options: ClassVar[dict] = {"init": "auto", "constant_force": True, "hold": PASSIVE}
+    options: ClassVar[frozenset[str]] = frozenset({"constant_g", "init", "constant_force", "hold"})
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config)

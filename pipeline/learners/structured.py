@@ -79,6 +79,7 @@ class Structured(HamiltonianLearner):
     # V(q) started near a quadratic rather than a random surface (docs/training.md, training
     # methods); float64 helps it further at twice the time, so float64 stays an option.
     default_options: ClassVar[dict] = {"quadratic_init": True}
+    options: ClassVar[frozenset[str]] = frozenset({"quadratic_init", "constant_g"})
     # A checkpoint written before the diagonal's map was recorded used the softplus, and keeps it.
     legacy_config: ClassVar[dict] = {"cholesky_diagonal": "softplus"}
 

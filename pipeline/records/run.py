@@ -150,7 +150,7 @@ class Best(Record):
 
 
 @dataclasses.dataclass(frozen=True)
-class Start(Record):
+class Init(Record):
     """How a run's parameters started: ``init`` resolved against its training split.
 
     Attributes:
@@ -162,6 +162,21 @@ class Start(Record):
     init: str
     hold: tuple[str, ...]
     reason: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorSource(Record):
+    """The prior MJCF a run fitted or stepped (``pipeline.runs.prior``): what was given and its text's sha256.
+
+    Attributes:
+        path: the MJCF file or run folder given, None for the dataset's own model.
+        source: ``dataset``, ``file`` or ``run`` (a MuJoCo-backed run folder's fit).
+        sha256: of its MJCF text.
+    """
+
+    path: str | None
+    source: str
+    sha256: str
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,12 +263,16 @@ class RunRecord(Record):
     code_paths: Mapping[str, str | None] | None = absent()  # None: the library chose by CPU
     machine: Machine | None = absent()  # absent from records written before it was recorded
     lr_search: LrSearch | None = absent()  # --lr auto: the search that chose the learning rate
-    start: Start | None = absent()
+    start: Init | None = absent()
     torch: str | None = absent()
     mujoco: str | None = absent()
     identified: Mapping[str, Any] | None = absent()  # the physical family's parameters (G a matrix)
     fit: Fit | None = absent()  # a fitted MJCF's
     free_starts: FreeStarts | None = absent()  # a run from free window starts
+    prior: PriorSource | None = absent()  # a kind that fits or steps a prior MJCF: which one
+    # The run's identity (``pipeline.runs.writer.run_key``): its dataset, resolved options, seed and code; a run
+    # needed again with the same key is the same run (absent from records written before it was recorded).
+    key: str | None = absent()
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str | None = None) -> RunRecord:

@@ -15,7 +15,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import torch
 
 from pipeline.data import sensors
@@ -102,34 +101,6 @@ def read_checkpoint(path: Path) -> Checkpoint:
         return Checkpoint(**payload)
     except TypeError as err:
         raise CheckpointError(f"{path}: not a checkpoint of this project's ({err})") from None
-
-
-def mjcf_text(prior: str | Path) -> str:
-    """The MJCF text a prior names: a run folder whose checkpoint holds an MJCF (a fitted one), or an MJCF file,
-    checked to compile.
-
-    Raises:
-        ValueError: no such file or folder, a run folder whose checkpoint holds no MJCF, or text that does not
-            compile (one line each).
-    """
-    path = Path(prior)
-    if path.is_dir():
-        if not (path / CHECKPOINT).is_file():
-            raise ValueError(f"--prior {path}: a folder with no checkpoint (a MuJoCo-backed run folder, such as a "
-                             f"sysid fit, holds its MJCF in one)")
-        xml = read_checkpoint(path / CHECKPOINT).xml
-        if xml is None:
-            raise ValueError(f"--prior {path}: the run of a kind that is not MuJoCo-backed: its checkpoint holds no "
-                             f"MJCF (a sysid run folder holds its fit)")
-    elif path.is_file():
-        xml = path.read_text()
-    else:
-        raise ValueError(f"--prior {path}: no such MJCF file or sysid run folder")
-    try:
-        mujoco.MjSpec.from_string(xml).compile()
-    except ValueError as err:
-        raise ValueError(f"--prior {path}: not a loadable MJCF ({' '.join(str(err).split())[:120]})") from err
-    return xml
 
 
 def check_dimensions(n: int, m: int, model_name: str, ds: Any, keys: tuple[str, ...]) -> None:

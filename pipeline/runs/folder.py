@@ -20,7 +20,7 @@ from pipeline.data.dataset import Coordinates, Dataset, coordinates, sha256
 from pipeline.records.run import RUN_JSON, RunRecord, read_run
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, check_dimensions, read_checkpoint
-from pipeline.runs.kind import Frame, Model, Prediction, Registry, Start
+from pipeline.runs.kind import Frame, Prediction, Predictor, Registry, RolloutStart
 from pipeline.sim import constraints, floors, simulate
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
@@ -172,7 +172,7 @@ class RunsFolder:
         found = discover_runs(self.path, kinds, models)
         self.runs, self.skipped = found.runs, found.skipped
         data_path = common_dataset(self.runs, self.path)
-        self._start: tuple[tuple, Start] | None = None  # the last _initial read
+        self._start: tuple[tuple, RolloutStart] | None = None  # the last _initial read
         self.ds = Dataset(data_path)
         self.observed = self.runs[0].record.observations == "q"
         self.start_record = estimate.prefix_records(self.ds.dt) if self.observed else 0
@@ -183,7 +183,7 @@ class RunsFolder:
                              f"dt / timestep")
         self.frame = Frame(mechanics=Mechanics(mj, reduced=self.coordinates.reduced), coordinates=self.coordinates,
                            dt=self.ds.dt, record_every=int(self.ds.attrs["record_every"]))
-        self.models: dict[str, Model] = {}
+        self.models: dict[str, Predictor] = {}
         for run in self.runs:
             checkpoint = read_checkpoint(run.path / CHECKPOINT)
             check_dimensions(checkpoint.n, checkpoint.m, checkpoint.trained_on.model_name, self.ds,
@@ -270,7 +270,7 @@ class RunsFolder:
         states = [m.state for m in self.models.values() if m.state is not None]
         return list(dict.fromkeys(k for state in states for k in self.coordinates.keys(state)))
 
-    def _observed_initial(self, selection: Mapping[str, np.ndarray], steps: int) -> Start:
+    def _observed_initial(self, selection: Mapping[str, np.ndarray], steps: int) -> RolloutStart:
         """The smoother's states at ``start_record`` from the observed angles up to it, in every joint's
         coordinates and the folder's, with the observed controls from there on, and the observed prefix."""
         t0 = self.start_record
@@ -286,13 +286,13 @@ class RunsFolder:
         qpos, qvel = sensors.estimate_state(joined["q_obs"][:, window], self.ds.dt, at=sensors.STATE_WINDOW - 1)
         estimate_at = sensors.estimate_state(joined[q_key][:, window], self.ds.dt, at=sensors.STATE_WINDOW - 1)
         first = slice(0, sensors.STATE_WINDOW)  # the prefix fit's first guess: the smoother at its first record
-        prefix = Start(qpos=sensors.estimate_state(joined["q_obs"][:, first], self.ds.dt)[0],
+        prefix = RolloutStart(qpos=sensors.estimate_state(joined["q_obs"][:, first], self.ds.dt)[0],
                        qvel=sensors.estimate_state(joined["q_obs"][:, first], self.ds.dt)[1], arrays={},
                        estimate=sensors.estimate_state(joined[q_key][:, first], self.ds.dt), ctrl=joined["ctrl_obs"])
-        return Start(qpos=qpos, qvel=qvel, arrays={}, estimate=estimate_at, ctrl=joined["ctrl_obs"][:, t0:],
+        return RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=estimate_at, ctrl=joined["ctrl_obs"][:, t0:],
                      prefix=prefix, observed=joined[q_key][:, : t0 + 1])
 
-    def _full(self, guess: Start, q: np.ndarray, v: np.ndarray,
+    def _full(self, guess: RolloutStart, q: np.ndarray, v: np.ndarray,
               rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Every joint's state of the guess's trajectories ``rows`` (default all) with the folder's coordinates
         set to (q, q') and the equalities to the rest."""
@@ -305,20 +305,21 @@ class RunsFolder:
         qvel[:, self.mj.jnt_dofadr[red.independent]] = v
         return constraints.project(self.mj, red, qpos, qvel)
 
-    def _fitted_start(self, roll, start: Start, eps: float = estimate.EPS) -> Start:
-        """The prefix's first record's state that ``roll`` (a Start, records -> q) best fits the prefix from,
-        as a Start of the whole rollout from that record (``estimate.fit_start``)."""
+    def _fitted_start(self, roll, start: RolloutStart, eps: float = estimate.EPS) -> RolloutStart:
+        """The prefix's first record's state that ``roll`` (a RolloutStart, records -> q) best fits the prefix from,
+        as a RolloutStart of the whole rollout from that record (``estimate.fit_start``)."""
         t0, guess = self.start_record, start.prefix
 
         def prefix_rollout(q: np.ndarray, v: np.ndarray, rows: np.ndarray) -> np.ndarray:
             qpos, qvel = self._full(guess, q, v, rows)
-            return roll(Start(qpos=qpos, qvel=qvel, arrays={}, estimate=(q, v), ctrl=guess.ctrl[rows, : t0 + 1]), t0)
+            return roll(RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=(q, v),
+                                     ctrl=guess.ctrl[rows, : t0 + 1]), t0)
 
         q0, v0 = estimate.fit_start(prefix_rollout, start.observed, *guess.estimate, eps=eps)
         qpos, qvel = self._full(guess, q0, v0)
-        return Start(qpos=qpos, qvel=qvel, arrays={}, estimate=(q0, v0), ctrl=guess.ctrl)
+        return RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=(q0, v0), ctrl=guess.ctrl)
 
-    def _model_rollout(self, model: Model, start: Start, steps: int) -> Prediction:
+    def _model_rollout(self, model: Predictor, start: RolloutStart, steps: int) -> Prediction:
         """A model's rollout from ``start``; from observations, from its own estimate of the prefix, cut at the
         judged start (its time is the estimate's and the rollout's)."""
         if start.prefix is None:
@@ -332,7 +333,7 @@ class RunsFolder:
                           energy=None if pred.energy is None else pred.energy[:, t0:],
                           seconds=time.perf_counter() - t_start)
 
-    def _initial(self, selection: Mapping[str, np.ndarray], steps: int) -> Start:
+    def _initial(self, selection: Mapping[str, np.ndarray], steps: int) -> RolloutStart:
         """The selected trajectories' starts and their ``steps + 1`` controls, the splits concatenated."""
         key = (tuple((split, tuple(int(i) for i in idx)) for split, idx in selection.items()), steps)
         if self._start is not None and self._start[0] == key:  # the floors start where the models did
@@ -344,7 +345,7 @@ class RunsFolder:
             parts = [self.ds.read(split, [*keys, "ctrl"], trajectories=np.asarray(idx), samples=slice(0, steps + 1))
                      for split, idx in selection.items()]
             first = {k: np.concatenate([a[k][:, 0] for a in parts]) for k in keys}
-            start = Start(qpos=first["q"], qvel=first["qdot"], arrays=first, estimate=None,
+            start = RolloutStart(qpos=first["q"], qvel=first["qdot"], arrays=first, estimate=None,
                           ctrl=np.concatenate([a["ctrl"] for a in parts]))
         self._start = (key, start)
         return start
@@ -390,7 +391,7 @@ class RunsFolder:
         if self.observed:
             truth = from_xml(xml)
 
-            def roll(rows: Start, k: int) -> np.ndarray:
+            def roll(rows: RolloutStart, k: int) -> np.ndarray:
                 states = floors.mujoco_rollout(truth, rows.qpos, rows.qvel, rows.ctrl[:, : k + 1], every,
                                                project=True)
                 layout = simulate.state_layout(truth)

@@ -1,26 +1,30 @@
 """The one door every kind of model goes through: ``Kind`` (how a kind is configured, trained and loaded),
-``Model`` (a loaded run: what the evaluation and the replay ask of it) and ``Registry`` (the kinds by name).
+``Predictor`` (a loaded run: what the evaluation and the replay ask of it) and ``Registry`` (the kinds by name).
 
 Each kind is one file in ``pipeline/kinds/`` that implements ``Kind`` and joins ``pipeline.kinds.REGISTRY``;
-nothing else branches on a kind's name. What a caller needs to know of a kind is on it as data: its family,
-whether its seeds give the same run, whether the benchmark's search scales its learning rate, whether it
-takes a prior MJCF. A loaded run rolls out a batch from given states under given controls (``Start``) in
-its folder's coordinates (``Frame``), and says whether it has an energy of its own and a vector field.
+nothing else branches on a kind's name, and every list of kinds (the command line's choices, the benchmark's
+learners, the ladder's rungs, the targets' references, the report's groups) is read from the registry. What a
+caller needs to know of a kind is on it as data: its family and what it is given, whether it is a candidate for
+the best plain reference or a structured model judged against it, whether its seeds give the same run, whether
+the benchmark's search scales its learning rate, whether it takes a prior MJCF, which shared options it does not
+use. A loaded run rolls out a batch from given states under given controls (``RolloutStart``) in its folder's
+coordinates (``Frame``), and says whether it has an energy of its own and a vector field.
 """
 
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from pipeline.learners import FAMILIES
-from pipeline.records.run import Coordinates, RunRecord
+from pipeline.records.run import Coordinates, Epoch, RunRecord
 from pipeline.runs.checkpoint import Checkpoint
+from pipeline.runs.writer import run_key
 from pipeline.sim import constraints
 from pipeline.sim.mechanics import Mechanics
 
@@ -69,7 +73,7 @@ class Frame:
 
 
 @dataclasses.dataclass(frozen=True)
-class Start:
+class RolloutStart:
     """Where a batch of rollouts starts, and the controls that drive it.
 
     Attributes:
@@ -80,7 +84,7 @@ class Start:
             when the recorded states are known.
         ctrl: (N, steps + 1, nu) the controls, each held to the next record (the last one after the last
             record: MuJoCo's rollout takes it, a learner's does not).
-        prefix: from observations, the Start of the observed prefix that ends here (the smoother's guess at its
+        prefix: from observations, the RolloutStart of the observed prefix that ends here (the smoother's guess at its
             first record, its controls from there); the folder fits each model's own start to it.
         observed: (N, prefix records, n) the prefix's observed angles in the folder's coordinates.
     """
@@ -90,7 +94,7 @@ class Start:
     arrays: Mapping[str, np.ndarray]
     estimate: tuple[np.ndarray, np.ndarray] | None
     ctrl: np.ndarray
-    prefix: Start | None = None
+    prefix: RolloutStart | None = None
     observed: np.ndarray | None = None
 
 
@@ -110,12 +114,12 @@ class Prediction:
     seconds: float
 
 
-class Model(abc.ABC):
+class Predictor(abc.ABC):
     """A loaded run.
 
     Attributes:
         state: the recorded state a learner starts from when it is known (``momentum`` or ``velocity``, read
-            from ``Start.arrays``), or None for a model that starts from every joint's state.
+            from ``RolloutStart.arrays``), or None for a model that starts from every joint's state.
         has_energy: whether it has an energy of its own (``Prediction.energy``).
         has_field: whether it has a vector field (``field``), whose one-step error the evaluation reports.
         difference_step: the step of (q, q') by which its rollout's Jacobian is differenced (its start estimate).
@@ -127,7 +131,7 @@ class Model(abc.ABC):
     difference_step: float = 1e-6  # of (q, q') in the finite differences of its rollout (float64 arithmetic)
 
     @abc.abstractmethod
-    def rollout(self, start: Start, steps: int, frame: Frame) -> Prediction:
+    def rollout(self, start: RolloutStart, steps: int, frame: Frame) -> Prediction:
         """``steps`` records from each of a batch's starts under its controls, in ``frame``'s coordinates."""
 
     def field(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -135,35 +139,78 @@ class Model(abc.ABC):
         raise NotImplementedError(f"{type(self).__name__} has no vector field")
 
 
+@dataclasses.dataclass(frozen=True)
+class Threshold:
+    """A target a kind is judged on, as data on the kind: its name, its split and the bound its value must not
+    pass (a ratio against the reference)."""
+
+    name: str
+    split: str
+    bound: float
+
+
+Progress = Callable[[Epoch], None]  # called with every epoch's (or step's) record of a run
+
+
 class Kind(abc.ABC):
     """A kind of model: how it is configured, trained and loaded.
 
     Attributes:
         name: its name on the command line and in run.json.
-        family: one of ``FAMILIES``.
+        family: the family it belongs to (``plain``, ``hamiltonian``, ...): tables group and order kinds by it, in
+            the order the registry first meets each family. Families are open: a new kind may bring its own.
+        given: what it is given beside the data (the knowledge ladder's rung: nothing, energy structure, ...).
+        reference: a candidate for the best plain reference every structured model is judged against.
+        structured: a model with physical structure, judged against the best plain reference.
+        baseline: a reference row (holding still, say): never the best plain learner, never judged itself.
+        first_order: a first-order plain network (a second reference beside the best plain learner).
+        paper_baseline: the reference paper's baseline, which its protocol's targets and the step timings compare with.
+        energy_judged: its own energy is judged on conservative data (a conservative Hamiltonian network).
+        identifies: its fit identifies physical parameters, judged against the MJCF's.
+        step_reference: the training objectives whose step time the others' are compared with its (``profile``).
+        vs_plain: its benchmark targets against the best plain reference (``Threshold``), each on its split.
         deterministic: its seeds give the same run, so that a protocol fits it once for every seed.
         tunable: the benchmark's search scales its learning rate (``default_lr``).
         multi_step: the benchmark's search also tries the multi-step loss on it.
+        benchmarked: among the benchmark's default learners (a kind that needs a prior is not: the ladder's are).
         takes_prior: it starts from, or fits, a prior MJCF (``--prior``).
         fits_prior: its run folder holds the prior fitted to the data, which the others that take a prior can
             start from (``--prior RUN_FOLDER``).
+        mjcf_file: the file in its run folder that holds an MJCF of its own (a fit), which ``train --export-mjcf``
+            copies out; None for a kind without one.
         default_lr: Adam's default learning rate, for the tunable kinds.
-        options: the config class whose fields are its options (each a flag of ``train``).
+        options: the config class whose fields are its options (each a flag of ``train``), a ``RunOptions``.
+        unused: the shared options (``RunOptions``' fields) it has but does not use: a run asked for one is refused.
+        files: its own files in a run folder beside the checkpoints, removed with them before a fresh run.
     """
 
     name: ClassVar[str]
     family: ClassVar[str]
+    given: ClassVar[str] = "nothing"
+    reference: ClassVar[bool] = False
+    structured: ClassVar[bool] = False
+    baseline: ClassVar[bool] = False
+    first_order: ClassVar[bool] = False
+    paper_baseline: ClassVar[bool] = False
+    energy_judged: ClassVar[bool] = False
+    identifies: ClassVar[bool] = False
+    step_reference: ClassVar[tuple[str, ...]] = ()
+    vs_plain: ClassVar[tuple[Threshold, ...]] = ()
     deterministic: ClassVar[bool] = False
     tunable: ClassVar[bool] = True
     multi_step: ClassVar[bool] = True
+    benchmarked: ClassVar[bool] = True
     takes_prior: ClassVar[bool] = False
     fits_prior: ClassVar[bool] = False
+    mjcf_file: ClassVar[str | None] = None
     default_lr: ClassVar[float | None] = None
     options: ClassVar[type]
+    unused: ClassVar[frozenset[str]] = frozenset()
+    files: ClassVar[tuple[str, ...]] = ()
 
     @abc.abstractmethod
     def configure(self, options: Mapping[str, Any], *, preset: str | None = None) -> Any:
-        """Its config from the options given (a kind takes the fields it has and leaves the others).
+        """Its config from the options given (each one it takes; ``check_options`` refuses the rest).
 
         Raises:
             ValueError: an option it refuses, in one line.
@@ -171,7 +218,7 @@ class Kind(abc.ABC):
 
     @abc.abstractmethod
     def train(self, config: Any, data: Path, out: Path, *, resume: bool = False,
-              progress: Callable[[Mapping[str, Any]], None] | None = None) -> RunRecord:
+              progress: Progress | None = None) -> RunRecord:
         """Trains (or fits) a run into ``out`` and returns its record (``out/run.json``, written last).
 
         Raises:
@@ -180,18 +227,24 @@ class Kind(abc.ABC):
         """
 
     @abc.abstractmethod
-    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> Model:
+    def load(self, checkpoint: Checkpoint, record: RunRecord, *, device: str = "cpu") -> Predictor:
         """A run's model from its ``checkpoint.pt`` and ``run.json``, ready to roll out."""
 
     def option_names(self) -> frozenset[str]:
-        """The options it takes: its config class's fields."""
-        return frozenset(f.name for f in dataclasses.fields(self.options))
+        """The options it takes: its config class's fields that the command line sets, less the shared ones it does
+        not use."""
+        return frozenset(f.name for f in dataclasses.fields(self.options) if f.metadata.get("cli", True)) \
+            - self.unused
 
     def check_options(self, options: Mapping[str, Any]) -> None:
-        """Raises a one-line error naming every option it does not have (a misspelt one, say)."""
+        """Raises a one-line error naming every option it does not take (a misspelt one, say)."""
         unknown = sorted(set(options) - self.option_names())
         if unknown:
-            raise ValueError(f"{self.name} has no option(s) {unknown}: its options are {sorted(self.option_names())}")
+            raise ValueError(f"{self.name} takes no option(s) {unknown}: its options are {sorted(self.option_names())}")
+
+    def key(self, config: Any, data_sha256: str) -> str:
+        """The run's key (``runs.writer.run_key``): its kind, dataset, resolved options and code."""
+        return run_key(self.name, data_sha256, config.to_dict())
 
     def summary(self, record: RunRecord) -> str:
         """One line on a finished run, for the command line."""
@@ -206,14 +259,25 @@ class UnknownKind(ValueError, KeyError):
         return str(self.args[0])
 
 
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 class Registry(Mapping[str, Kind]):
-    """The kinds by name, in the order of tables and figures (by family, then as registered)."""
+    """The kinds by name, in the order of tables and figures: by family (in the order the kinds first bring each
+    family), then as registered."""
 
     def __init__(self, kinds: Iterable[Kind]):
-        ordered = sorted(kinds, key=lambda k: FAMILIES.index(k.family))
-        self._kinds = {k.name: k for k in ordered}
-        if len(self._kinds) != len(ordered):
+        self._kinds: dict[str, Kind] = {}
+        self._set(list(kinds))
+
+    def _set(self, kinds: Sequence[Kind]) -> None:
+        families = list(dict.fromkeys(k.family for k in kinds))
+        ordered = sorted(kinds, key=lambda k: families.index(k.family))
+        named = {k.name: k for k in ordered}
+        if len(named) != len(ordered):
             raise ValueError("two kinds share a name")
+        self._kinds = named
 
     def __getitem__(self, name: str) -> Kind:
         if name not in self._kinds:
@@ -233,3 +297,43 @@ class Registry(Mapping[str, Kind]):
         """A kind's place in tables (unknown names last)."""
         names = list(self._kinds)
         return names.index(name) if name in names else len(names)
+
+    def families(self) -> dict[str, tuple[str, ...]]:
+        """{family: its kinds}, in the registry's order."""
+        out: dict[str, list[str]] = {}
+        for name, kind in self._kinds.items():
+            out.setdefault(kind.family, []).append(name)
+        return {f: tuple(names) for f, names in out.items()}
+
+    def where(self, test: Callable[[Kind], bool]) -> tuple[str, ...]:
+        """The names of the kinds for which ``test`` holds, in the registry's order."""
+        return tuple(name for name, kind in self._kinds.items() if test(kind))
+
+    def takers(self, option: str) -> tuple[str, ...]:
+        """The kinds that take an option."""
+        return self.where(lambda k: option in k.option_names())
+
+    def check_options(self, names: Sequence[str], options: Mapping[str, Any]) -> None:
+        """Refuses, in one line, an option that one of the kinds ``names`` does not take, naming those that do.
+
+        Raises:
+            ValueError: the first such option.
+        """
+        for option in options:
+            refusing = [n for n in names if option not in self[n].option_names()]
+            if refusing:
+                takers = self.takers(option)
+                taken = f"taken by {', '.join(takers)}" if takers else "taken by no kind"
+                raise ValueError(f"{_flag(option)} is {taken}, not by {', '.join(refusing)}"
+                                 + (": train them one by one" if len(names) > 1 and takers else ""))
+
+    @contextlib.contextmanager
+    def including(self, *kinds: Kind) -> Iterator[Registry]:
+        """The registry with ``kinds`` added for the duration of a block (a kind tried out, or a test's)."""
+        before = list(self._kinds.values())
+        self._set([*before, *kinds])
+        try:
+            yield self
+        finally:
+            self._set(before)
+

@@ -25,13 +25,6 @@ def mismatch(prior: mujoco.MjModel, model: mujoco.MjModel) -> str | None:
     return None
 
 
-def check_prior(xml: str, model_xml: str, *, where: str, data: str) -> None:
-    """Raises a one-line error when a prior's joints, tendons or actuators are not a dataset model's."""
-    different = mismatch(mujoco.MjSpec.from_string(xml).compile(), from_xml(model_xml))
-    if different:
-        raise ValueError(f"--prior {where} does not fit {data}: {different}")
-
-
 @dataclasses.dataclass(frozen=True)
 class Passive:
     """An MJCF's mechanics at its reference pose (qpos0, at rest), in physical units, per independent coordinate

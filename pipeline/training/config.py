@@ -1,52 +1,48 @@
 """A training run's configuration: every choice as data, recorded in run.json and the checkpoint.
 
 ``TrainConfig`` (frozen; ``None`` fields take the kind's own default from its class), the paper's
-preset, and ``config``, which lays a preset under explicit overrides and records which.
+preset, and ``config``, which lays a preset under explicit overrides and records which. The options every
+kind of run shares (what it observes, its seed, its validation, its window starts) are ``RunOptions``' own,
+which ``TrainConfig`` is.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Literal
 
 from pipeline import learners
 from pipeline.data.dataset import COORDINATES
 from pipeline.learners import ACTIVATION_NAMES, INTEGRATORS
 from pipeline.options import option
-from pipeline.records.run import OBSERVATION_MODES, upgrade_train_config
+from pipeline.records.run import upgrade_train_config
 from pipeline.runs.checkpoint import DTYPES
+from pipeline.runs.options import FREE, FREE_START_LR, OBSERVED, SMOOTHED, RunOptions
 
-KINDS = tuple(learners.LEARNERS)
 LOSSES = ("auto", "derivative", "next_state")
 STOPS = ("best", "plateau")
 INITS = ("auto", "random", "least_squares")
 HOLDABLE = learners.PASSIVE
-# Where each training window from observations starts: the smoothing differentiator's estimate at a random
-# record, or a free start per fixed record fitted with the weights (pipeline/training/shooting.py).
-WINDOW_STARTS = ("smoothed", "free")
 # The multi-step setting from observations, where it is the whole objective: windows of 32 records (about a
 # third of a second), grown from 8. From 1 mrad noise a window of 2 records says almost nothing of the
 # acceleration (dt^2/2 q'' is far below the noise), and free starts join the longest windows into one
 # trajectory (docs/observations.md).
 OBSERVED_ROLLOUT = (32, 8)
-# Validation, for every kind that trains or fits (the sysid fit too): the first trajectories of the val split,
-# each rolled out this long, choose the checkpoint.
-VAL_TRAJECTORIES = 16
-# The free starts' learning rate, in units of the state's scale.
-FREE_START_LR = 1e-3
 AUTO = "auto"  # --lr auto: the learning rate a search on val chooses (pipeline.training.tuning)
-VAL_HORIZON_S = 1.0
+# The same for every torch learner: structures are compared, not capacities.
+HIDDEN = (128, 128)
+# The structural options, each used by the learners whose class names it (``Learner.options``).
+STRUCTURAL = ("constant_g", "init", "constant_force", "hold", "quadratic_init", "separable")
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """One training run. Defaults are this project's; ``PRESETS['paper']`` is section IV-A.
+class TrainConfig(RunOptions):
+    """One training run of a torch learner. Defaults are this project's; ``PRESETS['paper']`` is section IV-A.
 
     Every field is a flag of ``pipeline train`` (``pipeline.options``), recorded in run.json.
     """
 
-    kind: str = option("structured", help="the learner", choices=KINDS, cli=False)  # --learner
+    kind: str = option("structured", help="the learner", choices=tuple(learners.LEARNERS), cli=False)  # --learner
     epochs: int = option(30, help="training epochs at most")  # early stopping usually ends sooner
     # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU.
     steps_per_epoch: int = option(100, help="optimiser steps per epoch (0: one pass over every training sample)")
@@ -54,17 +50,16 @@ class TrainConfig:
     batch_size: int = option(512, help="samples per optimiser step")
     lr: float | Literal["auto"] | None = option(
         None, help="Adam's learning rate, cosine-decayed to --lr-final; auto: chosen on val by a search that stops "
-                   "losers early (pipeline/training/tuning.py) (default: the kind's own default_lr, or its "
-                   "observed_lr with --observations q)")
+                   "losers early (pipeline/training/tuning.py) (default: the kind's own)")
     lr_final: float = option(1e-4, help="the learning rate at the end of the schedule")
     # The paper's 1e-4 only in its preset: decay biases the physical model's J, K, B estimates.
     weight_decay: float = option(0.0, help="Adam's weight decay")
-    # The same for every kind: structures are compared, not capacities.
-    hidden: tuple[int, ...] = option((128, 128), help="hidden-layer widths of every MLP, e.g. 128,128")
+    hidden: tuple[int, ...] | None = option(None, help="hidden-layer widths of every MLP, e.g. 128,128 (default: the "
+                                                       "kind's own)")
     activation: str = option("tanh", help="the MLPs' activation (smooth: Hamiltonian models differentiate twice)",
                              choices=ACTIVATION_NAMES)
-    loss: str = option("auto", help="the one-sample objective; auto: the kind's own (next_state for nn, "
-                                    "derivative for the others)", choices=LOSSES)
+    loss: str = option("auto", help="the one-sample objective; auto: the kind's own (next states, or derivatives "
+                                    "for a kind with a vector field)", choices=LOSSES)
     # Off on exact labels: it costs several one-sample steps per step, and the benchmark's search decides
     # per kind whether it pays; --rollout-steps K turns it on for every kind alike. From observations it is
     # the whole objective, so it is on, at the setting docs/observations.md recommends (OBSERVED_ROLLOUT).
@@ -82,23 +77,22 @@ class TrainConfig:
     rollout_every: int = option(4, help="add the multi-step loss every this many optimiser steps")
     coordinates: str = option("auto", help="auto: independent coordinates where the model has joint equalities",
                               choices=COORDINATES)
-    constant_g: bool = option(False, help="phnn, structured, physical: a trainable constant input map G, not an "
-                                          "MLP G(q)")
+    constant_g: bool = option(False, help="a trainable constant input map G, not an MLP G(q)")
     # None below takes the kind's own default (``Learner.default_options``, on its class), else off.
-    init: str | None = option(None, help="physical: least_squares fits J, K, B, k, b (and f) to the training "
-                                         "split first, random starts them at 1 in scaled units, auto takes "
-                                         "least_squares where the split has free responses enough and random "
-                                         "otherwise (default: the kind's own)", choices=INITS)
+    init: str | None = option(None, help="least_squares fits J, K, B, k, b (and f) to the training split first, "
+                                         "random starts them at 1 in scaled units, auto takes least_squares where "
+                                         "the split has free responses enough and random otherwise (default: the "
+                                         "kind's own)", choices=INITS)
     # A mechanism's gravity about its operating range, which the springs alone cannot hold.
-    constant_force: bool | None = option(None, help="physical: a trainable constant generalised force "
-                                                    "(default: the kind's own)")
+    constant_force: bool | None = option(None, help="a trainable constant generalised force (default: the kind's "
+                                                    "own)")
     # With the least-squares start, the passive mechanics stay as the free responses identified them
     # while G(q) is learned.
-    hold: tuple[str, ...] | None = option(None, help="physical: parameters held at their start, among J,K,B,k,b "
+    hold: tuple[str, ...] | None = option(None, help="physical parameters held at their start, among J,K,B,k,b "
                                                      "('' for none; default: the kind's own)")
-    quadratic_init: bool | None = option(None, help="hnn, phnn, structured: the learned energy starts near a "
-                                                    "quadratic (default: the kind's own)")
-    separable: bool | None = option(None, help="hnn, phnn: H(q, p) = T(p) + V(q) (default: the kind's own)")
+    quadratic_init: bool | None = option(None, help="the learned energy starts near a quadratic (default: the "
+                                                    "kind's own)")
+    separable: bool | None = option(None, help="H(q, p) = T(p) + V(q) (default: the kind's own)")
     integrator: str = option("rk4", help="of the learned field in rollouts and the multi-step loss "
                                          "(midpoint: implicit midpoint, symplectic)", choices=INTEGRATORS)
     grad_clip: float = option(10.0, help="gradient norm clip")  # a single bad window must not throw the weights far
@@ -109,40 +103,12 @@ class TrainConfig:
                        choices=STOPS)
     smoothing: float = option(0.7, help="plateau: the moving average's weight on the past")
     min_improvement: float = option(0.01, help="plateau: the relative improvement that counts as better")
-    val_horizon_s: float = option(VAL_HORIZON_S, help="validation rollout horizon (s) that selects the best checkpoint")
-    val_trajectories: int = option(VAL_TRAJECTORIES, help="validation rollouts per epoch (the first of the val "
-                                                          "split)")
     val_every: int = option(1, help="validate (and maybe checkpoint) every this many epochs, and after the last")
     tensorboard: bool = option(False, help="also write the training curves as TensorBoard events into the "
                                            "run's tensorboard/ folder")
     paper_table: bool = option(False, help="train on the dataset's (750, 4) paper table instead of the train split")
-    # The plan draws each trajectory's excitation at random, so the first k are a random subset, and the
-    # subsets of a data-efficiency sweep are nested.
-    train_trajectories: int = option(0, help="train on the first this many trajectories of the train split (0: all)")
-    # What a real finger gives: noisy angles and the commanded controls (the dataset's observation arrays).
-    observations: str = option("exact", help="exact: the simulator's states and rates; q: the observed angles "
-                                             "and controls only, through a multi-step output-error loss over "
-                                             "--rollout-steps records", choices=OBSERVATION_MODES)
-    # The smoother's q' error dominates short windows: from free starts, fitted beside the weights, the output
-    # error judges the model, not the estimate (docs/observations.md).
-    window_starts: str | None = option(None, help="--observations q: where each training window starts: "
-                                                  "smoothed, the smoothing differentiator's estimate at a random "
-                                                  "record; free, a parameter per start record (every "
-                                                  "--rollout-steps records) fitted with the weights, tied to the "
-                                                  "next start by --continuity-weight (multiple shooting) "
-                                                  "(default: free with --observations q)", choices=WINDOW_STARTS)
-    continuity_weight: float = option(1.0, help="free window starts: weight of the continuity term (the state a "
-                                                "window reaches at the next start against that start) against "
-                                                "the output error")
-    start_lr: float | None = option(None, help="free window starts: Adam's learning rate of the starts, in units "
-                                               "of the state's scale, decayed with --lr (default: "
-                                               f"{FREE_START_LR:g})")
-    seed: int = option(0, help="of the weights and the minibatches")
     device: str = option("cpu", help="cpu, cuda, cuda:1, ...")
     dtype: str = option("float32", help="of the weights and the data", choices=tuple(DTYPES))
-    # Multi-threaded reductions split their sums by the threads they get, so under load the same
-    # command gave different weights; parallel runs (make -j) use the cores instead.
-    threads: int = option(1, help="torch intra-op threads (1: the same result under any load)")
     divergence_factor: float = option(1e4, help="a loss this many times the first epoch's means divergence")
     # Recorded so that the evaluation judges a run by its protocol as stored in run.json, never by a
     # folder name.
@@ -151,8 +117,9 @@ class TrainConfig:
     chosen_defaults: str | None = option(None, help="defaults chosen for this run, and why", cli=False)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"unknown learner {self.kind!r}: expected one of {KINDS}")
+        if self.kind not in learners.LEARNERS:
+            raise ValueError(f"unknown learner {self.kind!r}: expected one of {tuple(learners.LEARNERS)}")
+        super().__post_init__()
         cls = learners.LEARNERS[self.kind]
         self._take_defaults(cls)
         self._check_start(cls)
@@ -167,25 +134,31 @@ class TrainConfig:
         """The fields left at None take the kind's own defaults (its class's), or the observations' multi-step
         setting (said in ``chosen_defaults``)."""
         chosen = []
-        if self.rollout_steps is None and self.observations == "q" and not self.paper_table:
+        if self.rollout_steps is None and self.observed and not self.paper_table:
             steps, start = OBSERVED_ROLLOUT
             start = start if self.rollout_start is None else self.rollout_start
             self._set("rollout_steps", steps)
             self._set("rollout_start", start)
             chosen.append(f"--rollout-steps {steps} --rollout-start {start}")
-        if self.window_starts is None and self.observations == "q":
-            self._set("window_starts", "free")
-            chosen.append("--window-starts free")
+        if self.window_starts is None and self.observed:
+            starts = cls.default_options.get("window_starts", FREE)
+            self._set("window_starts", starts)
+            chosen.append(f"--window-starts {starts}")
         if chosen:
             self._set("chosen_defaults", f"--observations q trains on the multi-step output error: {' '.join(chosen)}, "
                                          f"the setting docs/observations.md recommends")
-        if self.window_starts == "free" and self.start_lr is None:
+        if self.free_starts and self.start_lr is None:
             self._set("start_lr", FREE_START_LR)
+        if self.hidden is None:
+            self._set("hidden", HIDDEN)
+        self._set("hidden", tuple(int(h) for h in self.hidden))
+        if self.train_trajectories is None:
+            self._set("train_trajectories", 0)
         for name in ("rollout_steps", "rollout_start"):
             if getattr(self, name) is None:
                 self._set(name, 0)
         if self.lr is None:
-            observed = self.observations == "q" and cls.observed_lr is not None
+            observed = self.observed and cls.observed_lr is not None
             self._set("lr", cls.observed_lr if observed else cls.default_lr)
         for name in ("quadratic_init", "separable", "constant_force"):
             if getattr(self, name) is None:
@@ -198,14 +171,14 @@ class TrainConfig:
         self._set("hold", tuple(self.hold))
 
     def _check_start(self, cls: type[learners.Learner]) -> None:
-        """How the parameters start (``init``, ``hold``) is the physical family's."""
+        """How the parameters start (``init``, ``hold``) is a kind's with the mechanism's topology."""
         if not set(self.hold) <= set(HOLDABLE):
             raise ValueError(f"hold names physical parameters among {HOLDABLE}, got {list(self.hold)}")
         if self.init not in INITS:
             raise ValueError(f"unknown init {self.init!r}: expected one of {INITS}")
         if not cls.topology and (self.init != "random" or self.constant_force or self.hold):
-            raise ValueError(f"--init, --constant-force and --hold are the physical model's, "
-                             f"not {self.kind}'s")
+            raise ValueError(f"--init, --constant-force and --hold start physical parameters, which {self.kind} "
+                             f"does not have")
 
     def _check_choices(self, cls: type[learners.Learner]) -> None:
         if self.loss not in LOSSES:
@@ -245,19 +218,10 @@ class TrainConfig:
             raise ValueError(f"rollout_start {self.rollout_start} must not exceed rollout_steps {self.rollout_steps}")
 
     def _check_observations(self) -> None:
-        if self.observations not in OBSERVATION_MODES:
-            raise ValueError(f"unknown observations {self.observations!r}: expected one of {OBSERVATION_MODES}")
-        if self.observations == "q" and (self.rollout_steps < 1 or self.paper_table):
+        if self.observed and (self.rollout_steps < 1 or self.paper_table):
             raise ValueError("--observations q trains on the observed trajectories through a multi-step output-error "
                              f"loss: --rollout-steps must be >= 1 (default {OBSERVED_ROLLOUT[0]}), and no paper table")
-        if self.window_starts is not None and self.window_starts not in WINDOW_STARTS:
-            raise ValueError(f"unknown window_starts {self.window_starts!r}: expected one of {WINDOW_STARTS}")
-        if self.observations != "q" and self.window_starts is not None:
-            raise ValueError(f"--window-starts {self.window_starts} is --observations q's: on exact labels every "
-                             f"window starts at its recorded state")
-        if not (math.isfinite(self.continuity_weight) and self.continuity_weight >= 0):
-            raise ValueError(f"continuity_weight must be a finite number >= 0, got {self.continuity_weight}")
-        if self.start_lr is not None and (self.window_starts != "free" or not self.start_lr > 0):
+        if self.start_lr is not None and not self.free_starts:
             raise ValueError(f"start_lr is the free window starts' (--window-starts free) and must be positive, got "
                              f"{self.start_lr} with window_starts {self.window_starts}")
 
@@ -280,12 +244,11 @@ class TrainConfig:
     def from_dict(cls, raw: dict[str, Any]) -> TrainConfig:
         """A recorded config; options added since a run was written are off in it, as they were."""
         raw = upgrade_train_config(raw)
-        raw.pop("prior", None)  # every kind's record has one; no torch learner takes a prior
         for name in ("quadratic_init", "separable", "constant_force"):
             raw.setdefault(name, False)
         raw.setdefault("init", "random")
         # Runs from observations written before free starts started every window from the smoother.
-        raw.setdefault("window_starts", "smoothed" if raw["observations"] == "q" else None)
+        raw.setdefault("window_starts", SMOOTHED if raw["observations"] == OBSERVED else None)
         raw.setdefault("hold", [])
         raw["hidden"] = tuple(raw["hidden"])
         return cls(**raw)

@@ -29,97 +29,84 @@ from pipeline.data import sensors
 from pipeline.data.dataset import Dataset
 from pipeline.learners.config import ACTIVATION_NAMES
 from pipeline.learners.mlp import mlp
-from pipeline.options import option
-from pipeline.records.run import OBSERVATION_MODES
+from pipeline.options import option, option_from
+from pipeline.records.run import Epoch
 from pipeline.runs import estimate
+from pipeline.runs.options import FREE, RunOptions
+from pipeline.runs.prior import Prior
 from pipeline.sim import constraints, floors, simulate, stepping
-from pipeline.training.config import FREE_START_LR, VAL_HORIZON_S, VAL_TRAJECTORIES, WINDOW_STARTS
+from pipeline.training.config import TrainConfig
+from pipeline.training.schedule import cosine_schedule
+from pipeline.training.shooting import StartParameters
 
 # The windows' starts fitted through the prior: from the smoother's guess Gauss-Newton has converged in two
 # iterations (the fit's error then moves in its third digit); every iteration is 2n + 2 rollouts of every window.
 START_ITERATIONS = 2
 OUTPUT_SCALE_RANGE = (1e-3, 1.0)  # the default unit's bounds: a prior exact to the noise, one off by its whole size
 FORCE_FLOOR = 1e-3  # of the largest joint's force scale: a joint the actuators barely reach still gets a scale
+FINAL_LR_FRACTION = 0.05  # every group's rate decays to a twentieth of its own
+# The residual's own values of the options whose default is the kind's own: its correction is a smaller MLP than
+# the learners' (a force on top of MuJoCo's, not the dynamics), and each window's start is fitted before training
+# (and, from observations, with it), so a few dozen trajectories keep every window visited several times within
+# the budget.
+DEFAULTS = {"lr": 2e-3, "hidden": (64, 64), "train_trajectories": 32}
 
 
 @dataclasses.dataclass(frozen=True)
-class ResidualConfig:
-    """How the residual is trained."""
+class ResidualConfig(RunOptions):
+    """How the residual is trained (beside the options every kind shares: ``RunOptions``)."""
 
     # Each step costs MuJoCo (1 + 2 nv + nv) rollouts of every window's records (the finite differences):
     # its budget is counted in steps of its own, as sysid's is in iterations.
-    steps: int = option(150, help="residual: optimiser steps", flag="residual-steps")
-    windows: int = option(8, help="residual: windows per optimiser step", flag="residual-windows")
-    # Each window's start is fitted before training (and, from observations, with it): a few dozen trajectories
-    # keep every window visited several times within the budget.
-    train_trajectories: int = option(32, help="the first this many trajectories of the train split (0: all)",
-                                     cli=False)  # --train-trajectories
+    steps: int = option(150, help="optimiser steps", flag="residual-steps")
+    windows: int = option(8, help="windows per optimiser step", flag="residual-windows")
     # Forgione & Piga found windows of tens of records or more best; half a second holds a few of the
     # finger's periods at 100 Hz.
-    window_s: float = option(0.5, help="residual: each training window's length (s)", flag="residual-window-s")
-    lr: float | None = option(None, help="Adam's learning rate (residual: default 2e-3)", cli=False)  # --lr
-    hidden: tuple[int, ...] = option((64, 64), help="hidden-layer widths", cli=False)  # --hidden
+    window_s: float = option(0.5, help="each training window's length (s)", flag="residual-window-s")
+    lr: float | None = option_from(TrainConfig, "lr")
+    hidden: tuple[int, ...] | None = option_from(TrainConfig, "hidden")
     # A prior is off by a force of about its relative error: a prior fitted to the data by a percent of the
     # actuators' force, one 40 % off by tens of percent. With the correction's unit at that size, Adam's first
     # steps (each of about the learning rate in every weight) move the rollout by about the prior's own error,
     # neither throwing it far from the prior's nor taking thousands of steps to reach the force it lacks.
-    output_scale: float | None = option(None, help="residual: the correction's unit, a fraction of each joint's RMS "
-                                                   "actuator force (default: the prior's validation RMSE over the "
-                                                   "angles' spread)", flag="residual-output-scale")
-    activation: str = option("tanh", help="the MLP's activation", choices=ACTIVATION_NAMES, cli=False)
-    grad_clip: float = option(10.0, help="gradient norm clip", cli=False)  # --grad-clip
-    # From observations, as every learner's: free starts (multiple shooting) by default, or the fitted ones held.
-    window_starts: str | None = option(None, help="where each window starts", choices=WINDOW_STARTS,
-                                       cli=False)  # --window-starts
-    continuity_weight: float = option(1.0, help="free window starts: the continuity term's weight",
-                                      cli=False)  # --continuity-weight
-    # The starts are fitted by the prior before training: they move by a fraction of the state's spread, not
-    # by the weights' steps.
-    start_lr: float | None = option(None, help="free window starts: Adam's learning rate of the starts, in units "
-                                               "of the state's scale", cli=False)  # --start-lr
-    validate_every: int = option(25, help="residual: validate (and keep the best weights) every this many steps",
+    output_scale: float | None = option(None, help="the correction's unit, a fraction of each joint's RMS actuator "
+                                                   "force (default: the prior's validation RMSE over the angles' "
+                                                   "spread)", flag="residual-output-scale")
+    activation: str = option_from(TrainConfig, "activation")
+    grad_clip: float = option_from(TrainConfig, "grad_clip")
+    validate_every: int = option(25, help="validate (and keep the best weights) every this many steps",
                                  flag="residual-validate-every")
-    observations: str = option(OBSERVATION_MODES[0], help="what it is trained on", choices=OBSERVATION_MODES,
-                               cli=False)  # --observations
-    prior: str | None = option(None, help="the MJCF rolled out", cli=False)  # --prior
-    seed: int = option(0, help="of the weights and the windows", cli=False)  # --seed
-    threads: int = option(0, help="rollout threads (0: all cores)", cli=False)  # --threads
-    val_trajectories: int = option(VAL_TRAJECTORIES, help="validation rollouts", cli=False)  # --val-trajectories
-    val_horizon_s: float = option(VAL_HORIZON_S, help="validation rollout horizon (s)", cli=False)  # --val-horizon-s
-
-    DEFAULT_LR = 2e-3
 
     def __post_init__(self) -> None:
-        if self.prior is not None:
-            object.__setattr__(self, "prior", str(self.prior))
+        super().__post_init__()
+        for name, value in DEFAULTS.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        if self.observations not in OBSERVATION_MODES:
-            raise ValueError(f"observations must be one of {OBSERVATION_MODES}, got {self.observations!r}")
-        if min(self.steps, self.windows, self.validate_every, self.val_trajectories) < 1 or self.train_trajectories < 0:
-            raise ValueError("residual steps, windows, validate_every and val_trajectories must be >= 1, "
-                             "train_trajectories >= 0")
-        if not (self.window_s > 0 and self.val_horizon_s > 0 and self.grad_clip > 0
-                and (self.output_scale is None or self.output_scale > 0) and self.continuity_weight >= 0):
-            raise ValueError("residual window_s, val_horizon_s, grad_clip and output_scale must be positive, "
-                             "continuity_weight >= 0")
-        if self.window_starts is None and self.observations == "q":
-            object.__setattr__(self, "window_starts", "free")
-        if self.window_starts not in (None, *WINDOW_STARTS):
-            raise ValueError(f"window_starts must be one of {WINDOW_STARTS}, got {self.window_starts!r}")
-        if self.lr is not None and not self.lr > 0:
-            raise ValueError(f"lr must be positive, got {self.lr}")
-        if self.start_lr is not None and not self.start_lr > 0:
-            raise ValueError(f"start_lr must be positive, got {self.start_lr}")
+        if min(self.steps, self.windows, self.validate_every) < 1:
+            raise ValueError("residual steps, windows and validate_every must be >= 1")
+        if not (self.window_s > 0 and self.grad_clip > 0 and (self.output_scale is None or self.output_scale > 0)):
+            raise ValueError("residual window_s, grad_clip and output_scale must be positive")
+        if self.window_starts is None and self.observed:
+            object.__setattr__(self, "window_starts", FREE)
+        if not (isinstance(self.lr, float | int) and self.lr > 0):
+            raise ValueError(f"lr must be positive, got {self.lr!r}")
         if self.activation not in ACTIVATION_NAMES:
             raise ValueError(f"activation must be one of {ACTIVATION_NAMES}, got {self.activation!r}")
 
-    @property
-    def learning_rate(self) -> float:
-        return self.DEFAULT_LR if self.lr is None else self.lr
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["hidden"] = list(self.hidden)
+        return out
 
-    @property
-    def start_learning_rate(self) -> float:
-        return FREE_START_LR if self.start_lr is None else self.start_lr
+    @classmethod
+    def from_dict(cls, raw: dict) -> ResidualConfig:
+        """A recorded config (a run written before the torch and rollout threads were two options recorded its
+        rollout threads as ``threads``)."""
+        raw = {k: v for k, v in raw.items() if k in cls.__dataclass_fields__}
+        if "rollout_threads" not in raw and "threads" in raw:
+            raw["rollout_threads"], raw["threads"] = raw.pop("threads"), 1
+        return cls(**{**raw, "hidden": tuple(raw["hidden"])})
 
 
 class Correction(nn.Module):
@@ -218,7 +205,7 @@ def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windo
     the prior best fits the window's observed angles (``estimate.fit_mujoco_start``, from the smoother's guess),
     so that a window's error starts as the prior's, not as the smoother's."""
     t, s = windows.trajectory, windows.start
-    if cfg.observations != "q":
+    if not cfg.observed:
         q0, v0 = constraints.project(mj, constraints.reduction(mj), arrays["q"][t, s], arrays["qdot"][t, s])
         return np.concatenate([q0, v0], axis=-1)
     span = s[:, None] + np.arange(windows.length + 1)
@@ -227,49 +214,39 @@ def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windo
     layout = simulate.state_layout(mj)
 
     def roll(qpos: np.ndarray, qvel: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        states = floors.mujoco_rollout(mj, qpos, qvel, u[rows], windows.every, threads=cfg.threads)
+        states = floors.mujoco_rollout(mj, qpos, qvel, u[rows], windows.every, threads=cfg.rollout_threads)
         return states[..., slice(*layout["qpos"])]
 
     q0, v0 = estimate.fit_mujoco_start(mj, roll, target, q0, v0, iterations=START_ITERATIONS)
     return np.concatenate([q0, v0], axis=-1)
 
 
-def fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig,
-        validate: Callable[[Correction], float],
-        progress: Callable[[dict], None] | None = None) -> ResidualFit:
-    """Trains the correction on ``ds``'s train split (see the module's docstring); ``validate`` gives a
-    correction's validation rollout RMSE, and the best validated weights are kept.
+@dataclasses.dataclass
+class _Training:
+    """What the optimiser steps on: the training windows, their starts, the correction and the scales."""
 
-    Raises:
-        GradientError: a non-finite gradient, naming the step and the window.
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)  # a few windows through a small MLP: more threads only spin beside MuJoCo's
-    try:
-        return _fit(prior_xml, ds, cfg, validate, progress)
-    finally:
-        torch.set_num_threads(before)
+    windows: Windows
+    target: np.ndarray  # (N, T, nq) the recorded (or observed) q the windows are cut from
+    ctrl: np.ndarray  # (N, T, nu)
+    starts: StartParameters  # each window's initial state (a parameter from free starts)
+    q_scale: torch.Tensor  # (nq,) of the angles, the loss's units
+    prior_val: float  # the prior's own validation RMSE (the correction starts at zero)
+    output_scale: float
 
 
-def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[Correction], float],
-         progress: Callable[[dict], None] | None) -> ResidualFit:
-    from pipeline.sim.models import from_xml
-
-    t_start = time.perf_counter()
-    torch.manual_seed(cfg.seed)
-    gen = np.random.default_rng(cfg.seed)
-    mj = from_xml(prior_xml)
-    records = stepping.MjRecords(mj, int(ds.attrs["record_every"]), threads=cfg.threads)
-    observed = cfg.observations == "q"
-    keys = ["q_obs", "ctrl_obs"] if observed else ["q", "qdot", "ctrl"]
+def _prepare(prior: Prior, ds: Dataset, cfg: ResidualConfig, records: stepping.MjRecords, correction: Correction,
+             validate: Callable[[Correction], float]) -> _Training:
+    """The windows of the training split, their starts, and the correction's scales (its unit from the prior's own
+    validation error unless given)."""
+    mj = prior.mj
+    keys = ["q_obs", "ctrl_obs"] if cfg.observed else ["q", "qdot", "ctrl"]
     count = min(cfg.train_trajectories or ds.trajectories("train"), ds.trajectories("train"))
     arrays = ds.read("train", keys, trajectories=slice(0, count))
-    target, ctrl = (arrays["q_obs"], arrays["ctrl_obs"]) if observed else (arrays["q"], arrays["ctrl"])
+    target, ctrl = (arrays["q_obs"], arrays["ctrl_obs"]) if cfg.observed else (arrays["q"], arrays["ctrl"])
     length = max(1, round(cfg.window_s / ds.dt))
     windows = grid(len(target), target.shape[1], length, int(ds.attrs["record_every"]))
     x0 = _starts(mj, ds, cfg, windows, arrays, ctrl)
-    q_all, v_all = (sensors.smoothed_states(target, ds.dt) if observed else (arrays["q"], arrays["qdot"]))
-    correction = Correction(mj.nq, mj.nv, mj.ntendon, mj.nu, cfg.hidden, cfg.activation)
+    q_all, v_all = (sensors.smoothed_states(target, ds.dt) if cfg.observed else (arrays["q"], arrays["qdot"]))
     q_scale = torch.as_tensor(np.maximum(target.reshape(-1, mj.nq).std(0), 1e-6))
     prior_val = validate(correction)  # the untrained correction is zero: the prior's own error
     output_scale = cfg.output_scale
@@ -279,37 +256,78 @@ def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[C
     for name, value in _scales(records, q_all, v_all, ctrl, output_scale).items():
         getattr(correction, name).copy_(torch.as_tensor(value))
     x_scale = torch.cat([q_scale, torch.as_tensor(np.maximum(v_all.reshape(-1, mj.nv).std(0), 1e-6))])
-    free = observed and cfg.window_starts == "free"
     # The starts in units of the state's spread, so that their learning rate is one number for every joint.
-    z0 = torch.as_tensor(x0) / x_scale
-    scaled = nn.Parameter(z0.clone()) if free else z0
-    params = list(correction.parameters()) + ([scaled] if free else [])
-    groups = [{"params": list(correction.parameters()), "lr": cfg.learning_rate}]
+    starts = StartParameters(torch.as_tensor(x0), x_scale)
+    starts.table.requires_grad_(cfg.free_starts)
+    return _Training(windows, target, ctrl, starts, q_scale, prior_val, output_scale)
+
+
+def fit(prior: Prior, ds: Dataset, cfg: ResidualConfig, validate: Callable[[Correction], float],
+        records: stepping.MjRecords, progress: Callable[[Epoch], None] | None = None) -> ResidualFit:
+    """Trains the correction on ``ds``'s train split (see the module's docstring), stepping ``prior`` through
+    ``records``; ``validate`` gives a correction's validation rollout RMSE, and the best validated weights are
+    kept.
+
+    Raises:
+        GradientError: a non-finite gradient, naming the step and the window.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)  # a few windows through a small MLP: more threads only spin beside MuJoCo's
+    try:
+        t_start = time.perf_counter()
+        torch.manual_seed(cfg.seed)
+        gen = np.random.default_rng(cfg.seed)
+        mj = prior.mj
+        correction = Correction(mj.nq, mj.nv, mj.ntendon, mj.nu, cfg.hidden, cfg.activation)
+        data = _prepare(prior, ds, cfg, records, correction, validate)
+        return _steps(cfg, data, correction, records, validate, gen, progress, t_start)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _loss(cfg: ResidualConfig, data: _Training, correction: Correction, records: stepping.MjRecords,
+          idx: np.ndarray) -> tuple[torch.Tensor, float | None]:
+    """The output error of the windows ``idx`` from their starts, and, from free starts, the continuity term to the
+    windows that follow them (with its q part's RMS gap in rad)."""
+    nq, w = records.nq, data.windows
+    t, s = w.trajectory[idx], w.start[idx]
+    span = s[:, None] + np.arange(w.length + 1)
+    records.labels = [f"trajectory {a} from record {b}" for a, b in zip(t, s, strict=True)]
+    starts = data.starts.all()
+    pred = rollout(records, correction, starts[idx], data.ctrl[t[:, None], span], w.length)
+    truth = torch.as_tensor(data.target[t[:, None], span[:, 1:]])
+    loss = torch.mean(((pred[:, 1:, :nq] - truth) / data.q_scale) ** 2)
+    gap = None
+    if cfg.free_starts:
+        succ = w.successor[idx]
+        has = succ >= 0
+        if has.any():
+            diff = (pred[has, -1] - starts[succ[has]]) / data.starts.scale
+            loss = loss + cfg.continuity_weight * torch.mean(diff**2)
+            gap = float(torch.sqrt(torch.mean((diff.detach()[:, :nq] * data.q_scale) ** 2)))
+    return loss, gap
+
+
+def _steps(cfg: ResidualConfig, data: _Training, correction: Correction, records: stepping.MjRecords,
+           validate: Callable[[Correction], float], gen: np.random.Generator,
+           progress: Callable[[Epoch], None] | None, t_start: float) -> ResidualFit:
+    """The optimiser's steps, validating every ``validate_every`` and keeping the best weights."""
+    free = cfg.free_starts
+    params = list(correction.parameters()) + ([data.starts.table] if free else [])
+    groups = [{"params": list(correction.parameters()), "lr": cfg.lr}]
     if free:
-        groups.append({"params": [scaled], "lr": cfg.start_learning_rate})
+        groups.append({"params": [data.starts.table], "lr": cfg.start_learning_rate})
     opt = torch.optim.Adam(groups)
-    # Cosine decay of every group to a twentieth of its rate.
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(k, cfg.steps) / cfg.steps)))
-    best_val, best_step, best = prior_val, 0, {k: v.clone() for k, v in correction.state_dict().items()}
+    sched = cosine_schedule(opt, total_steps=cfg.steps, lr=1.0, lr_final=FINAL_LR_FRACTION)
+    best_val, best_step = data.prior_val, 0
+    best = {k: v.clone() for k, v in correction.state_dict().items()}
     history: list[tuple[int, float, float | None]] = []
     gap = None
+    count = len(data.windows.start)
     for step in range(1, cfg.steps + 1):
-        idx = gen.choice(len(windows.start), size=min(cfg.windows, len(windows.start)), replace=False)
-        t, s = windows.trajectory[idx], windows.start[idx]
-        span = s[:, None] + np.arange(length + 1)
-        records.labels = [f"trajectory {a} from record {b}" for a, b in zip(t, s, strict=True)]
-        starts = scaled * x_scale
-        pred = rollout(records, correction, starts[idx], ctrl[t[:, None], span], length)
-        truth = torch.as_tensor(target[t[:, None], span[:, 1:]])
-        loss = torch.mean(((pred[:, 1:, : mj.nq] - truth) / q_scale) ** 2)
-        if free:
-            succ = windows.successor[idx]
-            has = succ >= 0
-            if has.any():
-                diff = (pred[has, -1] - starts[succ[has]]) / x_scale
-                loss = loss + cfg.continuity_weight * torch.mean(diff**2)
-                gap = float(torch.sqrt(torch.mean((diff.detach()[:, : mj.nq] * q_scale) ** 2)))
+        idx = gen.choice(count, size=min(cfg.windows, count), replace=False)
+        loss, step_gap = _loss(cfg, data, correction, records, idx)
+        gap = step_gap if step_gap is not None else gap
         opt.zero_grad()
         try:
             loss.backward()
@@ -330,8 +348,7 @@ def _fit(prior_xml: str, ds: Dataset, cfg: ResidualConfig, validate: Callable[[C
                 best = {k: v.clone() for k, v in correction.state_dict().items()}
         history.append((step, loss.item(), val))
         if progress is not None:
-            progress({"step": step, "train_loss": history[-1][1],
-                      **({"val_rollout_rmse": val} if val is not None else {})})
+            progress(Epoch(epoch=step, train_loss=history[-1][1], val_rollout_rmse=val))
     return ResidualFit(weights=best, history=tuple(history), best_step=best_step, best_val=best_val,
-                       continuity_rms=gap, output_scale=output_scale, seconds=time.perf_counter() - t_start,
+                       continuity_rms=gap, output_scale=data.output_scale, seconds=time.perf_counter() - t_start,
                        stopped=f"completed {cfg.steps} steps")

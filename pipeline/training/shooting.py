@@ -26,32 +26,51 @@ from pipeline.training.splits import Trajectories
 RESIDUAL_CHUNK = 1024  # windows per rollout when the whole table's residuals are measured
 
 
-class StartTable(nn.Module):
-    """The free starts of a training split: (N, J, 2n) states (q, q') / scale at the records 0, S, 2S, ... <= T - 1.
+class StartParameters(nn.Module):
+    """Window starts that are parameters (multiple shooting): (..., width) states held in units of ``scale``,
+    started at ``states``, each moved by the optimiser at the starts' own learning rate.
 
-    Only ``table`` is in the state dict; the smoother's estimate it started from and the scale are the
-    split's, rebuilt with the module.
+    Only ``table`` is in the state dict; what it started from and the scale are rebuilt with the module.
     """
 
     scale: torch.Tensor
     estimate: torch.Tensor
+
+    def __init__(self, states: torch.Tensor, scale: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("scale", scale, persistent=False)
+        self.register_buffer("estimate", states.detach() / scale, persistent=False)
+        self.table = nn.Parameter(self.estimate.clone())
+
+    def all(self) -> torch.Tensor:
+        """Every start in physical units."""
+        return self.table * self.scale
+
+    def moved(self) -> torch.Tensor:
+        """How far each start moved from where it started, in physical units."""
+        return (self.table - self.estimate) * self.scale
+
+
+class StartTable(StartParameters):
+    """The free starts of a training split: (N, J, 2n) states (q, q') / scale at the records 0, S, 2S, ... <= T - 1,
+    started at the smoother's estimate there."""
+
     records: torch.Tensor
 
     def __init__(self, data: Trajectories, every: int) -> None:
-        super().__init__()
         N, T, width = data.x.shape
         if not 1 <= every < T:
             raise ValueError(f"free window starts every {every} records: expected 1 to {T - 1} (the trajectories' "
                              f"{T} records)")
-        self.n, self.every, self.length = data.n, int(every), T
         flat = data.x.reshape(-1, width).detach().cpu().double().numpy()
         # q and q' each floored against their own group, as the learners' scales are (fit_scales)
-        scale = [floored_std(flat[:, : self.n]), floored_std(flat[:, self.n :])]
+        n = data.n
         like = dict(dtype=data.x.dtype, device=data.x.device)
-        self.register_buffer("scale", torch.cat([torch.as_tensor(s, **like) for s in scale]), persistent=False)
-        self.register_buffer("records", torch.arange(0, T, every, device=data.x.device), persistent=False)
-        self.register_buffer("estimate", data.x[:, self.records].detach() / self.scale, persistent=False)
-        self.table = nn.Parameter(self.estimate.clone())
+        scale = torch.cat([torch.as_tensor(s, **like) for s in (floored_std(flat[:, :n]), floored_std(flat[:, n:]))])
+        records = torch.arange(0, T, every, device=data.x.device)
+        super().__init__(data.x[:, records], scale)
+        self.n, self.every, self.length = n, int(every), T
+        self.register_buffer("records", records, persistent=False)
 
     @property
     def nodes(self) -> int:
@@ -109,7 +128,7 @@ def residuals(model: learners.Learner, starts: StartTable, data: Trajectories, d
         error = end - starts.state(model, bb, jj + 1)
         squares.append(((error / model.state_scale()) ** 2).mean(-1))
         q_squares.append((error[:, :n] ** 2).mean(-1))
-    moved = (starts.table - starts.estimate) * starts.scale
+    moved = starts.moved()
     rms = lambda v: float(torch.sqrt(v.mean()))  # noqa: E731
     return FreeStarts(nodes=starts.table.shape[0] * starts.nodes, every=k,
                       continuity=float(torch.cat(squares).mean()), continuity_q_rms=rms(torch.cat(q_squares)),

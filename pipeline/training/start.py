@@ -12,7 +12,7 @@ import torch
 
 from pipeline import learners
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
-from pipeline.records.run import Start, TrainedOn
+from pipeline.records.run import Init, TrainedOn
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
 from pipeline.training.config import TRAIN_FIELDS, TrainConfig
@@ -64,7 +64,7 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
                         val_steps=max(1, round(cfg.val_horizon_s / ds.dt)), provenance=provenance)
 
 
-def resolve_start(cfg: TrainConfig, train: Trajectories, dt: float | None = None) -> Start:
+def resolve_start(cfg: TrainConfig, train: Trajectories, dt: float | None = None) -> Init:
     """``auto`` takes the least-squares start where the training split can fit it, else the random
     one with nothing held (held parameters are those of the least-squares start only). From observations
     it fits the observed angles' weak form (``learners.weak_form_least_squares_init``), no recorded rate,
@@ -74,7 +74,7 @@ def resolve_start(cfg: TrainConfig, train: Trajectories, dt: float | None = None
         ValueError: ``least_squares`` asked of a split that cannot fit it.
     """
     if cfg.init == "random":
-        return Start(cfg.init, cfg.hold)
+        return Init(cfg.init, cfg.hold)
     if cfg.observations == "q":
         if dt is None:
             raise ValueError("resolve_start from observations needs the record interval dt")
@@ -82,13 +82,13 @@ def resolve_start(cfg: TrainConfig, train: Trajectories, dt: float | None = None
     else:
         shortfall = learners.unforced_shortfall(train.u.reshape(-1, train.u.shape[-1]).cpu().numpy())
     if shortfall is None:
-        return Start("least_squares", cfg.hold)
+        return Init("least_squares", cfg.hold)
     if cfg.init == "least_squares":
         raise ValueError(f"{shortfall}: train with --init random or --init auto")
-    return Start("random", (), reason=f"--init auto: {shortfall}; started at random, nothing held")
+    return Init("random", (), reason=f"--init auto: {shortfall}; started at random, nothing held")
 
 
-def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: Start) -> learners.LearnerConfig:
+def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: Init) -> learners.LearnerConfig:
     """Architecture, scales (from the training split) and, for the physical family, its mechanism's topology.
 
     Every ``LearnerConfig`` field that ``TrainConfig`` also has (the architecture: widths,

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -27,24 +26,15 @@ import numpy as np
 import torch
 
 from pipeline import learners
-from pipeline.codepaths import code_paths
-from pipeline.records.run import COMPLETED, RUN_JSON, Best, Epoch, FreeStarts, LrSearch, Machine, RunRecord, read_run
-from pipeline.runs.checkpoint import (
-    CHECKPOINT,
-    DTYPES,
-    LAST,
-    Checkpoint,
-    check_dimensions,
-    read_checkpoint,
-    save_checkpoint,
-)
+from pipeline.records.run import COMPLETED, RUN_JSON, Best, Epoch, FreeStarts, LrSearch, RunRecord, read_run
+from pipeline.runs.checkpoint import CHECKPOINT, DTYPES, LAST, Checkpoint, check_dimensions, read_checkpoint
 from pipeline.runs.kind import RunFailed
+from pipeline.runs.writer import RunWriter, run_key
 from pipeline.training.config import (  # noqa: F401  (the training API, re-exported)
     AUTO,
     COORDINATES,
     HOLDABLE,
     INITS,
-    KINDS,
     LOSSES,
     PRESETS,
     STOPS,
@@ -52,11 +42,11 @@ from pipeline.training.config import (  # noqa: F401  (the training API, re-expo
     TrainConfig,
     config,
 )
-from pipeline.training.curves import CURVES, Curves
+from pipeline.training.schedule import cosine_lr, cosine_schedule  # noqa: F401  (cosine_lr: the training API)
 from pipeline.training.shooting import StartTable, free_start_loss, residuals
 from pipeline.training.splits import Trajectories, observed_start, observed_windows, windows
 from pipeline.training.start import (  # noqa: F401  (the training API, re-exported)
-    Start,
+    Init,
     TrainingData,
     learner_config,
     load_data,
@@ -89,12 +79,6 @@ def stale_epochs(history: list[dict], cfg: TrainConfig) -> int:
         elif value < best:
             best, best_epoch = value, record["epoch"]
     return history[-1]["epoch"] - best_epoch
-
-
-def cosine_lr(step: int, *, total_steps: int, lr: float, lr_final: float) -> float:
-    """The learning rate after ``step`` optimiser steps: cosine decay from ``lr`` to ``lr_final``
-    over ``total_steps``, then ``lr_final``."""
-    return lr_final + (lr - lr_final) * 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
 
 
 @contextlib.contextmanager
@@ -209,7 +193,7 @@ class TrainState:
         return self.history[0]["train_loss"] if self.history else None
 
 
-def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, start: Start, data: TrainingData, device: str,
+def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, start: Init, data: TrainingData, device: str,
            dtype: torch.dtype) -> TrainState:
     """A fresh model, optimiser, schedule and sampling generator, all from ``cfg.seed``."""
     model = learners.build(cfg.kind, lcfg, dtype=dtype, device=device)
@@ -225,8 +209,7 @@ def _start(cfg: TrainConfig, lcfg: learners.LearnerConfig, start: Start, data: T
     train = data.train
     batches = cfg.steps_per_epoch or math.ceil(train.x.shape[0] * train.x.shape[1] / cfg.batch_size)
     total = cfg.epochs * batches
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: cosine_lr(s, total_steps=total, lr=cfg.lr, lr_final=cfg.lr_final) / cfg.lr)
+    sched = cosine_schedule(opt, total_steps=total, lr=cfg.lr, lr_final=cfg.lr_final)
     return TrainState(model=model, opt=opt, sched=sched, gen=torch.Generator().manual_seed(cfg.seed), starts=starts)
 
 
@@ -321,7 +304,7 @@ def _payload(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, 
 
 
 def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfig, data: TrainingData,
-                out_dir: Path, progress: Callable[[dict], None] | None, fail_at_step: int | None) -> str:
+                writer: RunWriter, fail_at_step: int | None) -> str:
     """Epochs until the budget, early stopping or divergence; checkpoints after each. Returns why it stopped."""
     t_start = time.perf_counter()
     while state.epoch < cfg.epochs:
@@ -342,10 +325,9 @@ def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfi
         if validate and record["val_rollout_rmse"] < state.best["val_rollout_rmse"]:
             state.best = {"val_rollout_rmse": record["val_rollout_rmse"], "epoch": epoch,
                           "val_loss": record["val_loss"]}
-            save_checkpoint(out_dir / CHECKPOINT, _payload(state, cfg, lcfg, data, epoch, full=False))
-        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, epoch, full=True))
-        if progress is not None:
-            progress(record)
+            writer.checkpoint(_payload(state, cfg, lcfg, data, epoch, full=False))
+        writer.last(_payload(state, cfg, lcfg, data, epoch, full=True))
+        writer.epoch(record)
         state.epoch += 1
         if stale_epochs(state.history, cfg) >= cfg.patience:
             kind = "early stop" if cfg.stop == "best" else "plateau"
@@ -354,8 +336,8 @@ def _run_epochs(state: TrainState, cfg: TrainConfig, lcfg: learners.LearnerConfi
 
 
 def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = False,
-          progress: Callable[[dict], None] | None = None, fail_at_step: int | None = None,
-          lr_search: LrSearch | None = None) -> RunRecord:
+          progress: Callable[[Epoch], None] | None = None, fail_at_step: int | None = None,
+          lr_search: LrSearch | None = None, key: str | None = None) -> RunRecord:
     """Trains one model and writes its run folder.
 
     Args:
@@ -366,6 +348,7 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         progress: called after every epoch with the epoch's record.
         fail_at_step: test hook: replace the loss by NaN at this optimiser step.
         lr_search: the search that chose ``cfg.lr`` (``pipeline.training.tuning``), recorded in run.json.
+        key: the run's key (``runs.writer.run_key``); default: that of ``cfg`` on this dataset.
 
     Returns:
         The run record (also in ``run.json``).
@@ -379,11 +362,11 @@ def train(cfg: TrainConfig, data_path: Path, out_dir: Path, *, resume: bool = Fa
         raise ValueError("lr auto is chosen before training: pipeline.training.tuning.search_lr, which the learned "
                          "kinds' train runs")
     with _torch_threads(cfg.threads):
-        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step, lr_search)
+        return _train(cfg, data_path, out_dir, resume, progress, fail_at_step, lr_search, key)
 
 
-def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progress: Callable[[dict], None] | None,
-           fail_at_step: int | None, lr_search: LrSearch | None = None) -> RunRecord:
+def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progress: Callable[[Epoch], None] | None,
+           fail_at_step: int | None, lr_search: LrSearch | None, key: str | None) -> RunRecord:
     device, dtype = _device(cfg.device), DTYPES[cfg.dtype]
     data = load_data(cfg, data_path, device, dtype)
     out_dir = Path(out_dir)
@@ -391,45 +374,30 @@ def _train(cfg: TrainConfig, data_path: Path, out_dir: Path, resume: bool, progr
     start = resolve_start(cfg, data.train, data.dt)
     lcfg = learner_config(cfg, data.ds, data.train, start)
     state = _start(cfg, lcfg, start, data, device, dtype)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if resume:
-        if _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
-            return read_run(out_dir)  # nothing left to do
-    else:
-        # A fresh run into a used folder: the old record, weights and curves must not outlive the old run.
-        for stale in (RUN_JSON, CHECKPOINT):
-            (out_dir / stale).unlink(missing_ok=True)
-        shutil.rmtree(out_dir / CURVES, ignore_errors=True)
-    curves = Curves(out_dir / CURVES, first_epoch=state.epoch) if cfg.tensorboard else None
-
-    def report(record: dict) -> None:
-        if curves is not None:
-            curves.add(record)
-        if progress is not None:
-            progress(record)
-
+    writer = RunWriter(out_dir, key or run_key(cfg.kind, data.provenance.sha256, cfg.to_dict()),
+                       curves=cfg.tensorboard, progress=progress)
+    if resume and _resume(state, cfg, data, out_dir) and (out_dir / RUN_JSON).is_file():
+        return read_run(out_dir)  # nothing left to do
+    writer.begin(resume=resume, first_epoch=state.epoch)
     t_start = time.perf_counter()
     try:
-        stopped = _run_epochs(state, cfg, lcfg, data, out_dir, report, fail_at_step)
+        stopped = _run_epochs(state, cfg, lcfg, data, writer, fail_at_step)
     finally:
-        if curves is not None:
-            curves.close()
+        writer.close()
     best = Best.from_dict(state.best)
     failed = stopped.startswith("diverged") or not best.finite
     if not failed:
         state.finished = True
-        save_checkpoint(out_dir / LAST, _payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
+        writer.last(_payload(state, cfg, lcfg, data, state.history[-1]["epoch"], full=True))
     elif not stopped.startswith("diverged"):
         stopped = (f"diverged: its {cfg.val_horizon_s:g} s validation rollout was not finite at any of "
                    f"{len(state.history)} epochs (start: {start.init})")
     history = tuple(Epoch.from_dict(e) for e in state.history)
-    run = RunRecord(train_config=cfg.to_dict(), learner_config=lcfg.to_dict(), dataset=data.provenance,
-                    history=history, best=best, stopped=stopped, seconds=time.perf_counter() - t_start,
-                    final=history[-1] if history else None, code_paths=code_paths(),
-                    machine=Machine.here(), start=start,
-                    torch=torch.__version__, identified=_identified(lcfg, cfg, out_dir, device, dtype),
-                    free_starts=None if failed else _free_starts(state, data), lr_search=lr_search)
-    run.write(out_dir)
+    run = writer.finish(train_config=cfg.to_dict(), learner_config=lcfg.to_dict(), dataset=data.provenance,
+                        history=history, best=best, stopped=stopped, seconds=time.perf_counter() - t_start,
+                        final=history[-1] if history else None, start=start,
+                        identified=_identified(lcfg, cfg, out_dir, device, dtype),
+                        free_starts=None if failed else _free_starts(state, data), lr_search=lr_search)
     if failed:
         kept = f"kept the checkpoint of epoch {best.epoch}" if best.finite else "no checkpoint was written"
         raise TrainingError(f"training {cfg.kind} {stopped}: {kept} in {out_dir}")

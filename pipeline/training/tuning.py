@@ -25,7 +25,7 @@ from typing import Any
 from pipeline.files import atomic_write_text
 from pipeline.options import option
 from pipeline.records.codec import Record
-from pipeline.records.run import LrCandidate, LrSearch
+from pipeline.records.run import Epoch, LrCandidate, LrSearch
 from pipeline.runs.kind import RunFailed
 from pipeline.training.config import AUTO, TrainConfig
 from pipeline.training.train import train
@@ -98,16 +98,16 @@ def halving(candidates: Mapping[str, TrainConfig], data: Path, scratch: Path, *,
         cfg = dataclasses.replace(candidates[name], val_every=1, tensorboard=False)
         best, t0 = math.inf, time.perf_counter()
 
-        def report(record: Mapping[str, Any]) -> None:
+        def report(record: Epoch) -> None:
             nonlocal best
-            value = record.get("val_rollout_rmse")
+            value = record.val_rollout_rmse
             if value is None:
                 return
             value = value if math.isfinite(value) else math.inf
             best = min(best, value)
-            trial.report(value, record["epoch"] + 1)
+            trial.report(value, record.epoch + 1)
             if trial.should_prune():
-                raise _Pruned(record["epoch"] + 1)
+                raise _Pruned(record.epoch + 1)
 
         try:
             run = train(cfg, data, Path(scratch) / name, progress=report)

@@ -14,8 +14,9 @@ import torch
 
 from pipeline import load
 from pipeline.cli.main import main
-from pipeline.data.dataset import SCHEMA_VERSION, SPLIT_ARRAYS, Dataset, DatasetError, write
+from pipeline.data.dataset import SCHEMA_VERSION, SPLIT_ARRAYS, Dataset, DatasetError
 from pipeline.data.generate import prepare
+from pipeline.data.writer import write
 from pipeline.sim.excitation import joint_box, natural_frequency
 from pipeline.sim.plan import DataConfig, conservative_config, conservative_seconds, plan
 from pipeline.sim.simulate import coverage, generate, paper_table, rollout_records, simulate

@@ -13,17 +13,17 @@ import torch
 from helpers import joint_prior
 from pipeline import load
 from pipeline.kinds import REGISTRY
-from pipeline.kinds.residual import ResidualModel
-from pipeline.kinds.sysid import FittedModel
+from pipeline.kinds.residual import ResidualPredictor
+from pipeline.kinds.sysid import FittedPredictor
 from pipeline.records.run import RUN_JSON
-from pipeline.runs.kind import Start
-from pipeline.sim import constraints
+from pipeline.runs.kind import RolloutStart
+from pipeline.sim import constraints, stepping
 from pipeline.sim.models import from_xml
 from pipeline.training import residual as training
 from pipeline.training.residual import Correction, ResidualConfig
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
-QUICK = dict(steps=24, windows=4, window_s=0.3, validate_every=4, threads=1, val_trajectories=2, val_horizon_s=1.0)
+QUICK = dict(steps=24, windows=4, window_s=0.3, validate_every=4, rollout_threads=1, val_trajectories=2, val_horizon_s=1.0)
 
 
 class _Frame:  # every joint's coordinates: what the two rollouts are compared in
@@ -42,17 +42,17 @@ def test_the_untrained_residual_is_its_priors_mujoco_rollout_bit_for_bit():
     qpos, qvel = constraints.project(mj, constraints.reduction(mj), rng.uniform(-0.2, 0.6, (3, mj.nq)),
                                      rng.normal(0, 1, (3, mj.nv)))
     ctrl = rng.uniform(0, 10, (3, 41, mj.nu))
-    start = Start(qpos=qpos, qvel=qvel, arrays={}, estimate=None, ctrl=ctrl)
+    start = RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=None, ctrl=ctrl)
     torch.manual_seed(0)
     correction = Correction(mj.nq, mj.nv, mj.ntendon, mj.nu, (16, 16), "tanh")
-    residual = ResidualModel(mj, correction, 10, threads=1).rollout(start, 40, _Frame())
-    prior = FittedModel(mj).rollout(start, 40, _Frame())
+    residual = ResidualPredictor(stepping.MjRecords(mj, 10, threads=1), correction).rollout(start, 40, _Frame())
+    prior = FittedPredictor(mj).rollout(start, 40, _Frame())
     assert np.array_equal(residual.q, prior.q) and np.array_equal(residual.p, prior.p)
 
 
 def _train(cfg: ResidualConfig, data: Path, out: Path):
     kind = REGISTRY["residual"]
-    return kind.train(kind.configure(cfg.__dict__), data, out)
+    return kind.train(cfg, data, out)
 
 
 def test_the_residual_lowers_its_priors_error_and_records_its_run(joint_h5, tmp_path):
@@ -64,14 +64,14 @@ def test_the_residual_lowers_its_priors_error_and_records_its_run(joint_h5, tmp_
     # the best validated correction beats the prior it started from (validated at step 0, the prior itself)
     from pipeline.data.dataset import Dataset
     from pipeline.kinds.sysid import rollout as mujoco_rollout
-    from pipeline.kinds.sysid import val_rmse
+    from pipeline.runs.validation import mujoco_val_rmse as val_rmse
 
     with Dataset(joint_h5) as ds:
         mj = from_xml(prior.read_text())
         alone = val_rmse(lambda q0, v0, u: mujoco_rollout(mj, q0, v0, u, 10)[0], ds, "exact", 2, 1.0)
     assert run.best.epoch > 0 and run.best.val_rollout_rmse < 0.7 * alone
     model = REGISTRY["residual"].load(*_loaded(tmp_path / "residual"))
-    assert isinstance(model, ResidualModel)
+    assert isinstance(model, ResidualPredictor)
 
 
 def _loaded(folder: Path):

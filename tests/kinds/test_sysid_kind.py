@@ -46,7 +46,7 @@ def test_the_sysid_learner_writes_a_run_folder_the_evaluation_reads(noisy_joint,
     truth = JOINT_TRUTH
     prior.write_text(joint_prior(1.2 * truth["stiffness"], 0.8 * truth["damping"], 1.15 * truth["armature"]))
     out = tmp_path / "runs" / "sysid"
-    cfg = SysidConfig(trajectories=4, gains=False, threads=1, prior=str(prior), observations="q")
+    cfg = SysidConfig(trajectories=4, gains=False, rollout_threads=1, prior=str(prior), observations="q")
     run = _train(cfg, noisy_joint, out)
     assert run.fit.converged and run.stopped.startswith("converged")
     by_name = {p.name: p for p in run.fit.parameters}
@@ -79,7 +79,7 @@ def test_a_fit_that_stops_on_its_budget_says_so(noisy_joint, tmp_path):
     prior = tmp_path / "prior.xml"
     truth = JOINT_TRUTH
     prior.write_text(joint_prior(2 * truth["stiffness"], 0.5 * truth["damping"], 1.5 * truth["armature"]))
-    run = _train(SysidConfig(trajectories=1, max_iters=1, gains=False, threads=1, prior=str(prior),
+    run = _train(SysidConfig(trajectories=1, max_iters=1, gains=False, rollout_threads=1, prior=str(prior),
                              observations="q"), noisy_joint,
                  tmp_path / "run")
     assert not run.fit.converged and run.stopped.startswith("not converged")
@@ -109,7 +109,7 @@ def test_the_sysid_learner_reads_the_observations_alone(noisy_joint, tmp_path):
     from helpers import corrupted_copy
 
     corrupted = corrupted_copy(noisy_joint, tmp_path / "corrupted.h5")
-    cfg = SysidConfig(trajectories=1, max_iters=2, gains=False, threads=1, observations="q")
+    cfg = SysidConfig(trajectories=1, max_iters=2, gains=False, rollout_threads=1, observations="q")
     xml = []
     for data in (noisy_joint, corrupted):
         _train(cfg, data, tmp_path / data.stem)

@@ -25,11 +25,14 @@ def test_the_prior_is_read_from_the_mjcf_in_physical_units():
     assert start.coupling_stiffness == () and start.force == pytest.approx((0.0,))  # no coupling, no gravity
 
 
-def test_a_prior_of_other_joints_tendons_or_actuators_is_named_by_its_first_difference():
+def test_a_prior_of_other_joints_tendons_or_actuators_is_named_by_its_first_difference(tmp_path):
+    from pipeline.runs.prior import resolve
+
     joint, finger = load("joint"), load("finger")
     assert priors.mismatch(joint.mj, joint.mj) is None
     assert priors.mismatch(finger.mj, joint.mj) == "the prior has 4 joints, the dataset's model 1 (['hinge'])"
-    renamed = load("joint").xml.replace('"hinge"', '"knee"')
-    with pytest.raises(ValueError, match=r"--prior p.xml does not fit d.h5: the prior's joint 0 is 'knee'") as err:
-        priors.check_prior(renamed, joint.xml, where="p.xml", data="d.h5")
+    renamed = tmp_path / "p.xml"
+    renamed.write_text(load("joint").xml.replace('"hinge"', '"knee"'))
+    with pytest.raises(ValueError, match=r"--prior .*p.xml does not fit d.h5: the prior's joint 0 is 'knee'") as err:
+        resolve(renamed, joint.xml, data="d.h5")
     assert "\n" not in str(err.value)

@@ -29,7 +29,7 @@ def test_a_state_estimate_is_exact_on_a_quadratic_and_refuses_short_windows():
 def test_sysid_recovers_the_joint_from_noisy_angles_and_a_prior_20_percent_off(noisy_joint):
     prior = joint_prior(1.2 * JOINT_TRUTH["stiffness"], 0.8 * JOINT_TRUTH["damping"], 1.15 * JOINT_TRUTH["armature"])
     with Dataset(noisy_joint) as ds:
-        result = fit(prior, ds, SysidConfig(trajectories=4, gains=False, threads=2, observations="q",
+        result = fit(prior, ds, SysidConfig(trajectories=4, gains=False, rollout_threads=2, observations="q",
                                             friction=("hinge",)))
     by_name = {p.name: p for p in result.parameters}
     for attribute, truth in JOINT_TRUTH.items():
@@ -47,7 +47,7 @@ def test_the_gain_that_scales_every_parameter_is_flagged_as_not_identified(noisy
     # Without gravity or link inertia, scaling J, B, K, friction and the motor's gear together leaves the
     # motion as it is: the data fixes their ratios only.
     with Dataset(noisy_joint) as ds:
-        result = fit(load("joint").xml, ds, SysidConfig(trajectories=3, gains=True, threads=2,
+        result = fit(load("joint").xml, ds, SysidConfig(trajectories=3, gains=True, rollout_threads=2,
                                                           max_iters=10, observations="q"))
     by_name = {p.name: p for p in result.parameters}
     assert set(by_name) == {"hinge.stiffness", "hinge.damping", "hinge.armature", "torque.gear"}

@@ -29,7 +29,7 @@ def slack_fit(noisy_slack_joint):
     """The nominal corded hinge fitted to the noisy angles with the cord's slack declared, its stiffness started
     at half the truth's."""
     with Dataset(noisy_slack_joint) as ds:
-        return fit(NOMINAL, ds, SysidConfig(trajectories=2, gains=False, threads=2, observations="q",
+        return fit(NOMINAL, ds, SysidConfig(trajectories=2, gains=False, rollout_threads=2, observations="q",
                                             slack=("cord",), slack_stiffness=0.5 * SLACK["stiffness"]))
 
 
@@ -110,7 +110,7 @@ def test_an_extra_the_prior_cannot_take_is_refused_in_one_line_and_nothing_is_wr
     (tmp_path / "prior.xml").write_text(prior)
     out = tmp_path / "runs" / "sysid"
     with pytest.raises(ValueError, match=message) as err:
-        REGISTRY["sysid"].train(SysidConfig(prior=str(tmp_path / "prior.xml"), observations="q", threads=1, **cfg),
+        REGISTRY["sysid"].train(SysidConfig(prior=str(tmp_path / "prior.xml"), observations="q", rollout_threads=1, **cfg),
                                 noisy_slack_joint, out)
     assert "\n" not in str(err.value) and not (tmp_path / "runs").exists()
 

@@ -380,7 +380,7 @@ def test_tensorboard_curves_hold_the_run_records_history_and_a_resume_does_not_d
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from pipeline.training.curves import CURVES
+    from pipeline.runs.curves import CURVES
 
     def scalars(run_dir, tag):
         acc = EventAccumulator(str(run_dir / CURVES))

@@ -6,8 +6,9 @@ these files are for watching runs live and comparing them (``tensorboard --logdi
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
+
+from pipeline.records.run import Epoch
 
 CURVES = "tensorboard"  # the folder in a run folder
 # run.json history field -> TensorBoard tag
@@ -26,10 +27,11 @@ class Curves:
         # purge_step: events from an interrupted run past its last checkpoint are superseded, not duplicated
         self._writer = SummaryWriter(log_dir=str(folder), purge_step=first_epoch or None)
 
-    def add(self, record: Mapping[str, float]) -> None:
+    def add(self, record: Epoch) -> None:
         for key, tag in TAGS.items():
-            if key in record:
-                self._writer.add_scalar(tag, float(record[key]), int(record["epoch"]))
+            value = getattr(record, key)
+            if value is not None:
+                self._writer.add_scalar(tag, float(value), int(record.epoch))
         self._writer.flush()
 
     def close(self) -> None:
