@@ -82,7 +82,7 @@ def generate(model: str | Path, out: str | Path, *, overwrite: bool = False, con
     return data.generate_file(Path(out), sim, cfg, overwrite=overwrite)
 
 
-def train(data: str | Path, out: str | Path, *, learner: str = "physical", preset: str | None = None,
+def train(data: str | Path, out: str | Path, *, learner: str, preset: str | None = None,
           resume: bool = False, **options: Any) -> RunRecord:
     """Trains one learner of any kind into a run folder (``pipeline train``); ``options`` are its config's
     fields (``TrainConfig``'s: epochs, lr, hidden, rollout_steps, ...; sysid's ``SysidConfig``). Returns the

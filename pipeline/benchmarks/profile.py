@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from pipeline.benchmarks.speed import best_seconds, process_json, step_functions, timed_rounds
+from pipeline.evaluation.targets import learned_energies, step_references
 from pipeline.execution.progress import Countdown
 from pipeline.records.profile import (
     PROFILE_SCHEMA,
@@ -120,21 +121,22 @@ def _pct(share: float) -> str:
     return f"{share:.0%}"
 
 
-# What each objective's step time is compared with (the speed targets of docs/speed.md): nn's one-sample step,
-# and node's multi-step step, the plain field learner integrated the same way.
-REFERENCE = {"one_sample": "nn", "multi_step": "node"}
-# The speed targets: the Hamiltonian family's one-sample step within this ratio of nn's, and every field
-# learner's multi-step step within it of node's.
+# What each objective's step time is compared with (the speed targets of docs/speed.md), from the kinds'
+# ``step_reference``: the paper's baseline's one-sample step, and the plain field learner's multi-step step,
+# integrated as every field learner is.
+REFERENCE = step_references()
+# The speed targets: the learned energies' one-sample step within this ratio of the one-sample reference's, and
+# every field learner's multi-step step within it of the multi-step reference's.
 TARGET_RATIO = 2.0
 
 
 def _targeted(kind: str, objective: str) -> bool:
     from pipeline import learners
 
-    cls = learners.LEARNERS[kind]
     if objective == "one_sample":
-        return cls.family == "hamiltonian"
-    return kind != REFERENCE[objective] and cls.objective == "derivative"  # a learner with a vector field
+        return kind in learned_energies()
+    # a learner with a vector field
+    return kind != REFERENCE[objective] and learners.LEARNERS[kind].objective == "derivative"
 
 
 def _references(profiles: Sequence[StepProfile]) -> dict[str, StepProfile]:

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from pipeline.data import generate as data
+from pipeline.evaluation.targets import learned_energies, only
 from pipeline.sim import plan, simulate
 from pipeline.sim.models import Model
 
@@ -156,8 +157,10 @@ def training_step_seconds(n: int, m: int, *, kinds: tuple[str, ...] | None = Non
             for kind in kinds or tuple(learners.LEARNERS)}
 
 
-def training_step_ratios(n: int, m: int, *, reference: str = "nn", **kwargs) -> dict[str, dict[str, float]]:
-    """``training_step_seconds`` over the ``reference`` learner's (the paper's baseline), objective by objective."""
+def training_step_ratios(n: int, m: int, *, reference: str | None = None, **kwargs) -> dict[str, dict[str, float]]:
+    """``training_step_seconds`` over the ``reference`` learner's (by default the paper's baseline), objective by
+    objective."""
+    reference = reference or only("paper_baseline")
     seconds = training_step_seconds(n, m, **kwargs)
     return {kind: {k: v / seconds[reference][k] for k, v in s.items()} for kind, s in seconds.items()}
 
@@ -172,11 +175,18 @@ def process_json(script: str, env: Mapping[str, str], what: str, *args: str) -> 
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def code_path_cost(n: int, m: int,
-                   kinds: tuple[str, ...] = ("nn", "structured")) -> dict[str, dict[str, dict[str, float]]]:
+def _code_path_kinds() -> tuple[str, ...]:
+    """The paper's baseline and the last structured learner that identifies no parameters (a learned energy): a
+    plain step and a Hamiltonian one."""
+    return (only("paper_baseline"), learned_energies()[-1])
+
+
+def code_path_cost(n: int, m: int, kinds: tuple[str, ...] | None = None) -> dict[str, dict[str, dict[str, float]]]:
     """Step time under the pinned code paths (``pipeline.codepaths``), and under MKL's one branch for every x86
     CPU (``MKL_ANY_CPU``), over each library's own choice for this CPU: {"pinned" | "any_cpu": {kind: {objective:
-    ratio}}}. Each side in a fresh process, since the paths are fixed at torch's first use."""
+    ratio}}}, by default of the paper's baseline and the last learned energy. Each side in a fresh process, since the
+    paths are fixed at torch's first use."""
+    kinds = kinds or _code_path_kinds()
     from pipeline.codepaths import CODE_PATHS, MKL_ANY_CPU
 
     script = ("import json, sys, torch; torch.set_num_threads(1); import pipeline; "
@@ -235,8 +245,9 @@ def residual_step_seconds(model: Model, *, windows: int = 8, records: int = 50, 
                           repeats: int = 3) -> dict[str, float]:
     """Seconds of one residual training step (``training.residual``) on a model, split by where the time goes:
     ``forward`` (MuJoCo's records stepped one trajectory at a time, the MLP and the tendons at each record),
-    ``jacobians`` (the finite differences' rollouts of the backward pass), ``total``; and ``nn`` (the multi-step
-    loss of the same windows and records through nn, one thread). The best of ``repeats``."""
+    ``jacobians`` (the finite differences' rollouts of the backward pass), ``total``; and ``reference`` (the
+    multi-step loss of the same windows and records through the paper's baseline, one thread). The best of
+    ``repeats``."""
     import torch
 
     from pipeline.sim import constraints, stepping
@@ -280,5 +291,6 @@ def residual_step_seconds(model: Model, *, windows: int = 8, records: int = 50, 
         torch.set_num_threads(before)
         records_.close()
     n = len(red.independent)
-    nn = training_step_seconds(n, mj.nu, kinds=("nn",), windows=windows, records=records, repeats=repeats)
-    return {**best, "nn": nn["nn"]["multi_step"]}
+    reference = only("paper_baseline")
+    plain = training_step_seconds(n, mj.nu, kinds=(reference,), windows=windows, records=records, repeats=repeats)
+    return {**best, "reference": plain[reference]["multi_step"]}

@@ -24,7 +24,14 @@ from pipeline.benchmarks.protocol import Protocol, run_dataset
 from pipeline.data.dataset import Dataset
 from pipeline.evaluation.metrics import horizon_label
 from pipeline.evaluation.report import RESULTS_JSON
-from pipeline.evaluation.targets import JUDGED_SPLITS, REFERENCE_HORIZON_S, best_reference, plain_learners
+from pipeline.evaluation.targets import (
+    JUDGED_SPLITS,
+    REFERENCE_HORIZON_S,
+    best_reference,
+    having,
+    learned_energies,
+    plain_learners,
+)
 from pipeline.execution.local import Mapper, local_map
 from pipeline.files import atomic_path
 from pipeline.records.results import BenchmarkProtocol, Target, load
@@ -32,11 +39,11 @@ from pipeline.records.run import Machine
 from pipeline.records.sweep import SWEEP_SCHEMA, Best, SweepModel, SweepRecord, SweepSize
 
 FRACTIONS = (1 / 16, 1 / 4, 1.0)
-NEURAL_STRUCTURED = ("hnn", "phnn", "structured")  # learned energies, handed no physical parameters
 # (name, learners, fractions it applies at (None: every size), threshold) on test: the best of the
-# learners' median over the best plain learner's.
-SWEEP_TARGETS = (("neural_structured_at_1/16", NEURAL_STRUCTURED, (1 / 16,), 0.5),
-                 ("physical_at_every_size", ("physical",), None, 0.2))
+# learners' median over the best plain learner's. The learners are the kinds' data: the learned energies, handed
+# no physical parameters, and the kind that identifies them.
+SWEEP_TARGETS = (("neural_structured_at_1/16", learned_energies(), (1 / 16,), 0.5),
+                 ("physical_at_every_size", having("identifies"), None, 0.2))
 SWEEP_TARGET_NAMES = tuple(name for name, *_ in SWEEP_TARGETS)
 
 

@@ -27,6 +27,7 @@ from pipeline.cli.common import (
     given,
     ray_config,
 )
+from pipeline.evaluation.targets import only
 from pipeline.sim.models import Model, load, model_names
 
 
@@ -248,7 +249,8 @@ def _bench(args: argparse.Namespace) -> int:
     finger = load("finger")
     step = bench.residual_step_seconds(finger)
     print(f"residual training step on the finger (8 windows of 50 records): {step['total']:.3g} s, "
-          f"{step['total'] / step['nn']:.0f}x nn's multi-step step on the same windows; of it MuJoCo's finite "
+          f"{step['total'] / step['reference']:.0f}x {only('paper_baseline')}'s multi-step step on the same windows; "
+          f"of it MuJoCo's finite "
           f"differences {step['jacobians'] / step['total']:.0%}, the forward records "
           f"{step['forward'] / step['total']:.0%} | {bench.load()}", flush=True)
     hand = load("hand")

@@ -6,24 +6,25 @@ run.json, the dataset and the benchmark's protocol, never from a folder, dataset
 
 An evaluation (``targets``):
 
-- ``hamiltonian_vs_plain`` (test, test_ood): the best structured model's (Hamiltonian or
-  physical family) median q RMSE at ``REFERENCE_HORIZON_S`` over the best plain model's, at most
-  ``TARGET_RATIO``;
-- ``paper_hamiltonian_vs_nn`` (paper preset only): the same against ``nn`` at ``PAPER_HORIZON_S``,
-  at most ``PAPER_TARGET_RATIO`` (stricter than the paper's own result);
-- ``hnn_energy_conservation`` (conservative data only, instead of the accuracy target): hnn's
-  median relative energy error after the whole trajectory (about 100 periods), at most
-  ``CONSERVATIVE_ENERGY_TARGET``.
+- ``hamiltonian_vs_plain`` (test, test_ood): the best structured model's (the kinds whose ``structured``
+  trait is set) median q RMSE at ``REFERENCE_HORIZON_S`` over the best plain model's (``reference``),
+  at most ``TARGET_RATIO``;
+- ``paper_hamiltonian_vs_nn`` (paper preset only): the same against the paper's baseline
+  (``paper_baseline``) at ``PAPER_HORIZON_S``, at most ``PAPER_TARGET_RATIO`` (stricter than the
+  paper's own result);
+- ``hnn_energy_conservation`` (conservative data only, instead of the accuracy target): the
+  energy-judged kind's (``energy_judged``) median relative energy error after the whole trajectory
+  (about 100 periods), at most ``CONSERVATIVE_ENERGY_TARGET``.
 
 A benchmark (``benchmark_targets``): every learner tuned on val, medians over seeds, on the target
 sets its protocol names (``Protocol.judged_on``, ``BENCHMARK_TARGET_SETS``):
 
-- ``vs_plain``: structured, phnn and physical against the best plain learner benchmarked
-  (``plain_learners``: nn, node and accel) at ``REFERENCE_HORIZON_S`` (``BENCHMARK_RATIO_TARGETS``);
+- ``vs_plain``: each kind with ``vs_plain`` thresholds against the best plain learner benchmarked
+  (``plain_learners``: the ``reference`` kinds) at ``REFERENCE_HORIZON_S`` (``ratio_targets``);
   the ratio to the best of the first-order plain networks (``first_order``) alone is recorded beside it;
-- ``identified``: the physical learner's largest error (%) of a separately identifiable parameter,
+- ``identified``: the identifying kind's (``identifies``) largest error (%) of a separately identifiable parameter,
   at most ``IDENTIFIED_TARGET_PCT``;
-- ``hnn_energy``: hnn's relative energy error after the whole trajectory, at most
+- ``hnn_energy``: the energy-judged kind's relative energy error after the whole trajectory, at most
   ``BENCHMARK_ENERGY_TARGET``;
 - ``hnn_energy_vs_plain``: the same over the best plain learner's, at most ``HNN_ENERGY_RATIO``.
 """
@@ -53,9 +54,22 @@ def having(trait: str) -> tuple[str, ...]:
     return REGISTRY.where(lambda k: bool(getattr(k, trait)))
 
 
-def _one(trait: str) -> str | None:
+def only(trait: str) -> str | None:
     """The kind with a trait that one kind has (the paper's baseline, say); None where none has it."""
     return next(iter(having(trait)), None)
+
+
+def learned_energies() -> tuple[str, ...]:
+    """The structured kinds that identify no physical parameters: energies learned with none handed them."""
+    identifying = set(having("identifies"))
+    return tuple(k for k in having("structured") if k not in identifying)
+
+
+def step_references() -> dict[str, str]:
+    """{objective: the kind whose step time the others' are compared with}, from the kinds' ``step_reference``."""
+    from pipeline.kinds import REGISTRY
+
+    return {objective: name for name in having("step_reference") for objective in REGISTRY[name].step_reference}
 
 
 def target_horizons(*, paper: bool, conservative: bool, duration_s: float) -> list[float]:
@@ -137,7 +151,7 @@ def targets(results: EvaluationResults) -> list[Target]:
     models, protocol = results.models, results.protocol
     structured = [n for n, m in models.items() if m.kind in having("structured")]
     plain = [n for n, m in models.items() if m.kind in having("reference")]
-    baseline = _one("paper_baseline")
+    baseline = only("paper_baseline")
     nn = [n for n, m in models.items() if m.kind == baseline]
     out = []
     if not protocol.conservative:
@@ -168,6 +182,7 @@ def first_order() -> tuple[str, ...]:
     """The first-order plain networks: a second reference beside the best plain learner, which may be a second-order
     one (q' exact, q'' an MLP: still no energy and no structure)."""
     return having("first_order")
+
 
 IDENTIFIED_TARGET_PCT = 5.0  # the physical learner's separately identifiable parameters
 BENCHMARK_ENERGY_TARGET = 1e-4  # conservative hnn, relative energy error after the whole trajectory
@@ -217,7 +232,7 @@ def _vs_plain(rec: BenchmarkResults) -> list[Target]:
 
 
 def _identified(rec: BenchmarkResults) -> list[Target]:
-    physical = rec.models.get(_one("identifies"))
+    physical = rec.models.get(only("identifies"))
     worst = None if physical is None else physical.identified_worst_pct
     return [Target("physical_identified", "train", IDENTIFIED_TARGET_PCT, "error_pct",
                    value=None if worst is None else worst.median,
@@ -225,7 +240,7 @@ def _identified(rec: BenchmarkResults) -> list[Target]:
 
 
 def _hnn_energy(rec: BenchmarkResults) -> list[Target]:
-    energy = _one("energy_judged")
+    energy = only("energy_judged")
     details: dict[str, Any] = {"dataset": rec.dataset, "model": energy}
     base = dict(name="hnn_energy_100_periods", split="test", threshold=BENCHMARK_ENERGY_TARGET,
                 measure="energy_error")
@@ -239,7 +254,7 @@ def _hnn_energy(rec: BenchmarkResults) -> list[Target]:
 
 def _hnn_energy_vs_plain(rec: BenchmarkResults) -> list[Target]:
     """hnn's energy error after the whole trajectory over the best plain learner's."""
-    energy = _one("energy_judged")
+    energy = only("energy_judged")
     base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=HNN_ENERGY_RATIO, measure="ratio")
     details: dict[str, Any] = {"dataset": rec.dataset, "model": energy}
     if energy not in rec.models:

@@ -34,13 +34,12 @@ from pipeline.learners.losses import (
     rollout_loss,
     shooting_loss,
 )
-from pipeline.learners.registry import FAMILIES, LEARNERS, build
+from pipeline.learners.registry import LEARNERS, build
 from pipeline.learners.rollout import rollout
 from pipeline.learners.scales import Scales, fit_scales
 
 __all__ = [
     "ACTIVATION_NAMES",
-    "FAMILIES",
     "INTEGRATORS",
     "LEARNERS",
     "Learner",

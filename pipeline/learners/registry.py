@@ -15,7 +15,6 @@ from pipeline.learners.structured import Structured
 # order is the order of tables and figures: plain first, then the learned energies, then physics.
 LEARNERS: dict[str, type[Learner]] = {cls.kind: cls for cls in (NextStateMLP, NeuralODE, Accel, HNN, PHNN,
                                                                Structured, Physical)}
-FAMILIES = ("plain", "hamiltonian", "physical", "mjcf")
 
 
 def build(

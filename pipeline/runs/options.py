@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 from pipeline.options import option
 from pipeline.records.run import OBSERVATION_MODES
@@ -87,6 +88,10 @@ class RunOptions:
             raise ValueError(f"continuity_weight must be a finite number >= 0, got {self.continuity_weight}")
         if self.start_lr is not None and not self.start_lr > 0:
             raise ValueError(f"start_lr must be positive, got {self.start_lr}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as run.json records it: every field, its tuples as the lists JSON reads back."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
     @property
     def observed(self) -> bool:

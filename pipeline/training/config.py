@@ -42,7 +42,8 @@ class TrainConfig(RunOptions):
     Every field is a flag of ``pipeline train`` (``pipeline.options``), recorded in run.json.
     """
 
-    kind: str = option("structured", help="the learner", choices=tuple(learners.LEARNERS), cli=False)  # --learner
+    # --learner; the default (the first registered) only for the configs that never train (a budget's defaults).
+    kind: str = option(next(iter(learners.LEARNERS)), help="the learner", choices=tuple(learners.LEARNERS), cli=False)
     epochs: int = option(30, help="training epochs at most")  # early stopping usually ends sooner
     # 100 Hz records are highly redundant, so random minibatches beat full passes per second of CPU.
     steps_per_epoch: int = option(100, help="optimiser steps per epoch (0: one pass over every training sample)")
@@ -234,11 +235,6 @@ class TrainConfig(RunOptions):
     @property
     def objective(self) -> str:
         return learners.LEARNERS[self.kind].objective if self.loss == "auto" else self.loss
-
-    def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        out["hidden"], out["hold"] = list(self.hidden), list(self.hold)
-        return out
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> TrainConfig:

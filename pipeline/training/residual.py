@@ -94,11 +94,6 @@ class ResidualConfig(RunOptions):
         if self.activation not in ACTIVATION_NAMES:
             raise ValueError(f"activation must be one of {ACTIVATION_NAMES}, got {self.activation!r}")
 
-    def to_dict(self) -> dict:
-        out = dataclasses.asdict(self)
-        out["hidden"] = list(self.hidden)
-        return out
-
     @classmethod
     def from_dict(cls, raw: dict) -> ResidualConfig:
         """A recorded config (a run written before the torch and rollout threads were two options recorded its

@@ -5,7 +5,6 @@ prior lacks that the user declares by name (a tendon's slack, a joint's dry fric
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 from pipeline.data import sensors
 from pipeline.options import option
@@ -70,10 +69,4 @@ class SysidConfig(RunOptions):
             raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
         if min(self.trajectories, self.max_iters) < 1 or self.window < 3 or self.bound_factor <= 1:
             raise ValueError("trajectories and max_iters must be >= 1, window >= 3 and bound_factor > 1")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The config as run.json records it (the extras' names as lists, as JSON reads them back)."""
-        out = dataclasses.asdict(self)
-        out.update({extra: list(getattr(self, extra)) for extra in EXTRAS})
-        return out
 

@@ -23,7 +23,8 @@ from pipeline.training import residual as training
 from pipeline.training.residual import Correction, ResidualConfig
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
-QUICK = dict(steps=24, windows=4, window_s=0.3, validate_every=4, rollout_threads=1, val_trajectories=2, val_horizon_s=1.0)
+QUICK = dict(steps=24, windows=4, window_s=0.3, validate_every=4, rollout_threads=1, val_trajectories=2,
+             val_horizon_s=1.0)
 
 
 class _Frame:  # every joint's coordinates: what the two rollouts are compared in

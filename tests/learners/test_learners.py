@@ -594,14 +594,15 @@ def test_bad_configs_are_rejected_with_clear_messages():
 
 
 def test_every_kind_carries_its_metadata_on_its_class():
-    from pipeline.learners import FAMILIES
-
     for kind, cls in LEARNERS.items():
-        assert cls.kind == kind and cls.family in FAMILIES and cls.default_lr > 0
+        assert cls.kind == kind and cls.default_lr > 0
         assert cls.objective == ("derivative" if cls.has_vector_field else "next_state")
-    assert {f: [k for k, c in LEARNERS.items() if c.family == f] for f in FAMILIES} == {
-        "plain": ["nn", "node", "accel"], "hamiltonian": ["hnn", "phnn", "structured"], "physical": ["physical"],
-        "mjcf": []}  # the MuJoCo-backed kinds (sysid, residual) are kinds of their own, not torch learners
+    families: dict[str, list[str]] = {}
+    for kind, cls in LEARNERS.items():
+        families.setdefault(cls.family, []).append(kind)
+    # the MuJoCo-backed kinds (sysid, residual) are kinds of their own, not torch learners
+    assert families == {"plain": ["nn", "node", "accel"], "hamiltonian": ["hnn", "phnn", "structured"],
+                        "physical": ["physical"]}
 
 
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "silu", "gelu"])

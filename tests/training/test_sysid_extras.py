@@ -110,8 +110,8 @@ def test_an_extra_the_prior_cannot_take_is_refused_in_one_line_and_nothing_is_wr
     (tmp_path / "prior.xml").write_text(prior)
     out = tmp_path / "runs" / "sysid"
     with pytest.raises(ValueError, match=message) as err:
-        REGISTRY["sysid"].train(SysidConfig(prior=str(tmp_path / "prior.xml"), observations="q", rollout_threads=1, **cfg),
-                                noisy_slack_joint, out)
+        config = SysidConfig(prior=str(tmp_path / "prior.xml"), observations="q", rollout_threads=1, **cfg)
+        REGISTRY["sysid"].train(config, noisy_slack_joint, out)
     assert "\n" not in str(err.value) and not (tmp_path / "runs").exists()
 
 
