@@ -36,7 +36,7 @@ from pipeline.sim.plan import DataConfig
 
 PRIOR = Path(__file__).resolve().parent.parent / "models" / "finger.xml"
 JITTER = 2e-4  # s: a logger's clock, well below the 10 ms record interval
-SYSID = ["--sysid-trajectories", "1", "--sysid-iters", "2", "--threads", "1"]
+SYSID = ["--sysid-trajectories", "1", "--sysid-iters", "2", "--rollout-threads", "1"]
 TORCH = dict(epochs=3, steps_per_epoch=10, batch_size=256, rollout_steps=8, rollout_start=4, rollout_batch=16,
              val_trajectories=1, val_horizon_s=0.5, hidden=(16, 16), observations="q")
 SOURCES = ("exact", "csv", "lerobot")

@@ -233,7 +233,7 @@ def _bench(args: argparse.Namespace) -> int:
     for spec in args.model or model_names():
         model = load(spec)
         n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
-        cfg = plan.DataConfig(trajectories=n, threads=args.threads)
+        cfg = plan.DataConfig(trajectories=n, **given(args, plan.DataConfig))
         print(bench.data_throughput(model, cfg).line() + f" | {bench.load()}", flush=True)
     for spec in args.model or model_names():
         model = load(spec)
@@ -268,7 +268,9 @@ def add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="print speed ratios measured in one run")
     p.add_argument("model", nargs="*", help="model names or MJCF paths (default: every shipped model)")
     p.add_argument("--trajectories", type=int, help="trajectories per data-generation benchmark")
-    p.add_argument("--threads", type=int, default=0, help="threads for both sides (0: all cores)")
+    from pipeline.sim import plan
+
+    add_fields(p, plan.DataConfig, only=("threads",))  # both sides' MuJoCo threads
     p.set_defaults(run=_bench)
 
 

@@ -106,8 +106,9 @@ def _flag(field: dataclasses.Field) -> str:
 
 
 def add_fields(parser: argparse.ArgumentParser, cls: type, *, skip: Iterable[str] = (),
-               group: str | None = None) -> None:
-    """A flag for every ``option`` field of the config class ``cls`` (except ``skip`` and ``cli=False``).
+               group: str | None = None, only: Iterable[str] | None = None) -> None:
+    """A flag for every ``option`` field of the config class ``cls`` (except ``skip`` and ``cli=False``; of
+    ``only``'s fields where given: a command that passes a few of a config's options on).
 
     Name, type, choices and help come from the field; a flag not given is ``None``, so the config's
     own default (shown in the help) applies.
@@ -116,7 +117,7 @@ def add_fields(parser: argparse.ArgumentParser, cls: type, *, skip: Iterable[str
     target = parser.add_argument_group(group) if group else parser
     for field in dataclasses.fields(cls):
         meta = field.metadata
-        if "help" not in meta or not meta["cli"] or field.name in skip:
+        if "help" not in meta or not meta["cli"] or field.name in skip or (only is not None and field.name not in only):
             continue
         convert, is_bool = _parser_for(hints[field.name])
         shown = _shown(field.default)

@@ -52,7 +52,7 @@ class DataConfig:
     train_band_hz: tuple[float, float] = option((0.2, 2.0), help="in-distribution control band lo,hi (Hz)")
     ood_amplitude: tuple[float, float] = option((0.6, 0.9), help="test_ood initial amplitude lo,hi")
     ood_band_hz: tuple[float, float] = option((2.0, 4.0), help="test_ood control band lo,hi (Hz)")
-    threads: int = option(0, help="rollout threads (0: all cores)")
+    threads: int = option(0, help="MuJoCo rollout threads (0: one per core)", flag="rollout-threads")
     # What a real finger's sensors give, stored beside the exact arrays (pipeline.data.sensors).
     noise: tuple[tuple[str, float], ...] = option(
         (), help="sensor noise, the standard deviation of each observed quantity: q=SIGMA (the joints' units) and "

@@ -33,8 +33,8 @@ def observed_pair(tmp_path_factory):
 
 def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, tmp_path):
     nominal, plant = observed_pair
-    fit_budget = (("trajectories", 1), ("max_iters", 1), ("threads", 1))
-    residual_budget = (("steps", 2), ("windows", 2), ("window_s", 0.1), ("validate_every", 2), ("threads", 1),
+    fit_budget = (("trajectories", 1), ("max_iters", 1), ("rollout_threads", 1))
+    residual_budget = (("steps", 2), ("windows", 2), ("window_s", 0.1), ("validate_every", 2), ("rollout_threads", 1),
                        ("train_trajectories", 2), ("val_trajectories", 1))
     protocol = Protocol(learners=("accel", "sysid", "residual"), seeds=2, lr_factors=(1.0,), rollout_steps=2,
                         search_epochs=1, epochs=1, steps_per_epoch=2, patience=1, workers=1,
@@ -135,7 +135,7 @@ def test_on_exact_labels_a_ladder_of_prior_taking_kinds_alone_trains_nothing_in_
     nominal, _ = observed_pair
     protocol = Protocol(learners=("sysid",), seeds=2, lr_factors=(1.0,), rollout_steps=2, search_epochs=1, epochs=1,
                         steps_per_epoch=2, patience=1, workers=1, prior=str(MODELS / "finger.xml"),
-                        overrides=(("sysid", (("trajectories", 1), ("max_iters", 1), ("threads", 1))),))
+                        overrides=(("sysid", (("trajectories", 1), ("max_iters", 1), ("rollout_threads", 1))),))
     out = ladder.run_condition(ladder.CONDITIONS[0], nominal, tmp_path / "exact", protocol,
                                full=tmp_path / "benchmark", progress=lambda _: None)
     assert [list(r.models) for r in out] == [["sysid"]] and not (tmp_path / "benchmark").exists()

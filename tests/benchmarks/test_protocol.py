@@ -122,7 +122,7 @@ def test_bad_protocols_are_rejected():
         Protocol(seeds=0)
     with pytest.raises(ValueError, match=r"judged_on: unknown target set\(s\) \['hand'\]: expected some of"):
         Protocol(judged_on=("vs_plain", "hand"))
-    with pytest.raises(ValueError, match=r"nn has no option\(s\) \['epoch'\]"):  # refused before any run
+    with pytest.raises(ValueError, match=r"nn takes no option\(s\) \['epoch'\]"):  # refused before any run
         Protocol(overrides=(("nn", (("epoch", 5),)),))
     with pytest.raises(ValueError, match="settings: 'sysid' is not a learner with a learning rate to search"):
         Protocol(settings=(("sysid", "lr1x_roll8"),))

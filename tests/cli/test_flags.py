@@ -52,7 +52,12 @@ HNN = {"epochs": 1, "steps_per_epoch": 2, "quadratic_init": False, "separable": 
        "train_trajectories": 5}
 OBSERVED = {"epochs": 1, "steps_per_epoch": 2, "rollout_steps": 3, "val_trajectories": 1, "observations": "q",
             "window_starts": "free", "continuity_weight": 0.5, "start_lr": 0.01}
-RESIDUAL = {"steps": 2, "windows": 3, "window_s": 0.1, "output_scale": 0.05, "validate_every": 1}
+RESIDUAL = {"steps": 2, "windows": 3, "window_s": 0.1, "output_scale": 0.05, "validate_every": 1}  # --residual-*
+# The options residual shares with the torch learners and every kind, each set to a value other than its default.
+RESIDUAL_SHARED = {"lr": 0.01, "hidden": [16, 8], "activation": "softplus", "grad_clip": 5.0, "threads": 2,
+                   "rollout_threads": 1, "val_trajectories": 1, "val_horizon_s": 0.5, "seed": 2,
+                   "train_trajectories": 5, "window_starts": "smoothed", "continuity_weight": 0.5, "start_lr": 0.01,
+                   "observations": "q", "prior": "PRIOR"}
 SYSID = {"trajectories": 1, "split": "val", "max_iters": 1, "bound_factor": 3.0, "gains": False, "window": 5,
          "slack": ["cord"], "slack_stiffness": 500.0, "friction": ["hinge"], "friction_max": 0.05,
          "friction_start": 0.002, "transmission": ["torque"],
@@ -68,9 +73,16 @@ def observed_joint(tmp_path_factory):
                          DataConfig(trajectories=8, seconds=1.0, seed=5, noise=(("q", 1e-3),)))
 
 
+def _options(cls) -> set[str]:
+    """Every option some kind configured by ``cls`` takes."""
+    from pipeline.kinds import REGISTRY
+
+    return set().union(*(REGISTRY[k].option_names() for k in REGISTRY.where(lambda k: k.options is cls)))
+
+
 def test_every_train_flag_reaches_run_json(joint_h5, observed_joint, tmp_path):
-    assert set(PHYSICAL) | set(HNN) | set(OBSERVED) == _cli_fields(TrainConfig), \
-        "a TrainConfig field is missing from this test"
+    assert set(PHYSICAL) | set(HNN) | set(OBSERVED) == _options(TrainConfig), \
+        "an option of the torch learners is missing from this test"
     for kind, values, data in (("physical", PHYSICAL, joint_h5), ("hnn", HNN, joint_h5),
                                ("node", OBSERVED, observed_joint)):
         defaults = TrainConfig(kind=kind).to_dict()
@@ -83,27 +95,27 @@ def test_every_train_flag_reaches_run_json(joint_h5, observed_joint, tmp_path):
         assert recorded["kind"] == kind
 
 
-def test_every_residual_flag_reaches_run_json(joint_h5, tmp_path):
+def test_every_residual_flag_reaches_run_json(observed_joint, tmp_path):
     from pipeline.training.residual import ResidualConfig
 
-    assert set(RESIDUAL) == _cli_fields(ResidualConfig), "a ResidualConfig field is missing from this test"
-    defaults = dataclasses.asdict(ResidualConfig())
-    assert all(v != defaults[k] for k, v in RESIDUAL.items())
-    argv = ["train", "--data", str(joint_h5), "--learner", "residual", "--out", str(tmp_path / "residual"), "--quiet",
-            "--prior", str(MODELS / "joint.xml"), "--threads", "1", "--val-trajectories", "1", "--seed", "2",
-            "--train-trajectories", "5", "--window-starts", "smoothed", "--continuity-weight", "0.5"]
+    assert set(RESIDUAL) | set(RESIDUAL_SHARED) == _options(ResidualConfig), \
+        "a residual option is missing from this test"
+    defaults = ResidualConfig().to_dict()
+    assert all(v != defaults[k] for k, v in {**RESIDUAL, **RESIDUAL_SHARED}.items())
+    shared = {**RESIDUAL_SHARED, "prior": str(MODELS / "joint.xml")}
+    argv = ["train", "--data", str(observed_joint), "--learner", "residual", "--out", str(tmp_path / "residual"),
+            "--quiet"] + [a for k, v in shared.items() for a in _flag(k, v)]
     assert main(argv + [a for k, v in RESIDUAL.items() for a in _flag("residual_" + k, v)]) == 0
     recorded = json.loads((tmp_path / "residual" / RUN_JSON).read_text())["train_config"]
-    assert {k: recorded[k] for k in RESIDUAL} == RESIDUAL
-    assert recorded["prior"] == str(MODELS / "joint.xml") and recorded["seed"] == 2 and recorded["kind"] == "residual"
-    assert recorded["train_trajectories"] == 5 and recorded["window_starts"] == "smoothed"
-    assert recorded["continuity_weight"] == 0.5
+    assert {k: recorded[k] for k in {**RESIDUAL, **shared}} == {**RESIDUAL, **shared}
+    assert recorded["kind"] == "residual"
 
 
 def test_every_sysid_flag_reaches_run_json(noisy_slack_joint, tmp_path):
     from pipeline.training.sysid import SysidConfig
 
-    assert set(SYSID) == _cli_fields(SysidConfig), "a SysidConfig field is missing from this test"
+    assert set(SYSID) | {"observations", "rollout_threads", "val_trajectories", "val_horizon_s"} == \
+        _options(SysidConfig), "a sysid option is missing from this test"
     defaults = dataclasses.asdict(SysidConfig())
     assert all(v != defaults[k] for k, v in SYSID.items())
     flags = {"trajectories": "sysid-trajectories", "split": "sysid-split", "max_iters": "sysid-iters",
@@ -114,11 +126,13 @@ def test_every_sysid_flag_reaches_run_json(noisy_slack_joint, tmp_path):
     prior.write_text(slack_joint(stiffness=0.0, springlength=None))
     values = {**SYSID, "prior": str(prior)}
     argv = ["train", "--data", str(noisy_slack_joint), "--learner", "sysid", "--out", str(tmp_path / "sysid"),
-            "--quiet", "--observations", "exact", "--threads", "1"]
+            "--quiet", "--observations", "exact", "--rollout-threads", "1", "--val-trajectories", "2",
+            "--val-horizon-s", "0.5"]
     assert main(argv + [a for k, v in values.items() for a in _flag(flags[k], v)]) == 0
     recorded = json.loads((tmp_path / "sysid" / RUN_JSON).read_text())["train_config"]
     assert {k: recorded[k] for k in values} == values
-    assert recorded["observations"] == "exact" and recorded["threads"] == 1 and recorded["kind"] == "sysid"
+    assert (recorded["observations"], recorded["rollout_threads"], recorded["kind"]) == ("exact", 1, "sysid")
+    assert (recorded["val_trajectories"], recorded["val_horizon_s"]) == (2, 0.5)
 
 
 def test_the_physical_learners_default_start_falls_back_where_least_squares_cannot_fit(tmp_path, capsys, fast):

@@ -361,7 +361,7 @@ def test_cli_writes_a_dataset(tmp_path, capsys):
     out = tmp_path / "finger.h5"
     assert main(["data", "--model", "finger", "--out", str(out), "--trajectories", "4", "--seconds", "0.2",
                  "--seed", "3", "--record-every", "5", "--mix", "noise=1,free=1", "--split", "0.5,0.25,0.25",
-                 "--ood-fraction", "0.5", "--threads", "1", "--quiet"]) == 0
+                 "--ood-fraction", "0.5", "--rollout-threads", "1", "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "coverage" in printed and "pip" in printed
     ds = Dataset(out)

@@ -115,7 +115,7 @@ def test_the_data_command_takes_noise_and_resolution(tmp_path):
 
     out = tmp_path / "d.h5"
     assert main(["data", "--model", "joint", "--out", str(out), "--trajectories", "5", "--seconds", "0.3",
-                 "--noise", "q=0.002", "--encoder-resolution", "0.001", "--quiet", "--threads", "1"]) == 0
+                 "--noise", "q=0.002", "--encoder-resolution", "0.001", "--quiet", "--rollout-threads", "1"]) == 0
     with Dataset(out) as ds:
         assert ds.config.noise == (("q", 0.002),) and ds.config.encoder_resolution == 0.001
         assert "q_obs_ind" not in ds.arrays_in["train"]  # no equality: q_obs is already independent

@@ -192,12 +192,14 @@ def test_benchmark_targets_judge_the_median_over_seeds_against_the_best_plain_le
     assert got[("physical_vs_plain", "test")].status == "MET"  # 0.18
     # A better accel is a stricter reference: 0.004 / 0.003 > 1, though 0.4x the best of nn and node.
     strict = _bench("finger", {**FINGER, "accel": (0.003, 0.02)}, judged_on=("vs_plain",))
-    assert benchmark_targets([strict])[0].status == "MISSED" and benchmark_targets([strict])[0].value > 1
+    strict_s = next(t for t in benchmark_targets([strict]) if t.name == "structured_vs_plain")
+    assert strict_s.status == "MISSED" and strict_s.value > 1
     assert got[("physical_identified", "train")].status == "MET"
     no_phnn = _bench("finger", {k: v for k, v in FINGER.items() if k != "phnn"}, judged_on=("vs_plain",))
     assert [t.reason for t in benchmark_targets([no_phnn]) if t.name == "phnn_vs_plain"] == ["not benchmarked"]
     diverged = _bench("finger", {**FINGER, "structured": (None, 0.006)}, judged_on=("vs_plain",))
-    assert benchmark_targets([diverged])[0].status == "MISSED" and benchmark_targets([diverged])[0].value is None
+    diverged_s = next(t for t in benchmark_targets([diverged]) if t.name == "structured_vs_plain")
+    assert diverged_s.status == "MISSED" and diverged_s.value is None
 
     conservative = _bench("joint_conservative", {"nn": (0.1, None, 0.5), "hnn": (0.1, None, 5e-5, "hamiltonian")},
                           ("1s", "400s"), judged_on=("hnn_energy",))
@@ -228,7 +230,7 @@ def test_a_benchmark_is_judged_on_its_recorded_sets_never_on_its_name():
     # Every set on one dataset: the sets in their declared order, datasets in the order given.
     every = _bench("x", {**FINGER, "hnn": (0.1, None, 1e-5, "hamiltonian")}, judged_on=tuple(BENCHMARK_TARGET_SETS))
     names = [t.name for t in benchmark_targets([every, _bench("y", FINGER, judged_on=("identified",))])]
-    assert names == ["structured_vs_plain"] * 2 + ["phnn_vs_plain"] + ["physical_vs_plain"] * 2 + [
+    assert names == ["phnn_vs_plain"] + ["structured_vs_plain"] * 2 + ["physical_vs_plain"] * 2 + [
         "physical_identified", "hnn_energy_100_periods", "hnn_vs_plain_mass_spring", "physical_identified"]
     with pytest.raises(ValueError, match=r"judged_on: unknown target set\(s\) \['finger'\]"):
         Protocol(judged_on=("finger",))

@@ -69,7 +69,7 @@ def test_the_residual_lowers_its_priors_error_and_records_its_run(joint_h5, tmp_
 
     with Dataset(joint_h5) as ds:
         mj = from_xml(prior.read_text())
-        alone = val_rmse(lambda q0, v0, u: mujoco_rollout(mj, q0, v0, u, 10)[0], ds, "exact", 2, 1.0)
+        alone = val_rmse(lambda q0, v0, u: mujoco_rollout(mj, q0, v0, u, 10)[0], ds, "exact", 2, 1.0, mj)
     assert run.best.epoch > 0 and run.best.val_rollout_rmse < 0.7 * alone
     model = REGISTRY["residual"].load(*_loaded(tmp_path / "residual"))
     assert isinstance(model, ResidualPredictor)

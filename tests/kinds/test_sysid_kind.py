@@ -28,10 +28,12 @@ def test_the_kind_says_what_the_protocol_needs_to_know():
     sysid = REGISTRY["sysid"]
     assert (sysid.family, sysid.deterministic, sysid.tunable, sysid.takes_prior, sysid.fits_prior) == \
         ("mjcf", True, False, True, True)
-    cfg = sysid.configure({"prior": "p.xml", "observations": "exact", "epochs": 3, "max_iters": 5})
-    assert (cfg.prior, cfg.observations, cfg.max_iters) == ("p.xml", "exact", 5)  # epochs is not its option
-    with pytest.raises(ValueError, match=r"sysid has no option\(s\) \['epochs', 'max_iter'\]"):
-        sysid.check_options({"epochs": 3, "max_iter": 5})
+    cfg = sysid.configure({"prior": "p.xml", "observations": "exact", "max_iters": 5})
+    assert (cfg.prior, cfg.observations, cfg.max_iters) == ("p.xml", "exact", 5)
+    with pytest.raises(ValueError, match=r"sysid takes no option\(s\) \['epochs'\]"):  # a torch learner's
+        sysid.configure({"prior": "p.xml", "epochs": 3})
+    with pytest.raises(ValueError, match=r"sysid takes no option\(s\) \['max_iter', 'seed'\]"):  # one it does not use
+        sysid.check_options({"seed": 3, "max_iter": 5})
     assert SysidConfig(prior=Path("p.xml")).prior == "p.xml"  # a path recorded as its text
     assert REGISTRY.get("lstm") is None and "sysid" in REGISTRY
     with pytest.raises(ValueError, match="unknown learner 'lstm': expected one of nn, node"):

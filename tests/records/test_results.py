@@ -190,7 +190,7 @@ def test_files_of_schema_1_load_as_they_were_written_and_judged():
     assert b.to_dict() == {**bench, "schema_version": 2,
                            "protocol": {**bench["protocol"], "judged_on": ["vs_plain", "identified"]}}
     names = [t.name for t in benchmark_targets([b])]
-    assert names == ["structured_vs_plain"] * 2 + ["phnn_vs_plain"] + ["physical_vs_plain"] * 2 + [
+    assert names == ["phnn_vs_plain"] + ["structured_vs_plain"] * 2 + ["physical_vs_plain"] * 2 + [
         "physical_identified"]
     # The upgrade reads the name of a schema-1 file only: what its judging did then.
     for name, sets in (("finger", ["vs_plain"]), ("mass_spring_conservative", ["hnn_energy_vs_plain"]),

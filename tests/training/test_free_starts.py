@@ -99,7 +99,7 @@ def test_a_resumed_run_restores_the_start_table_bit_for_bit(observed_finger, tmp
     train(cfg, observed_finger, tmp_path / "whole")
 
     def interrupt(record):
-        if record["epoch"] == 0:
+        if record.epoch == 0:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -121,7 +121,7 @@ def test_bad_window_start_options_are_refused_in_one_line(finger_h5, tmp_path, c
         (dict(window_starts="free"), "--window-starts free is --observations q's"),
         (dict(observations="q", continuity_weight=-1.0), "continuity_weight must be a finite number >= 0, got -1.0"),
         (dict(observations="q", continuity_weight=float("nan")), "continuity_weight must be a finite number"),
-        (dict(observations="q", start_lr=0.0), "start_lr .* must be positive, got 0.0"),
+        (dict(observations="q", start_lr=0.0), "start_lr must be positive, got 0.0"),
         (dict(observations="q", window_starts="smoothed", start_lr=1e-3), "start_lr is the free window starts'"),
     ]
     for options, message in cases:

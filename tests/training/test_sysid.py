@@ -80,7 +80,7 @@ def test_bad_input_is_refused_in_one_line(noisy_joint, joint_h5):
         fit(slower.to_xml(), ds)
     with pytest.raises(ValueError, match="split must be one of"):
         SysidConfig(split="training")
-    with pytest.raises(ValueError, match="observations must be one of"):
+    with pytest.raises(ValueError, match="unknown observations 'qdot': expected one of"):
         SysidConfig(observations="qdot")
     with pytest.raises(ValueError, match="window >= 3"):
         SysidConfig(window=2)

@@ -141,7 +141,7 @@ def test_the_extras_named_on_the_command_line_are_fitted_written_and_recorded(no
     prior, out = tmp_path / "prior.xml", tmp_path / "sysid"
     prior.write_text(NOMINAL)
     argv = ["train", "--data", str(noisy_slack_joint), "--learner", "sysid", "--out", str(out), "--quiet",
-            "--prior", str(prior), "--observations", "q", "--threads", "1", "--sysid-trajectories", "1",
+            "--prior", str(prior), "--observations", "q", "--rollout-threads", "1", "--sysid-trajectories", "1",
             "--sysid-iters", "2", "--no-sysid-gains", "--sysid-slack", "cord", "--sysid-friction", "hinge",
             "--sysid-transmission", "torque"]
     assert main(argv) == 0

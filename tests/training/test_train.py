@@ -51,7 +51,7 @@ def test_resume_equals_uninterrupted_run(joint_h5, tmp_path, fast):
     train(cfg, joint_h5, tmp_path / "whole")
 
     def interrupt(record):
-        if record["epoch"] == 0:
+        if record.epoch == 0:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -228,8 +228,7 @@ FAST_ARGS = ["--epochs", "2", "--steps-per-epoch", "5", "--batch-size", "128", "
     (["--learner", "phnn", "--dtype", "float64", "--lr", "0.001", "--weight-decay", "1e-5"], "phnn"),
     (["--learner", "structured", "--coordinates", "full", "--activation", "softplus", "--seed", "1"], "structured"),
     (["--learner", "physical", "--patience", "1", "--device", "cpu"], "physical"),
-    (["--model", "structured", "--physical"], "physical"),  # the older spellings
-    (["--model", "nn", "--loss", "next_state", "--rollout-steps", "0"], "nn"),
+    (["--learner", "nn", "--loss", "next_state", "--rollout-steps", "0"], "nn"),
 ])
 def test_cli_train_flags(finger_h5, tmp_path, capsys, flags, kind):
     out = tmp_path / "run"
@@ -251,7 +250,7 @@ def test_cli_paper_preset_and_resume(joint_h5, tmp_path, capsys):
 
 
 def test_cli_errors_are_one_line(joint_h5, finger_h5, tmp_path, capsys):
-    assert main(["train", "--data", str(tmp_path / "none.h5"), "--model", "nn", "--out", str(tmp_path / "r")]) == 1
+    assert main(["train", "--data", str(tmp_path / "none.h5"), "--learner", "nn", "--out", str(tmp_path / "r")]) == 1
     assert "dataset not found" in capsys.readouterr().err
     assert main(["train", "--data", str(finger_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
                  "--preset", "paper"]) == 1
@@ -260,8 +259,9 @@ def test_cli_errors_are_one_line(joint_h5, finger_h5, tmp_path, capsys):
     assert main(["train", "--data", str(joint_h5), "--learner", "nn", "--out", str(tmp_path / "r"),
                  "--coordinates", "independent"]) == 1
     assert "no independent coordinates" in capsys.readouterr().err
-    assert main(["train", "--data", str(joint_h5), "--learner", "hnn", "--physical", "--out", str(tmp_path / "r")]) == 2
-    assert "older spelling of --learner physical" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # --model is an MJCF (data, import); the learner is --learner
+        main(["train", "--data", str(joint_h5), "--model", "nn", "--out", str(tmp_path / "r")])
+    assert "required: --learner" in capsys.readouterr().err
 
 
 def test_identified_values_are_in_run_json(joint_h5, tmp_path, fast):
@@ -318,7 +318,7 @@ def test_least_squares_start_identifies_the_finger_from_mujoco_data(finger_h5):
 
 
 def test_least_squares_start_and_constant_force_are_the_physical_models_only():
-    with pytest.raises(ValueError, match="physical model's, not phnn's"):
+    with pytest.raises(ValueError, match="start physical parameters, which phnn does not have"):
         TrainConfig(kind="phnn", init="least_squares")
     with pytest.raises(ValueError, match="unknown init 'zeros'"):
         TrainConfig(kind="physical", init="zeros")
