@@ -242,10 +242,8 @@ def _feature_names(path: Path, feature: str, spec: Mapping) -> list[str]:
     return [str(n) for n in names]
 
 
-def _lerobot(path: Path) -> Log:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+def _lerobot_features(path: Path) -> tuple[Path, list[str], dict[str, list[str]], dict[str, str]]:
+    """(info.json, the signal features it has, each one's column names, the columns' units) of a LeRobot folder."""
     info_path = path / "meta" / "info.json"
     if not info_path.is_file():
         raise LogError(f"{path}: a LeRobot dataset folder needs meta/info.json, and it has none")
@@ -265,19 +263,13 @@ def _lerobot(path: Path) -> Log:
     flat = [n for f in signals for n in names[f]]
     if len(set(flat)) != len(flat) or "timestamp" in flat:
         raise LogError(f"{info_path}: the columns of {', '.join(signals)} must have distinct names, got {flat}")
-    files = sorted((path / "data").glob("**/*.parquet"))
-    if not files:
-        raise LogError(f"{path}: a LeRobot folder holds its frames in data/**/*.parquet, and it has none")
-    try:
-        table = pa.concat_tables([pq.read_table(f, columns=[*signals, "timestamp", "episode_index", "frame_index"])
-                                  for f in files])
-    except (pa.ArrowInvalid, OSError, KeyError) as err:
-        raise LogError(f"{path}: cannot read its frames: {' '.join(str(err).split())}") from None
-    if table.num_rows == 0:
-        raise LogError(f"{path}: the dataset holds no frames")
-    rows = np.arange(1, table.num_rows + 1)
-    episode_index = table.column("episode_index").to_numpy(zero_copy_only=False)
-    frame_index = table.column("frame_index").to_numpy(zero_copy_only=False)
+    return info_path, signals, names, units
+
+
+def _lerobot_columns(path: Path, table, signals: list[str], names: dict[str, list[str]]) -> dict[str, np.ndarray]:
+    """The frames' timestamp and every signal's columns by name (object arrays where a value is missing)."""
+    import pyarrow as pa
+
     columns: dict[str, np.ndarray] = {"timestamp": np.asarray(table.column("timestamp").to_pylist(), dtype=object)
                                       if table.column("timestamp").null_count
                                       else table.column("timestamp").to_numpy(zero_copy_only=False)}
@@ -292,6 +284,29 @@ def _lerobot(path: Path) -> Log:
         for k, n in enumerate(names[feature]):
             v = values[:, k]
             columns[n] = v if any(x is None for x in v) else v.astype(np.float64)
+    return columns
+
+
+def _lerobot(path: Path) -> Log:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    info_path, signals, names, units = _lerobot_features(path)
+    flat = [n for f in signals for n in names[f]]
+    files = sorted((path / "data").glob("**/*.parquet"))
+    if not files:
+        raise LogError(f"{path}: a LeRobot folder holds its frames in data/**/*.parquet, and it has none")
+    try:
+        table = pa.concat_tables([pq.read_table(f, columns=[*signals, "timestamp", "episode_index", "frame_index"])
+                                  for f in files])
+    except (pa.ArrowInvalid, OSError, KeyError) as err:
+        raise LogError(f"{path}: cannot read its frames: {' '.join(str(err).split())}") from None
+    if table.num_rows == 0:
+        raise LogError(f"{path}: the dataset holds no frames")
+    rows = np.arange(1, table.num_rows + 1)
+    episode_index = table.column("episode_index").to_numpy(zero_copy_only=False)
+    frame_index = table.column("frame_index").to_numpy(zero_copy_only=False)
+    columns = _lerobot_columns(path, table, signals, names)
     episodes = []
     for e in dict.fromkeys(episode_index.tolist()):
         at = np.flatnonzero(episode_index == e)

@@ -26,6 +26,8 @@ the mechanism's do.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -182,8 +184,8 @@ def weak_form_least_squares_init(config: LearnerConfig, q: np.ndarray, u: np.nda
     Raises:
         ValueError: too few unforced samples in stretches of the bump's width, or non-finite data.
     """
-    n, n_full = config.n, config.n_full
     q, u = np.asarray(q, dtype=np.float64), np.asarray(u, dtype=np.float64)
+    n = config.n
     if q.ndim != 3 or u.ndim != 3 or q.shape[:2] != u.shape[:2] or q.shape[-1] != n:
         raise ValueError(f"expected q (N, T, {n}) and u (N, T, m) of whole trajectories, got {q.shape} and {u.shape}")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
@@ -192,6 +194,26 @@ def weak_form_least_squares_init(config: LearnerConfig, q: np.ndarray, u: np.nda
     shortfall = weak_form_shortfall(u, dt)
     if shortfall is not None:
         raise ValueError(f"{shortfall}: train with --init random or --init auto")
+    return _fit_weak_form(config, _weak_form_moments(q, u, dt, width, snr), iterations)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Moments:
+    """The weak form's integrals over every unforced window (W of them), each (W, n): of phi'' q (``curved``),
+    phi q (``plain``) and phi' q (``sloped``); int(phi) (``total``); which equations stand out of the noise
+    (``measured``); and each coordinate's residual unit (``unit``, its RMS M q'')."""
+
+    curved: torch.Tensor
+    plain: torch.Tensor
+    sloped: torch.Tensor
+    total: float
+    measured: torch.Tensor
+    unit: torch.Tensor
+
+
+def _weak_form_moments(q: np.ndarray, u: np.ndarray, dt: float, width: int, snr: float) -> _Moments:
+    """The bump's moments of the angles over the unforced windows of ``width`` records (``_Moments``)."""
+    n = q.shape[-1]
     windows = [(i, t) for i, lo, hi in _unforced_runs(u, width) for t in range(lo, hi - width + 1, max(1, width // 4))]
     windows = windows[:: max(1, int(np.ceil(len(windows) * n / _MAX_ROWS)))]
     half = (width - 1) / 2 * dt
@@ -202,12 +224,17 @@ def weak_form_least_squares_init(config: LearnerConfig, q: np.ndarray, u: np.nda
     stretches = torch.tensor(np.stack([q[i, t : t + width] for i, t in windows]))  # (W, width, n)
     moment = lambda weight: dt * torch.einsum("w,kwn->kn", torch.tensor(weight), stretches)  # noqa: E731
     curved, plain, sloped = moment(curvature), moment(bump), moment(slope)
-    total = dt * float(bump.sum())
     # The equations where the motion stands out of the noise: elsewhere (a free response's tail) the noise
     # of int(phi'' q), which a fit cannot tell from motion, pulls the inertia it multiplies towards zero.
     noise = torch.tensor(noise_sigma(q) * dt * np.linalg.norm(curvature))
-    measured = curved.abs() >= snr * noise
-    unit = curved.square().mean(0).sqrt()  # each coordinate's residual in units of its own M q''
+    return _Moments(curved=curved, plain=plain, sloped=sloped, total=dt * float(bump.sum()),
+                    measured=curved.abs() >= snr * noise, unit=curved.square().mean(0).sqrt())
+
+
+def _fit_weak_form(config: LearnerConfig, m: _Moments, iterations: int) -> dict[str, tuple[float, ...]]:
+    """The physical parameters whose reduced matrices best zero the weak form's residual (L-BFGS over their
+    logarithms), at the common scale the random start puts them."""
+    n, n_full = config.n, config.n_full
     scales = config.scales
     refs = reference_values(*(torch.tensor(v, dtype=torch.float64) for v in (scales.q_scale, scales.p_scale,
                                                                              scales.t_scale)))
@@ -228,8 +255,9 @@ def weak_form_least_squares_init(config: LearnerConfig, q: np.ndarray, u: np.nda
     def objective() -> torch.Tensor:
         _, mat = matrices()
         mean_inertia = torch.trace(mat["M"]) / n  # f in units of it: the residual is the same at every common scale
-        residual = curved @ mat["M"].T - sloped @ mat["D"].T + plain @ mat["K"].T - total * force * unit * mean_inertia
-        return ((residual / mean_inertia / unit)[measured] ** 2).mean()
+        residual = m.curved @ mat["M"].T - m.sloped @ mat["D"].T + m.plain @ mat["K"].T \
+            - m.total * force * m.unit * mean_inertia
+        return ((residual / mean_inertia / m.unit)[m.measured] ** 2).mean()
 
     trained = [*logs.values(), force] if config.constant_force else list(logs.values())
     solver = torch.optim.LBFGS(trained, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe",
@@ -245,7 +273,7 @@ def weak_form_least_squares_init(config: LearnerConfig, q: np.ndarray, u: np.nda
     with torch.no_grad():
         values, mat = matrices()
         common = refs[inertia] * n / torch.trace(mat["M"])  # the scale the data leaves free, where the random start is
-        f = force * unit * torch.trace(mat["M"]) / n * common  # back to a force, at the common scale
+        f = force * m.unit * torch.trace(mat["M"]) / n * common  # back to a force, at the common scale
     out = {name: (values[name] * common).tolist() for name in PASSIVE if sizes[name]}
     coupled = bool(config.couplings)
     return physical_values(inertia=out[inertia], stiffness=out[stiffness], damping=out[damping],

@@ -16,6 +16,7 @@ from __future__ import annotations
 import abc
 import contextlib
 import dataclasses
+import hashlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
@@ -24,6 +25,7 @@ import numpy as np
 
 from pipeline.records.run import Coordinates, Epoch, RunRecord
 from pipeline.runs.checkpoint import Checkpoint
+from pipeline.runs.prior import mjcf_text
 from pipeline.runs.writer import run_key
 from pipeline.sim import constraints
 from pipeline.sim.mechanics import Mechanics
@@ -243,8 +245,12 @@ class Kind(abc.ABC):
             raise ValueError(f"{self.name} takes no option(s) {unknown}: its options are {sorted(self.option_names())}")
 
     def key(self, config: Any, data_sha256: str) -> str:
-        """The run's key (``runs.writer.run_key``): its kind, dataset, resolved options and code."""
-        return run_key(self.name, data_sha256, config.to_dict())
+        """The run's key (``runs.writer.run_key``): its kind, dataset, resolved options and code, and the text of
+        the prior it names (a run folder's fit changes under the same path)."""
+        options = config.to_dict()
+        if self.takes_prior and options.get("prior") is not None:
+            options["prior_sha256"] = hashlib.sha256(mjcf_text(options["prior"])[1].encode()).hexdigest()
+        return run_key(self.name, data_sha256, options)
 
     def summary(self, record: RunRecord) -> str:
         """One line on a finished run, for the command line."""

@@ -182,12 +182,25 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig, q: np.ndarray | None = None, *
     Raises:
         ValueError: an extra that does not fit the prior (``check_extras``), or slack declared without ``q``.
     """
-    out, held = [], []
     mj = spec.compile() if mj is None else mj
     check_extras(mj, cfg)
     if cfg.slack and q is None:
         raise ValueError("slack is bounded by the fitted data's tendon lengths: give the joint angles q")
     followers, within = _within_equalities(mj)
+    out, held = [], []
+    for part in (_joint_parameters(spec, mj, cfg, followers), _tendon_parameters(spec, mj, cfg, q, within),
+                 _actuator_parameters(spec, cfg)):
+        out += part[0]
+        held += part[1]
+    return out, held
+
+
+Parameters = tuple[list[ParameterSpec], list[HeldParameter]]  # what is fitted, and what is held
+
+
+def _joint_parameters(spec: mujoco.MjSpec, mj: mujoco.MjModel, cfg: SysidConfig, followers: set[int]) -> Parameters:
+    """Each joint's stiffness, damping, armature and dry friction (a follower's all held)."""
+    out, held = [], []
     f = cfg.bound_factor
     attributes = (("stiffness", 0), ("damping", 0), ("armature", None), ("frictionloss", None))
     for jid, j in enumerate(joint_names(mj)):
@@ -212,6 +225,15 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig, q: np.ndarray | None = None, *
                              max(0.1 * stiffness, 10 * prior, 1e-3)))
         else:
             held.append(HeldParameter(f"{j}.frictionloss", prior, "zero in the prior and not declared (friction)"))
+    return out, held
+
+
+def _tendon_parameters(spec: mujoco.MjSpec, mj: mujoco.MjModel, cfg: SysidConfig, q: np.ndarray | None,
+                       within: set[int]) -> Parameters:
+    """Each tendon's declared slack, and the stiffness and damping of those that have them (held within an
+    equality's pair)."""
+    out, held = [], []
+    f = cfg.bound_factor
     lengths = tendon_lengths(mj, q) if cfg.slack else None
     for tendon in spec.tendons:
         if tendon.name in cfg.slack:
@@ -231,6 +253,13 @@ def fitted(spec: mujoco.MjSpec, cfg: SysidConfig, q: np.ndarray | None = None, *
                     continue
                 out.append(_spec(f"{tendon.name}.{attribute}", "tendon", tendon.name, attribute, 0, prior,
                                  prior / f, prior * f))
+    return out, held
+
+
+def _actuator_parameters(spec: mujoco.MjSpec, cfg: SysidConfig) -> Parameters:
+    """Each actuator's gear, with the gains or a declared transmission."""
+    out, held = [], []
+    f = cfg.bound_factor
     for actuator in spec.actuators:
         if not (cfg.gains or actuator.name in cfg.transmission):
             continue

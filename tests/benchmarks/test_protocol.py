@@ -7,7 +7,8 @@ import json
 
 import pytest
 
-from pipeline.benchmarks.protocol import AFTER_SEARCH, AFTER_SEEDS, Protocol, run_dataset
+from pipeline.benchmarks.protocol import AFTER_SEEDS, Protocol, run_dataset
+from pipeline.benchmarks.search import AFTER_SEARCH
 from pipeline.evaluation.cache import ROLLOUTS_DIR
 from pipeline.evaluation.report import RESULTS_JSON
 from pipeline.records.results import BenchmarkProtocol, BenchmarkResults, load
@@ -63,7 +64,7 @@ def test_each_batchs_time_to_go_names_what_the_dataset_does_after_it(bench):
 
 
 def test_the_halving_search_tries_every_setting_and_stops_the_hopeless_at_the_first_rung(joint_h5, tmp_path):
-    from pipeline.benchmarks.protocol import HALVING_JSON, Halved
+    from pipeline.benchmarks.search import HALVING_JSON, Halved
 
     protocol = Protocol(**{**TINY, "lr_factors": (1e-4, 1.0), "search_epochs": 3, "patience": 3, "seeds": 1,
                            "steps_per_epoch": 20},

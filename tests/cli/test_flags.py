@@ -168,7 +168,7 @@ def test_the_default_start_is_least_squares_where_the_data_allows(joint_h5, tmp_
 def test_every_data_flag_reaches_the_files_config(tmp_path):
     values = {"trajectories": 5, "seconds": 0.3, "record_every": 5, "seed": 7, "mix": "free=0.5,noise=0.5",
               "split": "0.6,0.2,0.2", "ood_fraction": 0.4, "train_amplitude": "0.1,0.5", "train_band_hz": "0.5,1.5",
-              "ood_amplitude": "0.5,0.8", "ood_band_hz": "1.5,3", "threads": 1, "noise": "q=0.002,ctrl=0.5",
+              "ood_amplitude": "0.5,0.8", "ood_band_hz": "1.5,3", "rollout_threads": 1, "noise": "q=0.002,ctrl=0.5",
               "encoder_resolution": 0.001}
     expected = DataConfig(trajectories=5, seconds=0.3, record_every=5, seed=7, mix=(("free", 0.5), ("noise", 0.5)),
                           split_fractions=(0.6, 0.2, 0.2), ood_fraction=0.4, train_amplitude=(0.1, 0.5),

@@ -247,7 +247,7 @@ def test_per_episode_stats_merge_into_stats_json(exported):
 
 
 def test_an_episode_of_one_frame_takes_its_mean_for_every_quantile():
-    from pipeline.data.export import _feature_stats
+    from pipeline.data.lerobot_stats import feature_stats as _feature_stats
 
     s = _feature_stats(np.array([[1.5, -2.0]], dtype=np.float32))  # LeRobot's _compute_basic_stats
     assert s["count"].tolist() == [1] and s["std"].tolist() == [0.0, 0.0]
