@@ -51,6 +51,9 @@ def test_pin_keeps_a_value_already_set():
         assert torch.backends.cpu.get_cpu_capability() == "AVX2"
 
 
+# MKL_ENABLE_INSTRUCTIONS changes MKL's dispatch on Intel CPUs only: elsewhere the two runs are one path, and
+# test_off_intel_mkl_ignores_the_dispatch_asked_for measures that instead.
+@pytest.mark.skipif(not _has("GenuineIntel"), reason="MKL takes MKL_ENABLE_INSTRUCTIONS on Intel CPUs only")
 def test_the_same_run_under_an_avx2_cpus_dispatch_gives_the_same_bits(joint_h5, fast, tmp_path):
     # MKL_ENABLE_INSTRUCTIONS=AVX2 dispatches MKL as on a CPU without AVX-512.
     pinned = _train(joint_h5, tmp_path / "pinned", fast)
@@ -71,6 +74,22 @@ def test_without_the_pin_the_dispatch_changes_the_run(joint_h5, fast, tmp_path):
     own = _train(joint_h5, tmp_path / "own", fast, **free)
     as_avx2 = _train(joint_h5, tmp_path / "avx2", fast, **free, MKL_ENABLE_INSTRUCTIONS="AVX2")
     assert not _same(own, as_avx2)
+
+
+# Torch's matrix products and its LAPACK: MKL's kernels.
+MKL_SCRIPT = ("torch.manual_seed(0); a = torch.randn(257, 129); b = torch.randn(257, 300); c = a.T @ b\n"
+              "d = torch.linalg.solve(a.T @ a + torch.eye(129), c)\n"
+              "print(hashlib.sha256(c.numpy().tobytes() + d.numpy().tobytes()).hexdigest())")
+
+
+@pytest.mark.skipif(_has("GenuineIntel"), reason="on Intel CPUs MKL takes the dispatch it is asked for")
+def test_off_intel_mkl_ignores_the_dispatch_asked_for():
+    """Elsewhere MKL picks its kernels by itself: a dispatch asked for (AVX-512, AVX2, SSE4.2) changes no bit, as
+    the pinned branch does not (``mkl_branch`` 'own'); a run's bits then follow from this CPU's own choice."""
+    digests = {isa: _digest(MKL_SCRIPT, MKL_ENABLE_INSTRUCTIONS=isa) for isa in ("AVX512", "AVX2", "SSE4_2")}
+    assert len(set(digests.values())) == 1, digests
+    assert _digest(MKL_SCRIPT) == digests["AVX2"]  # and the pinned process runs the same
+    assert machine()["mkl_branch"] == "own"
 
 
 INTEL = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R)\nflags\t\t: sse2 avx avx2 fma\n\n" \

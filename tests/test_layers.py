@@ -23,7 +23,7 @@ STAGES = [
     ("execution", [{"local", "distributed", "progress"}]),  # where batches of jobs run, and their progress lines
     # logs are read, imported, and written as a logger would (which the LeRobot export reuses)
     ("data", [{"schema", "sensors"}, {"writer"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"},
-              {"logger"}, {"export"}]),
+              {"logger", "lerobot_stats"}, {"export"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     # run folders: written by training, read after
     ("runs", [{"curves", "options"}, {"checkpoint", "predictions", "estimate"}, {"prior", "validation"}, {"writer"},
@@ -37,7 +37,8 @@ STAGES = [
                     {"drawn"}, {"evaluate"}]),
     ("replay", [{"scene"}, {"content", "style", "stream"}, {"blueprint", "spatial", "plots"}, {"recording"},
                 {"replay"}]),
-    ("benchmarks", [{"speed", "protocol"}, {"profile", "sweep", "ladder"}, {"scaling"}]),
+    # the protocol, its search, one dataset's benchmark; what is built on it
+    ("benchmarks", [{"speed", "protocol"}, {"search"}, {"benchmark"}, {"profile", "sweep", "ladder"}, {"scaling"}]),
     ("api", [{"api"}]),  # the public Python API, re-exported lazily by pipeline/__init__.py
     ("cli", [{"common"}, {"data", "learning", "evaluation", "replay", "benchmarks"}, {"main"}]),
     ("__main__", [{"__main__"}]),

@@ -7,7 +7,7 @@ ablation of free window starts (both noisy columns again from the smoother's sta
 tendons' slack declared to sysid. ``run_data_ladder`` runs the noisy column and its ablation on one dataset of
 observations instead (``DATA_CONDITIONS``: a user's imported logs).
 
-Each condition is the benchmark's protocol (``protocol.run_dataset``: the same learning-rate search on val
+Each condition is the benchmark's protocol (``benchmark.run_dataset``: the same learning-rate search on val
 and budget for every torch learner, several seeds) run on its dataset with its observations, the nominal
 MJCF as the prior: the kind that fits it (sysid) is fitted once, and the residual starts from its fit. On
 exact labels, the learners that take no prior are the benchmark's own folder (``full``, shared with ``make
@@ -29,7 +29,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.benchmarks.benchmark import run_dataset
+from pipeline.benchmarks.protocol import Protocol
 from pipeline.data.dataset import Dataset
 from pipeline.evaluation.metrics import horizon_label
 from pipeline.evaluation.report import RESULTS_JSON

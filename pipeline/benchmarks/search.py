@@ -12,10 +12,11 @@ import dataclasses
 import json
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from pipeline.benchmarks.protocol import DEFAULT_SETTING, Protocol, parse_setting, setting_name
 from pipeline.data.dataset import sha256
 from pipeline.execution.local import Mapper, local_map, longest_first
 from pipeline.execution.progress import Countdown
@@ -27,10 +28,6 @@ from pipeline.runs.kind import Kind, RunFailed
 from pipeline.runs.writer import finished
 from pipeline.training.tuning import Tried, halving, winner
 
-if TYPE_CHECKING:
-    from pipeline.benchmarks.protocol import Protocol
-
-DEFAULT_SETTING = "default"  # the setting of a kind with nothing to search
 HALVING_REDUCTION = 3  # each rung keeps the best third
 # What follows the search, named in its progress lines: their time to go is the search's alone.
 AFTER_SEARCH = "the seed runs and their evaluation"
@@ -58,15 +55,6 @@ def train_job(job: Job) -> RunRecord:
         return kind.train(config, job.data, job.out)
     except RunFailed:  # its record says why, and it competes as infinitely wrong
         return read_run(job.out)
-
-
-def setting_name(lr_factor: float, rollout: int) -> str:
-    return f"lr{lr_factor:.3g}x_roll{rollout}"
-
-
-def parse_setting(name: str) -> tuple[float, int]:
-    lr, roll = name.removeprefix("lr").split("x_roll")
-    return float(lr), int(roll)
 
 
 def run_options(kind: Kind, protocol: Protocol, *, setting: str, seed: int, epochs: int,

@@ -3,7 +3,7 @@
 For each dataset, the train split is cut to its first ``fraction`` of trajectories (the plan draws
 each trajectory's excitation at random, so these are random, nested subsets) while val, test and
 test_ood stay whole; at each size every learner gets the benchmark's own search, seeds and budget
-(``protocol.run_dataset``). The whole split's size is the benchmark itself: its folder
+(``benchmark.run_dataset``). The whole split's size is the benchmark itself: its folder
 (``benchmark/<dataset>/``) is shared, so a finished ``make benchmark`` is not trained again.
 
 ``<out>/<dataset>/results.json`` holds, per learner and size, the spread over seeds of each seed's
@@ -20,7 +20,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.benchmarks.benchmark import run_dataset
+from pipeline.benchmarks.protocol import Protocol
 from pipeline.data.dataset import Dataset
 from pipeline.evaluation.metrics import horizon_label
 from pipeline.evaluation.report import RESULTS_JSON

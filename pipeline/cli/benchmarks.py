@@ -70,7 +70,7 @@ def _mapper(args: argparse.Namespace):
 
 
 def _benchmark(args: argparse.Namespace) -> int:
-    from pipeline.benchmarks import protocol as benchmark
+    from pipeline.benchmarks import benchmark
 
     protocol = _protocol(args)
     with _mapper(args) as kwargs:

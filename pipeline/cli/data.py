@@ -122,9 +122,10 @@ def add_import(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("import", help="a real finger's logs (CSV, Parquet, .npz, LeRobot) as an observation-only "
                                       "dataset for an MJCF")
     p.add_argument("--model", required=True, help="the MJCF the logs were recorded on (a path, or a shipped name)")
-    p.add_argument("--from", dest="sources", required=True, type=Path, action="append",
-                   help="a .csv, .parquet or .npz log, or a LeRobot v3 folder (repeat for several; each file, and "
-                        "each LeRobot episode, gives its own trajectories)")
+    p.add_argument("--from", dest="sources", required=True, type=Path, nargs="+", action="extend",
+                   help="logs: .csv, .parquet or .npz files, folders of them, or LeRobot v3 folders (several after "
+                        "one --from, or --from again; each file, and each LeRobot episode, gives its own "
+                        "trajectories)")
     p.add_argument("--out", required=True, type=Path, help="output .h5 file")
     p.add_argument("--map", type=_pairs, action="append", default=[],
                    help="JOINT=COLUMN,ACTUATOR=COLUMN,...: columns not named as their joint or actuator")

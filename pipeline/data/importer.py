@@ -45,7 +45,7 @@ import numpy as np
 
 from pipeline.data import sensors
 from pipeline.data.dataset import TRUTH_NONE
-from pipeline.data.logs import Episode, Log, LogError, read_log
+from pipeline.data.logs import Episode, Log, LogError, log_sources, read_log
 from pipeline.data.writer import Header, Writer, check_output, text_sha256
 from pipeline.sim import constraints
 from pipeline.sim.models import Model, actuator_names, check_supported, joint_names
@@ -57,6 +57,7 @@ MIN_SECONDS = 1.0  # shorter stretches are dropped: the observed-prefix start (0
 SPLIT_FRACTIONS = (0.6, 0.15, 0.15, 0.1)  # train, val, test, test_ood of the trajectories not listed
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 RECORDED_NOISE = "recorded: the sensors' own noise, unknown to the file (evaluate estimates it)"
+MAX_INTERVAL_S = 1.0  # a log's median stamp interval beyond this is in other units than s (ms, us)
 KIND = "logged"  # every imported trajectory's excitation kind: what drove it is the user's, not the simulator's
 
 
@@ -243,7 +244,11 @@ def record_interval(mj: mujoco.MjModel, logs: Sequence[Log], rate: float | None)
     intervals = np.concatenate([np.diff(e.time) for log in logs for e in log.episodes])
     if intervals.size == 0:
         raise LogError(f"{logs[0].path}: one sample per episode gives no interval: give --rate")
-    every = max(1, round(float(np.median(intervals)) / step))
+    median = float(np.median(intervals))
+    if median > MAX_INTERVAL_S:
+        raise LogError(f"the median interval between the logs' stamps is {median:g} s, which no encoder log has: "
+                       f"timestamps in ms or us? the timestamps' column must be in s")
+    every = max(1, round(median / step))
     return every * step, every
 
 
@@ -403,7 +408,8 @@ def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportCon
 
     Args:
         model: the MJCF the logs were recorded on (``pipeline.sim.models.load``); its text is stored as written.
-        sources: ``.csv``, ``.parquet``, ``.npz`` files and LeRobot folders, in order.
+        sources: ``.csv``, ``.parquet``, ``.npz`` files, folders of them and LeRobot folders, in order
+            (``logs.log_sources``).
         out: the ``.h5`` file.
         cfg: mapping, units, time, trajectories and splits.
         overwrite: replace an existing ``out``.
@@ -419,7 +425,7 @@ def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportCon
     if not sources:
         raise LogError("no logs given: --from FILE_OR_FOLDER (repeat for several)")
     mj = model.mj
-    logs = [read_log(Path(s), time_column=cfg.time_column) for s in sources]
+    logs = [read_log(s, time_column=cfg.time_column) for s in log_sources(sources)]
     done = _trajectories(mj, logs, cfg)
     splits = assign(len(done.trajectories), cfg)
     xml = Path(model.path).read_text()  # as the user wrote it: sysid's fitted.xml keeps its layout and comments

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +87,34 @@ def place(path: Path, row: int, episode: int | None = None, frame: int | None = 
     if episode is not None:
         at += f" (episode {episode}, frame {frame})"
     return at + (f", column {column!r}" if column is not None else "")
+
+
+SUFFIXES = (".csv", ".parquet", ".pq", ".npz")  # a log file's, in a folder of them
+
+
+def log_sources(paths: Sequence[Path]) -> list[Path]:
+    """Every source the paths name, in order: a file; a LeRobot folder (one with ``meta/info.json``); and a folder
+    of log files, each of its ``SUFFIXES`` files, by name.
+
+    Raises:
+        LogError: a folder with neither, or a source named twice (its trajectories would be in two splits).
+    """
+    out: list[Path] = []
+    for path in map(Path, paths):
+        if path.is_dir() and not (path / "meta" / "info.json").is_file():
+            found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SUFFIXES)
+            if not found:
+                raise LogError(f"{path}: a folder with no .csv, .parquet or .npz logs and no meta/info.json (a "
+                               f"LeRobot dataset)")
+            out += found
+        else:
+            out.append(path)
+    seen: set[Path] = set()
+    for path in out:
+        if path.resolve() in seen:
+            raise LogError(f"{path}: given twice (its trajectories would be imported twice)")
+        seen.add(path.resolve())
+    return out
 
 
 def source_format(path: Path) -> str:
@@ -180,13 +208,22 @@ def _episode(path: Path, episode: int | None, rows: np.ndarray, table: Mapping[s
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
         how = "repeats" if steps[i - 1] == 0 else "goes backwards"
-        raise LogError(f"{where(i, time_name)}: the timestamp {how} ({t[i - 1]!r} s, then {t[i]!r} s): timestamps must "
-                       f"increase")
+        raise LogError(f"{where(i, time_name)}: the timestamp {how} ({float(t[i - 1])!r} s, then {float(t[i])!r} s): "
+                       f"timestamps must increase")
     return Episode(episode=episode, rows=rows, time=t, columns=columns)
 
 
 def _arrow_columns(path: Path, table) -> dict[str, np.ndarray]:
-    """A pyarrow table's columns as numpy arrays: an empty cell is None (object dtype), a number a number."""
+    """A pyarrow table's columns as numpy arrays: an empty cell is None (object dtype), a number a number.
+
+    Raises:
+        LogError: two columns of one name (the file and the name).
+    """
+    seen = set()
+    for name in table.column_names:
+        if name in seen:
+            raise LogError(f"{path}: two columns are named {name!r}: each signal needs a name of its own")
+        seen.add(name)
     out = {}
     for name in table.column_names:
         column = table.column(name)

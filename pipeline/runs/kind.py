@@ -247,10 +247,9 @@ class Kind(abc.ABC):
     def key(self, config: Any, data_sha256: str) -> str:
         """The run's key (``runs.writer.run_key``): its kind, dataset, resolved options and code, and the text of
         the prior it names (a run folder's fit changes under the same path)."""
-        options = config.to_dict()
-        if self.takes_prior and options.get("prior") is not None:
-            options["prior_sha256"] = hashlib.sha256(mjcf_text(options["prior"])[1].encode()).hexdigest()
-        return run_key(self.name, data_sha256, options)
+        prior = getattr(config, "prior", None) if self.takes_prior else None
+        extra = {} if prior is None else {"prior_sha256": hashlib.sha256(mjcf_text(prior)[1].encode()).hexdigest()}
+        return run_key(self.name, data_sha256, {**config.to_dict(), **extra})
 
     def summary(self, record: RunRecord) -> str:
         """One line on a finished run, for the command line."""

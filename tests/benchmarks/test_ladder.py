@@ -11,6 +11,7 @@ import pytest
 from pipeline.benchmarks import ladder
 from pipeline.benchmarks.protocol import Protocol
 from pipeline.evaluation.cache import ROLLOUTS_DIR
+from pipeline.kinds import REGISTRY
 from pipeline.records.ladder import load_ladder
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -48,7 +49,7 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
     assert not (full / "finger" / "seed0" / "sysid").exists()
     for cond in ladder.CONDITIONS:
         cells = record.cells[cond.name]["test"]
-        assert set(cells) == set(ladder.KINDS)
+        assert set(cells) == set(REGISTRY)  # a cell for every registered kind, trained or not
         if cond.window_starts is not None:  # the ablation: the learners that take no prior, from the smoother
             assert cells["sysid"] is None and cells["residual"] is None and cells["accel"].ratio == 1.0
             run = json.loads((tmp_path / "ladder" / cond.name / "seed1" / "accel" / "run.json").read_text())
@@ -74,7 +75,7 @@ def test_the_ladder_runs_every_condition_and_judges_its_targets(observed_pair, t
             assert (tmp_path / "ladder" / cond.name / f"seed{seed}" / "sysid" / "run.json").is_file()
         if cond.observations == "q":  # rolled out once each: the floors, the one fit, each seed's other runs
             assert len(list((tmp_path / "ladder" / cond.name / ROLLOUTS_DIR).glob("*.npz"))) == 1 + 1 + 2 + 2
-        assert set(cells) == set(ladder.KINDS)
+        assert [k for k, c in cells.items() if c is not None] == list(protocol.learners)  # the trained ones only
         assert cells["nn"] is None  # not trained here: an empty cell, not a number
         accel, residual, sysid = cells["accel"], cells["residual"], cells["sysid"]
         assert accel.ratio == pytest.approx(1.0)  # the only plain learner is its own reference

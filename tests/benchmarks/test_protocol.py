@@ -7,7 +7,8 @@ import json
 
 import pytest
 
-from pipeline.benchmarks.protocol import AFTER_SEEDS, Protocol, run_dataset
+from pipeline.benchmarks.benchmark import AFTER_SEEDS, run_dataset
+from pipeline.benchmarks.protocol import Protocol
 from pipeline.benchmarks.search import AFTER_SEARCH
 from pipeline.evaluation.cache import ROLLOUTS_DIR
 from pipeline.evaluation.report import RESULTS_JSON

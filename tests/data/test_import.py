@@ -268,7 +268,44 @@ def test_a_lerobot_folder_without_info_json(tmp_path, capsys):
     folder = tmp_path / "lerobot"
     (folder / "data" / "chunk-000").mkdir(parents=True)
     src = _bad(tmp_path, name="lerobot")
-    assert _error(capsys) == f"error: {src}: a LeRobot dataset folder needs meta/info.json, and it has none"
+    assert _error(capsys) == f"error: {src}: a folder with no .csv, .parquet or .npz logs and no meta/info.json (a " \
+                             f"LeRobot dataset)"
+
+
+def test_a_folder_of_logs_and_several_paths_after_one_from_are_each_file_imported(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for k in range(2):
+        _write_csv(logs / f"run{k}.csv", _stretches_log(rng))
+    np.savez(logs / "run2.npz", **_stretches_log(rng))
+    (logs / "notes.txt").write_text("not a log")
+    files = sorted(p for p in logs.iterdir() if p.suffix != ".txt")
+    out = {}
+    for name, sources in (("folder", [str(logs)]), ("files", [str(p) for p in files])):
+        out[name] = tmp_path / f"{name}.h5"
+        assert main(["import", "--model", "finger", "--from", *sources, "--out", str(out[name]), "--seconds",
+                     "1"]) == 0
+    with Dataset(out["folder"]) as a, Dataset(out["files"]) as b:
+        assert [s["path"] for s in json.loads(a.attrs["provenance"])["sources"]] == [str(p) for p in files]
+        for split in a.splits:
+            np.testing.assert_array_equal(a.read(split, ["q_obs"])["q_obs"], b.read(split, ["q_obs"])["q_obs"])
+    assert main(["import", "--model", "finger", "--from", str(logs), str(files[0]), "--out",
+                 str(tmp_path / "twice.h5")]) == 1
+    assert f"{files[0]}: given twice" in _error(capsys)
+
+
+def test_two_columns_of_one_name(tmp_path, capsys):
+    src = _bad(tmp_path, text="timestamp,mcp,mcp\n0,0.1,0.2\n0.01,0.1,0.2\n")
+    assert _error(capsys) == f"error: {src}: two columns are named 'mcp': each signal needs a name of its own"
+
+
+def test_timestamps_in_milliseconds_are_named_as_such(tmp_path, capsys):
+    columns = _log(np.random.default_rng(8), 3.0)
+    columns["timestamp"] = columns["timestamp"] * 1000 + 1.7e12
+    _bad(tmp_path, columns)
+    err = _error(capsys)
+    assert "the median interval between the logs' stamps is 10 s" in err and "in ms" in err and "np." not in err
 
 
 def test_a_model_with_a_free_joint(tmp_path, capsys):

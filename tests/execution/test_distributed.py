@@ -15,7 +15,8 @@ import pytest
 import torch
 
 from pipeline import load
-from pipeline.benchmarks.protocol import Protocol, run_dataset
+from pipeline.benchmarks.benchmark import run_dataset
+from pipeline.benchmarks.protocol import Protocol
 from pipeline.cli.main import main
 from pipeline.data import generate as data
 from pipeline.execution import distributed

@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from pipeline import load as load_model
-from pipeline.benchmarks.protocol import Protocol, Searched, aggregate, run_dataset
+from pipeline.benchmarks.benchmark import aggregate, run_dataset
+from pipeline.benchmarks.protocol import Protocol
+from pipeline.benchmarks.search import Searched
 from pipeline.data.generate import generate_file, prepare
 from pipeline.evaluation.evaluate import evaluate_runs
 from pipeline.evaluation.report import RESULTS_JSON, benchmark_summary, results_markdown

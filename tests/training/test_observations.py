@@ -11,7 +11,7 @@ import torch
 from helpers import corrupted_copy
 from pipeline import learners
 from pipeline.data import sensors
-from pipeline.data.dataset import DatasetError
+from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import load_checkpoint
 from pipeline.training.train import TrainConfig, config, train
@@ -161,8 +161,11 @@ def test_the_evaluation_records_the_observed_protocol(observed_finger, tmp_path)
     train(config("node", **QUICK, lr=1e-3), observed_finger, runs / "node")
     results = evaluate_runs(runs, max_trajectories=2, horizons_s=(0.5,))
     assert results.protocol.observations == "q"
-    assert results.protocol.start_record == estimate.prefix_records(0.01)
-    assert results.protocol.start_estimator == estimate.PREFIX_FIT and results.protocol.prefix_s == estimate.PREFIX_S
+    # docs/observations.md: judged from record 50, the end of a 0.5 s observed prefix, at the file's 100 Hz
+    with Dataset(observed_finger) as ds:
+        assert ds.dt == 0.01
+    assert (results.protocol.start_record, results.protocol.prefix_s) == (50, 0.5)
+    assert results.protocol.start_estimator == estimate.PREFIX_FIT
     assert set(results.splits["test"].floors) == {"mujoco_from_estimate", "mujoco_from_smoother"}
     assert results.splits["test"].models["node"].one_step is None
 
