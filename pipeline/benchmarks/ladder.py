@@ -46,7 +46,7 @@ LADDER_JSON = "ladder.json"
 # One rung per thing a kind is given beside the data (``Kind.given``), in the order the registry first meets each.
 RUNGS = tuple(Rung(given, REGISTRY.where(lambda k, g=given: k.given == g))
               for given in dict.fromkeys(k.given for k in REGISTRY.values()))
-KINDS = tuple(k for rung in RUNGS for k in rung.learners)
+LADDER_KINDS = tuple(k for rung in RUNGS for k in rung.learners)
 # The learners the ladder's own targets compare: the fitted MJCF and the residual on top of it.
 FIT = REGISTRY.where(lambda k: k.fits_prior)[0]
 RESIDUAL = REGISTRY.where(lambda k: k.takes_prior and not k.fits_prior)[0]
@@ -204,13 +204,13 @@ def table(conditions: Mapping[str, Sequence[BenchmarkResults]]) -> dict[str, dic
         models = {k: m for r in records for k, m in r.models.items()}
         out[name] = {}
         for split in JUDGED_SPLITS:
-            spreads = {k: models[k].q_rmse[split][HORIZON] for k in KINDS
+            spreads = {k: models[k].q_rmse[split][HORIZON] for k in LADDER_KINDS
                        if k in models and split in models[k].q_rmse}
             plain = [s.median for k, s in spreads.items() if REGISTRY[k].reference and s.median is not None]
             best = min(plain) if plain else None
             out[name][split] = {k: None if k not in spreads else
                                 Cell(spreads[k].median, spreads[k].min, spreads[k].max,
-                                     _finite(_ratio(spreads[k].median, best))) for k in KINDS}
+                                     _finite(_ratio(spreads[k].median, best))) for k in LADDER_KINDS}
     return out
 
 
@@ -239,7 +239,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                    "parameter's error (%)", max(fit_errors.values()) if fit_errors else None, 2.0,
                    cells[NOMINAL]["test"][FIT] is not None)]
     median = lambda c: None if c is None else c.median  # noqa: E731
-    structured = [k for k in KINDS if REGISTRY[k].structured]  # judged against the plain ones
+    structured = [k for k in LADDER_KINDS if REGISTRY[k].structured]  # judged against the plain ones
     for split in JUDGED_SPLITS:
         exact, nominal, plant = cells[EXACT][split], cells[NOMINAL][split], cells[PLANT][split]
         out.append(_target("sysid_vs_floor", split, "sysid on the nominal model from noisy q over MuJoCo from the "
@@ -267,7 +267,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                            None if plant[RESIDUAL] is None else plant[RESIDUAL].ratio, 0.2,
                            plant[RESIDUAL] is not None))
         # A kind given the MJCF is exact on exact labels of its own model (a fit of zero error): no ratio to take.
-        for kind in (k for k in KINDS if not REGISTRY[k].takes_prior):
+        for kind in (k for k in LADDER_KINDS if not REGISTRY[k].takes_prior):
             out.append(_target(f"q_only_vs_exact {kind}", split, f"{kind} trained on noisy q over itself on exact "
                                f"labels, nominal model", _ratio(median(nominal[kind]), median(exact[kind])), 2.0,
                                nominal[kind] is not None and exact[kind] is not None))
@@ -320,7 +320,7 @@ def _run(data: Mapping[str, Path], conditions: Sequence[Condition], prior: Path,
          progress: Callable[[str], None] | None, mapper: Mapper, reference: str = TRUTH) -> LadderRecord:
     say = progress or (lambda _: None)
     t0 = time.perf_counter()
-    protocol = dataclasses.replace(protocol, learners=tuple(k for k in KINDS if k in protocol.learners),
+    protocol = dataclasses.replace(protocol, learners=tuple(k for k in LADDER_KINDS if k in protocol.learners),
                                    prior=str(prior))
     results, seconds = {}, {}
     # Runs of its own already there: an interrupted ladder resumed (the benchmark's folder it reuses is not its own).
@@ -407,7 +407,7 @@ def ablation_block(record: LadderRecord) -> str:
         return "This record holds no ablation of the window starts.\n"
     heads = [f"{free.label.removeprefix('noisy q only, ')}, {split}" for free, _ in pairs for split in JUDGED_SPLITS]
     lines = ["| learner | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
-    for kind in KINDS:
+    for kind in LADDER_KINDS:
         cells = []
         for free, smoothed in pairs:
             for split in JUDGED_SPLITS:

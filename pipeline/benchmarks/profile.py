@@ -127,7 +127,7 @@ def _pct(share: float) -> str:
 REFERENCE = step_references()
 # The speed targets: the learned energies' one-sample step within this ratio of the one-sample reference's, and
 # every field learner's multi-step step within it of the multi-step reference's.
-TARGET_RATIO = 2.0
+STEP_RATIO_TARGET = 2.0
 
 
 def _targeted(kind: str, objective: str) -> bool:
@@ -150,12 +150,12 @@ def _ratio(step: StepProfile, reference: StepProfile) -> str:
 
 
 def verdict(step: StepProfile, reference: StepProfile) -> str:
-    """``met`` where the step is within ``TARGET_RATIO`` of the reference's in every round, ``missed`` where it is
+    """``met`` where the step is within ``STEP_RATIO_TARGET`` of the reference's in every round, ``missed`` where it is
     beyond it in every round, and ``unsettled`` where the rounds fall on both sides."""
     ratios = step.ratios(reference)
-    if max(ratios) <= TARGET_RATIO:
+    if max(ratios) <= STEP_RATIO_TARGET:
         return "met"
-    return "missed" if min(ratios) > TARGET_RATIO else "unsettled"
+    return "missed" if min(ratios) > STEP_RATIO_TARGET else "unsettled"
 
 
 def targets_line(profiles: Sequence[StepProfile]) -> str:
@@ -169,7 +169,7 @@ def targets_line(profiles: Sequence[StepProfile]) -> str:
         if judged:
             named = [f"{word}: {', '.join(p.kind for p, v in judged if v == word)}" for word in ("missed", "unsettled")
                      if any(v == word for _, v in judged)]
-            parts.append(f"{objective.replace('_', '-')} step <= {TARGET_RATIO:g}x {REFERENCE[objective]}'s: "
+            parts.append(f"{objective.replace('_', '-')} step <= {STEP_RATIO_TARGET:g}x {REFERENCE[objective]}'s: "
                          + ", ".join(f"{p.kind} {_ratio(p, ref[objective])}" for p, _ in judged)
                          + (f" ({'; '.join(named)})" if named else " (met)"))
     return "Targets: " + "; ".join(parts) + ".\n" if parts else ""

@@ -32,6 +32,7 @@ from pipeline.evaluation.targets import BENCHMARK_TARGET_SETS
 from pipeline.kinds import REGISTRY
 from pipeline.options import option, option_from
 from pipeline.runs.kind import Kind
+from pipeline.runs.options import OBSERVED
 from pipeline.training.config import TrainConfig
 
 SEARCHES = ("grid", "halving")
@@ -98,7 +99,7 @@ class Protocol:
         unknown = [k for k in self.learners if k not in REGISTRY]
         if unknown or not self.learners:
             raise ValueError(f"unknown learners {unknown}: expected some of {tuple(REGISTRY)}")
-        if self.observations == "q" and not self.rollout_steps:
+        if self.observations == OBSERVED and not self.rollout_steps:
             raise ValueError("observations q trains on the multi-step output error: rollout_steps must be >= 1")
         if self.train_trajectories < 0:
             raise ValueError(f"train_trajectories must be >= 0, got {self.train_trajectories}")

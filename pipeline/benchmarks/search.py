@@ -25,6 +25,7 @@ from pipeline.kinds import REGISTRY
 from pipeline.records.codec import Record
 from pipeline.records.run import RUN_JSON, RunRecord, read_run
 from pipeline.runs.kind import Kind, RunFailed
+from pipeline.runs.options import OBSERVED
 from pipeline.runs.writer import finished
 from pipeline.training.tuning import Tried, halving, winner
 
@@ -142,7 +143,7 @@ def _halving(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind]
              mapper: Mapper, progress: Callable[[str], None] | None) -> dict[str, Searched]:
     """The successive-halving search: per kind, every lr factor (the default first), with and without the multi-step
     loss where it applies, one job per kind."""
-    observed = protocol.observations == "q"
+    observed = protocol.observations == OBSERVED
     factors = sorted(protocol.lr_factors, key=lambda f: abs(np.log(f)))  # the kind's own default first
     jobs = []
     for kind in tunable:
@@ -196,7 +197,7 @@ def _grid(data: Path, root: Path, protocol: Protocol, tunable: Sequence[Kind], p
         return Job(data, root / "search" / kind.name / setting, kind.name, options)
 
     # From observations every run trains on the multi-step loss: the learning rate is the whole search.
-    observed = protocol.observations == "q"
+    observed = protocol.observations == OBSERVED
     first_rollout = protocol.rollout_steps if observed else 0
     first = [job(k, f, first_rollout) for k in tunable for f in protocol.lr_factors]
     rollout_kinds = [k for k in tunable if protocol.rollout_steps and k.multi_step and not observed]

@@ -174,7 +174,7 @@ def _ladder(args: argparse.Namespace) -> int:
                          "summarise)")
     protocol = _protocol(args)
     if args.learners is None:  # every rung, the white-box one included
-        protocol = dataclasses.replace(protocol, learners=ladder.KINDS)
+        protocol = dataclasses.replace(protocol, learners=ladder.LADDER_KINDS)
     say = lambda text: print(text, flush=True)  # noqa: E731
     with _mapper(args) as kwargs:
         if args.data is not None:

@@ -119,7 +119,7 @@ def add_fields(parser: argparse.ArgumentParser, cls: type, *, skip: Iterable[str
         meta = field.metadata
         if "help" not in meta or not meta["cli"] or field.name in skip or (only is not None and field.name not in only):
             continue
-        convert, is_bool = _parser_for(hints[field.name])
+        convert, is_bool = (meta["parse"], False) if meta["parse"] else _parser_for(hints[field.name])
         shown = _shown(field.default)
         help_text = meta["help"] if "default:" in meta["help"] else f"{meta['help']} (default: {shown})"
         kwargs: dict[str, Any] = {"dest": field.name, "default": None, "help": help_text.replace("%", "%%")}
@@ -129,13 +129,19 @@ def add_fields(parser: argparse.ArgumentParser, cls: type, *, skip: Iterable[str
             kwargs["type"] = convert
             if meta["choices"]:
                 kwargs["choices"] = meta["choices"]
+            if meta["repeat"]:
+                kwargs["action"] = "append"
         target.add_argument(_flag(field), *meta["aliases"], **kwargs)
 
 
 def given(args: argparse.Namespace, cls: type) -> dict[str, Any]:
     """The fields of ``cls`` the user set on the command line (flags left out are not in it)."""
-    return {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
-            if f.metadata.get("cli") and getattr(args, f.name, None) is not None}
+    out = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
+           if f.metadata.get("cli") and getattr(args, f.name, None) is not None}
+    for f in dataclasses.fields(cls):  # a repeated flag's tuples, joined in the order given
+        if f.name in out and f.metadata.get("repeat"):
+            out[f.name] = tuple(item for given_once in out[f.name] for item in given_once)
+    return out
 
 
 def small_batch_threads() -> None:

@@ -77,47 +77,17 @@ def add_data(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_data)
 
 
-def _assignments(text: str) -> tuple[str, str]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    name, value = text.split("=", 1)
-    return name.strip(), value.strip()
-
-
-def _pairs(text: str) -> tuple[tuple[str, str], ...]:
-    """TARGET=COLUMN,TARGET=COLUMN,... (--map)."""
-    return tuple(_assignments(item) for item in text.split(",") if item.strip())
-
-
-def _units(text: str) -> tuple[tuple[str, str], ...]:
-    """deg (every angle), or JOINT=deg,JOINT=rad,... (--units)."""
-    return tuple(("*", item.strip()) if "=" not in item else _assignments(item) for item in text.split(",")
-                 if item.strip())
-
-
-def _split_list(text: str) -> tuple[str, tuple[int, ...]]:
-    """SPLIT=I,J,... (--split)."""
-    name, value = _assignments(text)
-    try:
-        return name, tuple(int(x) for x in value.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected SPLIT=I,J,... with trajectory indices, got {text!r}") from None
-
-
 def _import(args: argparse.Namespace) -> int:
     from pipeline.data.importer import ImportConfig, import_logs
 
-    cfg = ImportConfig(mapping=tuple(p for group in args.map for p in group),
-                       units=tuple(p for group in args.units for p in group), ignore=tuple(args.ignore),
-                       time_column=args.time, rate=args.rate, max_gap=args.max_gap, seconds=args.seconds,
-                       min_seconds=args.min_seconds, splits=tuple(args.split), seed=args.seed)
+    cfg = ImportConfig(**given(args, ImportConfig))
     done = import_logs(load(args.model), args.sources, args.out, cfg, overwrite=args.overwrite)
     print(f"wrote {done.path}: {done.summary()}")
     return 0
 
 
 def add_import(sub: argparse._SubParsersAction) -> None:
-    from pipeline.data.importer import GAP_RECORDS, MIN_SECONDS, SPLIT_FRACTIONS
+    from pipeline.data.importer import ImportConfig
 
     p = sub.add_parser("import", help="a real finger's logs (CSV, Parquet, .npz, LeRobot) as an observation-only "
                                       "dataset for an MJCF")
@@ -127,26 +97,8 @@ def add_import(sub: argparse._SubParsersAction) -> None:
                         "one --from, or --from again; each file, and each LeRobot episode, gives its own "
                         "trajectories)")
     p.add_argument("--out", required=True, type=Path, help="output .h5 file")
-    p.add_argument("--map", type=_pairs, action="append", default=[],
-                   help="JOINT=COLUMN,ACTUATOR=COLUMN,...: columns not named as their joint or actuator")
-    p.add_argument("--units", type=_units, action="append", default=[],
-                   help="deg or rad for every angle column, or JOINT=deg,... per joint (default: what the source "
-                        "states, else rad)")
-    p.add_argument("--ignore", type=lambda t: [x.strip() for x in t.split(",") if x.strip()], default=[],
-                   help="columns that map to nothing on purpose, comma-separated")
-    p.add_argument("--time", help="the timestamps' column, in s (default: timestamp, time or t)")
-    p.add_argument("--rate", type=float, help="records per second (default: the median interval, rounded to whole "
-                                              "timesteps of the model)")
-    p.add_argument("--max-gap", type=float, help=f"s between stamps that ends a trajectory (default: {GAP_RECORDS} "
-                                                 f"record intervals)")
-    p.add_argument("--seconds", type=float, help="each trajectory's length in s (default: the shortest stretch's)")
-    p.add_argument("--min-seconds", type=float, default=MIN_SECONDS,
-                   help=f"stretches shorter than this are dropped (default {MIN_SECONDS:g})")
-    p.add_argument("--split", type=_split_list, action="append", default=[],
-                   help="SPLIT=I,J,...: put these trajectories (numbered in the order imported) in SPLIT; the rest "
-                        f"are shuffled with --seed and dealt train, val, test, test_ood by {SPLIT_FRACTIONS}")
-    p.add_argument("--seed", type=int, default=0, help="of the shuffle that deals the trajectories to splits")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    add_fields(p, ImportConfig, group="how the logs become a dataset (recorded in the file)")
     p.set_defaults(run=_import)
 
 
@@ -189,13 +141,13 @@ def _export(args: argparse.Namespace) -> int:
     from pipeline.data.export import export_lerobot, summary
     from pipeline.data.logger import LoggerStyle, write_table
 
-    styled = [f for f in ("units", "jitter", "gap", "trajectories", "seed") if getattr(args, f) is not None]
+    styled = given(args, LoggerStyle)
     if not args.strip_truth and (styled or args.format != "lerobot"):
         raise UsageError(f"--format {args.format}{' with --' + ', --'.join(styled) if styled else ''} writes what a "
                          f"logger writes: give --strip-truth")
     style = None
     if args.strip_truth:
-        style = LoggerStyle(**{f: getattr(args, f) for f in styled})
+        style = LoggerStyle(**styled)
     if args.format == "lerobot":
         info = export_lerobot(args.data, args.out, dtype=args.dtype, overwrite=args.overwrite, license=args.license,
                               observed=style)
@@ -209,6 +161,8 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def add_export(sub: argparse._SubParsersAction) -> None:
+    from pipeline.data.logger import LoggerStyle
+
     p = sub.add_parser("export", help="write a dataset for other tools (LeRobot v3: parquet and metadata), or its "
                                       "observations as a logger's table (--strip-truth)")
     p.add_argument("--data", required=True, type=Path, help="the .h5 dataset")
@@ -217,12 +171,7 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strip-truth", action="store_true",
                    help="only what a real finger's logger records: the observed angles and controls, a timestamp "
                         "column, each named as in the MJCF; no exact state, rate, momentum or energy")
-    p.add_argument("--units", choices=["rad", "deg"], help="--strip-truth: of the angles (default: deg)")
-    p.add_argument("--jitter", type=float, help="--strip-truth: s, each stamp moved by a uniform draw within +/- this "
-                                                "(default: 0, the grid's own stamps)")
-    p.add_argument("--gap", type=float, help="--strip-truth: s between trajectories in a table (default: 1)")
-    p.add_argument("--trajectories", type=int, help="--strip-truth: the first this many of each split (default: all)")
-    p.add_argument("--seed", type=int, help="--strip-truth: of the jitter (default: 0)")
+    add_fields(p, LoggerStyle, group="--strip-truth: how the logger writes")
     p.add_argument("--out", required=True, type=Path, help="the folder to write")
     p.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                    help="of the float features: float32 (LeRobot's convention) or float64 (exact)")

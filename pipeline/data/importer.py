@@ -34,6 +34,7 @@ each source's sha256, the mapping, the units, the resampling and the trajectorie
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -47,6 +48,7 @@ from pipeline.data import sensors
 from pipeline.data.dataset import TRUTH_NONE
 from pipeline.data.logs import Episode, Log, LogError, log_sources, read_log
 from pipeline.data.writer import Header, Writer, check_output, text_sha256
+from pipeline.options import option
 from pipeline.sim import constraints
 from pipeline.sim.models import Model, actuator_names, check_supported, joint_names
 from pipeline.sim.plan import SPLITS
@@ -56,38 +58,67 @@ SNAP = 1e-6  # of a record interval: a grid time this close to a stamp takes tha
 MIN_SECONDS = 1.0  # shorter stretches are dropped: the observed-prefix start (0.5 s) and a rollout need more
 SPLIT_FRACTIONS = (0.6, 0.15, 0.15, 0.1)  # train, val, test, test_ood of the trajectories not listed
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # the timestamps' unit, in s
 RECORDED_NOISE = "recorded: the sensors' own noise, unknown to the file (evaluate estimates it)"
 MAX_INTERVAL_S = 1.0  # a log's median stamp interval beyond this is in other units than s (ms, us)
 KIND = "logged"  # every imported trajectory's excitation kind: what drove it is the user's, not the simulator's
 
 
+def _assignment(text: str) -> tuple[str, str]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    name, value = text.split("=", 1)
+    return name.strip(), value.strip()
+
+
+def mapping_text(text: str) -> tuple[tuple[str, str], ...]:
+    """``TARGET=COLUMN,TARGET=COLUMN,...`` (``--map``)."""
+    return tuple(_assignment(item) for item in text.split(",") if item.strip())
+
+
+def units_text(text: str) -> tuple[tuple[str, str], ...]:
+    """``deg`` (every angle), or ``JOINT=deg,JOINT=rad,...`` (``--units``)."""
+    return tuple(("*", item.strip()) if "=" not in item else _assignment(item) for item in text.split(",")
+                 if item.strip())
+
+
+def split_text(text: str) -> tuple[tuple[str, tuple[int, ...]]]:
+    """``SPLIT=I,J,...`` (``--split``): one split's trajectories."""
+    name, value = _assignment(text)
+    try:
+        return ((name, tuple(int(x) for x in value.split(",") if x.strip())),)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected SPLIT=I,J,... with trajectory indices, got {text!r}") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class ImportConfig:
-    """How logs become a dataset (recorded in the file as ``config``).
+    """How logs become a dataset (recorded in the file as ``config``); every field a flag of ``pipeline import``."""
 
-    Attributes:
-        mapping: (target, column) pairs: a joint's or an actuator's column where it is not named as the target.
-        units: (joint or column, unit) pairs, ``*`` for every angle; units ``rad`` or ``deg``.
-        ignore: columns that map to nothing on purpose.
-        time_column: the timestamps' column (default: ``timestamp``, ``time`` or ``t``).
-        rate: records per second (Hz); default the median interval's, rounded to whole timesteps.
-        max_gap: s between stamps beyond which a stretch ends (default ``GAP_RECORDS`` records).
-        seconds: each trajectory's length (default: the shortest stretch's).
-        min_seconds: stretches shorter than this are dropped.
-        splits: (split, trajectory indices) placed by hand.
-        seed: of the shuffle that deals the rest.
-    """
-
-    mapping: tuple[tuple[str, str], ...] = ()
-    units: tuple[tuple[str, str], ...] = ()
-    ignore: tuple[str, ...] = ()
-    time_column: str | None = None
-    rate: float | None = None
-    max_gap: float | None = None
-    seconds: float | None = None
-    min_seconds: float = MIN_SECONDS
-    splits: tuple[tuple[str, tuple[int, ...]], ...] = ()
-    seed: int = 0
+    # (target, column) pairs: a joint's or an actuator's column where it is not named as the target.
+    mapping: tuple[tuple[str, str], ...] = option(
+        (), help="JOINT=COLUMN,ACTUATOR=COLUMN,...: columns not named as their joint or actuator (default: none)",
+        flag="map", parse=mapping_text, repeat=True)
+    # (joint or column, unit) pairs, * for every angle.
+    units: tuple[tuple[str, str], ...] = option(
+        (), help="deg or rad for every angle column, or JOINT=deg,... per joint (default: what the source states, "
+                 "else rad)", parse=units_text, repeat=True)
+    ignore: tuple[str, ...] = option((), help="columns that map to nothing on purpose, comma-separated (default: "
+                                              "none)")
+    time_column: str | None = option(None, help="the timestamps' column (default: timestamp, time or t)", flag="time")
+    time_unit: str = option("s", help="the timestamps' unit", choices=tuple(TIME_UNITS))
+    rate: float | None = option(None, help="records per second (default: the median interval, rounded to whole "
+                                           "timesteps of the model)")
+    max_gap: float | None = option(None, help=f"s between stamps that ends a trajectory (default: {GAP_RECORDS} "
+                                              f"record intervals)")
+    seconds: float | None = option(None, help="each trajectory's length in s (default: the shortest stretch's)")
+    min_seconds: float = option(MIN_SECONDS, help="stretches shorter than this (s) are dropped")
+    # (split, trajectory indices) placed by hand.
+    splits: tuple[tuple[str, tuple[int, ...]], ...] = option(
+        (), help="SPLIT=I,J,...: put these trajectories (numbered in the order imported) in SPLIT; the rest are "
+                 f"shuffled with --seed and dealt train, val, test, test_ood by {SPLIT_FRACTIONS} (default: none)",
+        flag="split", parse=split_text, repeat=True)
+    seed: int = option(0, help="of the shuffle that deals the trajectories to splits")
 
     def __post_init__(self) -> None:
         for name in ("rate", "max_gap", "seconds"):
@@ -96,6 +127,8 @@ class ImportConfig:
                 raise ValueError(f"{name} must be a positive number, got {value}")
         if not self.min_seconds >= 0:
             raise ValueError(f"min_seconds must be >= 0, got {self.min_seconds}")
+        if self.time_unit not in TIME_UNITS:
+            raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {self.time_unit!r}")
         bad = [u for _, u in self.units if u not in ANGLE_UNITS]
         if bad:
             raise ValueError(f"units must be among {', '.join(ANGLE_UNITS)}, got {bad}")
@@ -247,7 +280,7 @@ def record_interval(mj: mujoco.MjModel, logs: Sequence[Log], rate: float | None)
     median = float(np.median(intervals))
     if median > MAX_INTERVAL_S:
         raise LogError(f"the median interval between the logs' stamps is {median:g} s, which no encoder log has: "
-                       f"timestamps in ms or us? the timestamps' column must be in s")
+                       f"timestamps in ms or us? give their unit: --time-unit ms")
     every = max(1, round(median / step))
     return every * step, every
 
@@ -425,7 +458,8 @@ def import_logs(model: Model, sources: Sequence[Path], out: Path, cfg: ImportCon
     if not sources:
         raise LogError("no logs given: --from FILE_OR_FOLDER (repeat for several)")
     mj = model.mj
-    logs = [read_log(s, time_column=cfg.time_column) for s in log_sources(sources)]
+    logs = [read_log(s, time_column=cfg.time_column, time_scale=TIME_UNITS[cfg.time_unit])
+            for s in log_sources(sources)]
     done = _trajectories(mj, logs, cfg)
     splits = assign(len(done.trajectories), cfg)
     xml = Path(model.path).read_text()  # as the user wrote it: sysid's fitted.xml keeps its layout and comments

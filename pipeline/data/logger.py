@@ -22,6 +22,7 @@ import numpy as np
 
 from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.files import atomic_path
+from pipeline.options import option
 
 TABLE_FORMATS = ("csv", "parquet")
 UNITS = {"rad": 1.0, "deg": 180.0 / math.pi}  # a logger's angle unit, per rad
@@ -31,21 +32,15 @@ _STREAM = 0x106  # keeps the jitter's stream apart from any other use of the see
 
 @dataclasses.dataclass(frozen=True)
 class LoggerStyle:
-    """How a logger writes the observations.
+    """How a logger writes the observations (each field a flag of ``pipeline export --strip-truth``)."""
 
-    Attributes:
-        units: of every hinge's angle (``rad`` or ``deg``).
-        jitter: s, the largest move of a stamp (below half a record interval, so that stamps keep their order).
-        gap: s between one trajectory's last stamp and the next one's first, in a table.
-        trajectories: per split, the first this many (0: all).
-        seed: of the jitter.
-    """
-
-    units: str = "deg"
-    jitter: float = 0.0
-    gap: float = 1.0
-    trajectories: int = 0
-    seed: int = 0
+    units: str = option("deg", help="of every hinge's angle", choices=tuple(UNITS))
+    # Below half a record interval, so that stamps keep their order.
+    jitter: float = option(0.0, help="s, each stamp moved by a uniform draw within +/- this (0: the grid's own "
+                                     "stamps)")
+    gap: float = option(1.0, help="s between one trajectory's last stamp and the next one's first, in a table")
+    trajectories: int = option(0, help="the first this many trajectories of each split (0: all)")
+    seed: int = option(0, help="of the jitter")
 
     def check(self, dt: float) -> None:
         """Raises DatasetError: an unknown unit, a jitter of half a record interval or more, a gap not above

@@ -137,13 +137,14 @@ def source_format(path: Path) -> str:
                    f"or a LeRobot folder")
 
 
-def read_log(path: Path, *, time_column: str | None = None) -> Log:
+def read_log(path: Path, *, time_column: str | None = None, time_scale: float = 1.0) -> Log:
     """Reads one source (``source_format``) and checks every cell.
 
     Args:
         path: a ``.csv``, ``.parquet`` or ``.npz`` file, or a LeRobot v3 folder.
-        time_column: the timestamps' column, in s (default: the first of ``TIME_COLUMNS`` the source has; a LeRobot
+        time_column: the timestamps' column (default: the first of ``TIME_COLUMNS`` the source has; a LeRobot
             folder's is ``timestamp``).
+        time_scale: s per unit of the timestamps (1e-3 for ms).
 
     Raises:
         LogError: an empty or unreadable source, a LeRobot folder without ``meta/info.json``, no timestamp column,
@@ -152,7 +153,7 @@ def read_log(path: Path, *, time_column: str | None = None) -> Log:
     path = Path(path)
     fmt = source_format(path)
     if fmt == "lerobot":
-        return _lerobot(path)
+        return _lerobot(path, time_scale)
     if path.stat().st_size == 0:
         raise LogError(f"{path}: the file is empty")
     table = {"csv": _csv, "parquet": _parquet, "npz": _npz}[fmt](path)
@@ -160,7 +161,7 @@ def read_log(path: Path, *, time_column: str | None = None) -> Log:
     if not names or len(next(iter(table.values()))) == 0:
         raise LogError(f"{path}: the file holds no rows")
     time_name = _time_column(path, names, time_column)
-    episode = _episode(path, None, np.arange(1, len(table[time_name]) + 1), table, time_name)
+    episode = _episode(path, None, np.arange(1, len(table[time_name]) + 1), table, time_name, time_scale=time_scale)
     columns = tuple(n for n in names if n != time_name)
     return Log(path=path, format=fmt, sha256=sha256(path), time_column=time_name, columns=columns, units={},
                episodes=(episode,), files={path.name: sha256(path)})
@@ -179,8 +180,9 @@ def _time_column(path: Path, names: list[str], given: str | None) -> str:
 
 
 def _episode(path: Path, episode: int | None, rows: np.ndarray, table: Mapping[str, np.ndarray | None],
-             time_name: str, frames: np.ndarray | None = None) -> Episode:
-    """One episode's columns as float64, with every cell checked; ``None`` entries of a column are empty cells."""
+             time_name: str, frames: np.ndarray | None = None, time_scale: float = 1.0) -> Episode:
+    """One episode's columns as float64, with every cell checked (``None`` entries of a column are empty cells), its
+    stamps in s (``time_scale`` s per unit of the column)."""
     def where(i: int, column: str) -> str:
         return place(path, int(rows[i]), episode, int(frames[i]) if frames is not None else i, column)
 
@@ -204,6 +206,7 @@ def _episode(path: Path, episode: int | None, rows: np.ndarray, table: Mapping[s
             raise LogError(f"{where(i, name)}: the cell holds {values[i]}: every value must be a finite number")
         columns[name] = values
     t = columns.pop(time_name)
+    t = t if time_scale == 1.0 else t * time_scale
     steps = np.diff(t)
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
@@ -324,7 +327,7 @@ def _lerobot_columns(path: Path, table, signals: list[str], names: dict[str, lis
     return columns
 
 
-def _lerobot(path: Path) -> Log:
+def _lerobot(path: Path, time_scale: float = 1.0) -> Log:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -349,7 +352,7 @@ def _lerobot(path: Path) -> Log:
         at = np.flatnonzero(episode_index == e)
         at = at[np.argsort(frame_index[at], kind="stable")]
         episodes.append(_episode(path, int(e), rows[at], {k: v[at] for k, v in columns.items()}, "timestamp",
-                                 frames=frame_index[at]))
+                                 frames=frame_index[at], time_scale=time_scale))
     digests = {str(f.relative_to(path)): sha256(f) for f in [info_path, *files]}
     import hashlib
 

@@ -54,7 +54,8 @@ from pipeline.records.results import (
 )
 from pipeline.runs import estimate
 from pipeline.runs.folder import Run, RunsFolder
-from pipeline.sim.excitation import KINDS as EXCITATION_KINDS
+from pipeline.runs.options import EXACT, OBSERVED
+from pipeline.sim.excitation import EXCITATIONS
 from pipeline.sim.floors import FROM_ESTIMATE, FROM_SMOOTHER, PERTURBATION
 from pipeline.sim.plan import SPLITS
 
@@ -89,10 +90,10 @@ class EvaluationConfig:
         if not splits or any(s not in SPLITS for s in splits):
             raise ValueError(f"splits must be among {SPLITS}, got {list(splits)}")
         if excitation is not None:
-            unknown = [k for k in excitation if k not in EXCITATION_KINDS]
+            unknown = [k for k in excitation if k not in EXCITATIONS]
             if not excitation or unknown:
                 raise ValueError(f"unknown excitation kind(s) {unknown or list(excitation)}: "
-                                 f"expected some of {EXCITATION_KINDS}")
+                                 f"expected some of {EXCITATIONS}")
         m = self.max_trajectories
         if m is not None and (not isinstance(m, int) or m < 1):
             raise ValueError(f"max_trajectories must be a positive integer, got {m!r}")
@@ -186,7 +187,7 @@ def _protocol(folder: RunsFolder, cfg: EvaluationConfig) -> EvaluationProtocol:
         conservative=folder.conservative, splits=cfg.splits, excitation=cfg.excitation,
         max_trajectories=cfg.max_trajectories, horizons_requested_s=cfg.horizons_s,
         reference_horizon_s=REFERENCE_HORIZON_S, target_ratio=TARGET_RATIO, paper_target_ratio=PAPER_TARGET_RATIO,
-        perturbation=PERTURBATION, energy_floor=ENERGY_FLOOR, observations="q" if folder.observed else "exact",
+        perturbation=PERTURBATION, energy_floor=ENERGY_FLOOR, observations=OBSERVED if folder.observed else EXACT,
         start_record=folder.start_record, start_estimator=estimate.PREFIX_FIT if folder.observed else None,
         prefix_s=estimate.PREFIX_S if folder.observed else None)
 

@@ -108,8 +108,7 @@ class Residual(Kind):
                     return mujoco_val_rmse(lambda q0, v0, u: checking.states(q0, v0, u, u.shape[1] - 1)[0], ds,
                                            cfg.observations, cfg.val_trajectories, cfg.val_horizon_s, prior.mj)
 
-            read = ["q_obs", "ctrl_obs"] if cfg.observed else ["q", "qdot", "ctrl"]
-            provenance = ds.trained_on(read, coordinates(ds))
+            provenance = ds.trained_on(cfg.reads, coordinates(ds))
             writer = RunWriter(out, self.key(cfg, provenance.sha256), progress=progress)
             result = fit(prior, ds, cfg, validate, records, progress=writer.epoch)
         mj = prior.mj

@@ -106,8 +106,7 @@ class Sysid(Kind):
             ds.check_finite()
             t_start = time.perf_counter()
             result = fit(prior, ds, cfg)
-            read = ["q_obs", "ctrl_obs"] if cfg.observed else ["q", "qdot", "ctrl"]
-            provenance = ds.trained_on(read, coordinates(ds))
+            provenance = ds.trained_on(cfg.reads, coordinates(ds))
             learner_config = {"n": len(coordinates(ds).joints), "m": len(ds.attrs["actuator_names"])}
             fitted = from_xml(result.xml)
             every = int(ds.attrs["record_every"])

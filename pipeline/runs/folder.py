@@ -21,6 +21,7 @@ from pipeline.records.run import RUN_JSON, RunRecord, read_run
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, check_dimensions, read_checkpoint
 from pipeline.runs.kind import Frame, Prediction, Predictor, Registry, RolloutStart
+from pipeline.runs.options import OBSERVED
 from pipeline.sim import constraints, floors, simulate
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import from_xml
@@ -174,7 +175,7 @@ class RunsFolder:
         data_path = common_dataset(self.runs, self.path)
         self._start: tuple[tuple, RolloutStart] | None = None  # the last _initial read
         self.ds = Dataset(data_path)
-        self.observed = self.runs[0].record.observations == "q"
+        self.observed = self.runs[0].record.observations == OBSERVED
         self.start_record = estimate.prefix_records(self.ds.dt) if self.observed else 0
         self.coordinates: Coordinates = coordinates(self.ds, self.runs[0].record.coordinate_system)
         mj = from_xml(self.ds.model_xml)

@@ -99,6 +99,12 @@ class RunOptions:
         return self.observations == OBSERVED
 
     @property
+    def reads(self) -> list[str]:
+        """The dataset arrays a run of these options is trained on: the observed angles and controls, or the exact
+        q, q' and controls."""
+        return ["q_obs", "ctrl_obs"] if self.observed else ["q", "qdot", "ctrl"]
+
+    @property
     def free_starts(self) -> bool:
         """Whether its windows start from free starts, fitted beside the model."""
         return self.window_starts == FREE

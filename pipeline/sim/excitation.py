@@ -19,8 +19,8 @@ import dataclasses
 import mujoco
 import numpy as np
 
-KINDS = ("free", "free_velocity", "noise", "chirp", "steps")
-FREE_KINDS = ("free", "free_velocity")  # no input: the only kinds a conservative dataset may hold
+EXCITATIONS = ("free", "free_velocity", "noise", "chirp", "steps")
+FREE_EXCITATIONS = ("free", "free_velocity")  # no input: the only kinds a conservative dataset may hold
 UNLIMITED_HALF_RANGE = np.pi / 2  # rad: the nominal range of a joint without limits
 
 
@@ -116,7 +116,7 @@ def controls(
     nu = mj.nu
     t = dt * np.arange(n)
     params: dict = {"kind": kind}
-    if kind in FREE_KINDS or nu == 0:
+    if kind in FREE_EXCITATIONS or nu == 0:
         # No input: zero control (a slack tendon), clipped into a range that may exclude zero.
         lo, hi = mj.actuator_ctrlrange[:, 0], mj.actuator_ctrlrange[:, 1]
         zero = np.where(mj.actuator_ctrllimited.astype(bool), np.clip(0.0, lo, hi), 0.0)
@@ -150,6 +150,6 @@ def controls(
         s = np.repeat(levels, hold, axis=0)[:n]
         params.update(step_rate_hz=rate, hold_s=hold * dt, max_frequency_hz=rate)
     else:
-        raise ValueError(f"unknown excitation kind {kind!r}: expected one of {KINDS}")
+        raise ValueError(f"unknown excitation kind {kind!r}: expected one of {EXCITATIONS}")
     params.update(mean=mean.tolist(), depth=depth.tolist())
     return _to_range(mj, s), params

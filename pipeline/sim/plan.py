@@ -16,7 +16,7 @@ import numpy as np
 
 from pipeline.options import option
 from pipeline.sim import constraints
-from pipeline.sim.excitation import FREE_KINDS, KINDS, Band, controls, initial_state
+from pipeline.sim.excitation import EXCITATIONS, FREE_EXCITATIONS, Band, controls, initial_state
 from pipeline.sim.mechanics import slowest_period
 from pipeline.sim.models import Model
 
@@ -77,17 +77,17 @@ class DataConfig:
         if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1) > 1e-9 or fr[0] == 0:
             raise ValueError(f"split_fractions must be 3 non-negative numbers summing to 1 with train > 0, got {fr}")
         kinds = [k for k, _ in self.mix]
-        unknown = sorted(set(kinds) - set(KINDS))
+        unknown = sorted(set(kinds) - set(EXCITATIONS))
         if unknown:
-            raise ValueError(f"unknown excitation kinds {unknown}: expected some of {KINDS}")
+            raise ValueError(f"unknown excitation kinds {unknown}: expected some of {EXCITATIONS}")
         if self.trajectories - round(fr[1] * self.trajectories) - round(fr[2] * self.trajectories) < 1:
             raise ValueError(f"the train split would be empty: {self.trajectories} trajectories with split "
                              f"fractions {fr}")
         if any(w < 0 for _, w in self.mix) or sum(w for _, w in self.mix) <= 0:
             raise ValueError(f"mix weights must be non-negative with a positive sum, got {self.mix}")
-        forced = sorted(k for k, w in self.mix if w > 0 and k not in FREE_KINDS)
+        forced = sorted(k for k, w in self.mix if w > 0 and k not in FREE_EXCITATIONS)
         if self.conservative and forced:
-            raise ValueError(f"the conservative protocol takes free responses only ({', '.join(FREE_KINDS)}), "
+            raise ValueError(f"the conservative protocol takes free responses only ({', '.join(FREE_EXCITATIONS)}), "
                              f"got {forced} in the mix")
         noise_keys = [k for k, _ in self.noise]
         if set(noise_keys) - set(NOISE_KEYS) or len(set(noise_keys)) != len(noise_keys):

@@ -234,7 +234,7 @@ def _prepare(prior: Prior, ds: Dataset, cfg: ResidualConfig, records: stepping.M
     """The windows of the training split, their starts, and the correction's scales (its unit from the prior's own
     validation error unless given)."""
     mj = prior.mj
-    keys = ["q_obs", "ctrl_obs"] if cfg.observed else ["q", "qdot", "ctrl"]
+    keys = cfg.reads
     count = min(cfg.train_trajectories or ds.trajectories("train"), ds.trajectories("train"))
     arrays = ds.read("train", keys, trajectories=slice(0, count))
     target, ctrl = (arrays["q_obs"], arrays["ctrl_obs"]) if cfg.observed else (arrays["q"], arrays["ctrl"])

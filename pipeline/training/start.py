@@ -46,7 +46,7 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
                          f"training trajectories")
     subset = slice(0, cfg.train_trajectories) if cfg.train_trajectories else None
     val_subset = slice(0, cfg.val_trajectories)
-    if cfg.observations == "q":
+    if cfg.observed:
         q_key = observed_key(ds, coords)
         train = observed_split(ds, "train", q_key, dtype, device, trajectories=subset)
         val = observed_split(ds, "val", q_key, dtype, device, trajectories=val_subset)
@@ -75,7 +75,7 @@ def resolve_start(cfg: TrainConfig, train: Trajectories, dt: float | None = None
     """
     if cfg.init == "random":
         return Init(cfg.init, cfg.hold)
-    if cfg.observations == "q":
+    if cfg.observed:
         if dt is None:
             raise ValueError("resolve_start from observations needs the record interval dt")
         shortfall = learners.weak_form_shortfall(train.u.cpu().numpy(), dt)
@@ -109,9 +109,9 @@ def learner_config(cfg: TrainConfig, ds: Dataset, train: Trajectories, start: In
             if not ds.has("constraint_matrix"):
                 raise DatasetError(f"{ds.path}: the physical model needs an affine joint equality (constraint_matrix)")
             extra["constraint_matrix"] = ds.root("constraint_matrix").tolist()
-    extra["momentum_map"] = cfg.observations == "q"
+    extra["momentum_map"] = cfg.observed
     lcfg = learners.LearnerConfig(n=n, m=m, scales=scales, **shared, **extra)
-    if start.init == "least_squares" and cfg.observations == "q":  # the observed angles alone
+    if start.init == "least_squares" and cfg.observed:  # the observed angles alone
         lcfg = dataclasses.replace(lcfg, physical_init=learners.weak_form_least_squares_init(
             lcfg, train.q_obs.cpu().numpy(), train.u.cpu().numpy(), ds.dt))
     elif start.init == "least_squares":

@@ -3,6 +3,7 @@ every reader takes and that refuses exact arrays; and every bad input refused in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -305,7 +306,8 @@ def test_timestamps_in_milliseconds_are_named_as_such(tmp_path, capsys):
     columns["timestamp"] = columns["timestamp"] * 1000 + 1.7e12
     _bad(tmp_path, columns)
     err = _error(capsys)
-    assert "the median interval between the logs' stamps is 10 s" in err and "in ms" in err and "np." not in err
+    assert "the median interval between the logs' stamps is 10 s" in err and "--time-unit ms" in err
+    assert "np." not in err
 
 
 def test_a_model_with_a_free_joint(tmp_path, capsys):
@@ -335,17 +337,19 @@ def test_every_import_flag_reaches_the_file(tmp_path):
     renamed = {("clock" if k == "timestamp" else "PIP" if k == "pip" else k): v for k, v in columns.items()}
     renamed["PIP"] = np.degrees(renamed["PIP"])
     renamed["spare"] = np.zeros(len(renamed["clock"]))
+    renamed["clock"] = renamed["clock"] * 1000  # in ms
     src = _write_csv(tmp_path / "log.csv", renamed)
     out = tmp_path / "mine.h5"
     assert main(["import", "--model", "finger", "--from", str(src), "--out", str(out), "--map", "pip=PIP",
-                 "--units", "PIP=deg", "--ignore", "spare", "--time", "clock", "--rate", "50", "--max-gap", "0.5",
-                 "--seconds", "1", "--min-seconds", "0.5", "--split", "val=1,2", "--split", "test=3", "--seed",
-                 "9"]) == 0
+                 "--units", "PIP=deg", "--ignore", "spare", "--time", "clock", "--time-unit", "ms", "--rate", "50",
+                 "--max-gap", "0.5", "--seconds", "1", "--min-seconds", "0.5", "--split", "val=1,2", "--split",
+                 "test=3", "--seed", "9"]) == 0
     with Dataset(out) as ds:
         cfg = json.loads(ds.attrs["config"])
         assert cfg == {"mapping": [["pip", "PIP"]], "units": [["PIP", "deg"]], "ignore": ["spare"],
-                       "time_column": "clock", "rate": 50.0, "max_gap": 0.5, "seconds": 1.0, "min_seconds": 0.5,
-                       "splits": [["val", [1, 2]], ["test", [3]]], "seed": 9}
+                       "time_column": "clock", "time_unit": "ms", "rate": 50.0, "max_gap": 0.5, "seconds": 1.0,
+                       "min_seconds": 0.5, "splits": [["val", [1, 2]], ["test", [3]]], "seed": 9}
+        assert set(cfg) == {f.name for f in dataclasses.fields(ImportConfig)}, "an import option is missing here"
         assert ds.dt == pytest.approx(0.02) and ds.trajectories("val") == 2 and ds.trajectories("test") == 1
         resampling = json.loads(ds.attrs["provenance"])["resampling"]
         assert resampling["max_gap_s"] == 0.5 and resampling["records"] == 51
