@@ -53,8 +53,29 @@ def test_a_run_compiles_its_prior_once(noisy_joint, tmp_path, monkeypatch):
         return real(xml, *args, **kwargs)
 
     monkeypatch.setattr(mujoco.MjModel, "from_xml_string", counting)
+    budgets = {"sysid": {"trajectories": 2, "max_iters": 2},
+               "residual": {"steps": 2, "windows": 2, "window_s": 0.2, "validate_every": 1, "train_trajectories": 2}}
+    for name, budget in budgets.items():
+        compiled.clear()
+        kind = REGISTRY[name]
+        cfg = kind.configure({"prior": str(tmp_path / "prior.xml"), "observations": "q", "val_trajectories": 2,
+                              "rollout_threads": 1, **budget})
+        run = kind.train(cfg, noisy_joint, tmp_path / name)
+        assert run.prior.sha256 and compiled.count(prior_xml) == 1, name
+
+
+def test_the_prior_is_recorded_whichever_way_it_was_chosen_and_refused_where_unused(noisy_joint, tmp_path, capsys):
+    import hashlib
+
     kind = REGISTRY["sysid"]
-    cfg = kind.configure({"prior": str(tmp_path / "prior.xml"), "observations": "q", "trajectories": 2,
-                          "max_iters": 2, "rollout_threads": 1})
-    run = kind.train(cfg, noisy_joint, tmp_path / "sysid")
-    assert run.prior.sha256 and compiled.count(prior_xml) == 1
+    run = kind.train(kind.configure({"observations": "q", "trajectories": 1, "max_iters": 1, "rollout_threads": 1}),
+                     noisy_joint, tmp_path / "sysid")
+    with Dataset(noisy_joint) as ds:
+        own = hashlib.sha256(ds.model_xml.encode()).hexdigest()
+    assert (run.prior.path, run.prior.source, run.prior.sha256) == (None, "dataset", own)  # the dataset's own model
+    assert read_run(tmp_path / "sysid").prior == run.prior
+    assert main(["train", "--learner", "nn", "--data", str(noisy_joint), "--out", str(tmp_path / "nn"), "--prior",
+                 str(tmp_path / "sysid")]) == 2
+    err = capsys.readouterr().err
+    assert "--prior is taken by sysid, residual, not by nn" in err and err.count("\n") == 1
+    assert not (tmp_path / "nn").exists()  # refused before anything is written
