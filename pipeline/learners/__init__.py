@@ -1,12 +1,11 @@
 """Learners of joint dynamics x = (q, p) under controls u: the pure PyTorch core.
 
-Eight kinds share one interface (``Learner``): ``nn`` (the paper's next-state MLP), ``node`` (a
-neural ODE), ``accel`` (a second-order MLP on (q, q')), ``hnn`` (conservative Hamiltonian network),
-``phnn`` (port-Hamiltonian),
-``structured`` (H = 1/2 p^T Minv(q) p + V(q) with neural terms), ``physical`` (the same form
-with physical parameters J, K, B, k, b) and ``residual`` (``physical`` started from a prior MJCF,
-plus a neural correction of the generalised force). Each kind's metadata lives on its class. All work in
-physical units on the outside and in scaled units inside (``Scales``, ``fit_scales``).
+Seven classes share one interface (``Learner``): the paper's next-state MLP, a neural ODE, a second-order MLP on
+(q, q'), a conservative Hamiltonian network, a port-Hamiltonian one, H = 1/2 p^T Minv(q) p + V(q) with neural
+terms, and the same form with physical parameters J, K, B, k, b. Each class's metadata (its kind's name, family,
+objective, learning rate) lives on it; ``LEARNERS`` holds them by name, and ``pipeline.kinds`` makes each a kind
+of model beside those that are not torch learners. All work in physical units on the outside and in scaled units
+inside (``Scales``, ``fit_scales``).
 """
 
 from pipeline.learners.base import Learner
