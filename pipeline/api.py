@@ -94,7 +94,7 @@ def train(data: str | Path, out: str | Path, *, learner: str, preset: str | None
     from pipeline.kinds import REGISTRY
 
     kind = REGISTRY[learner]
-    kind.check_options(options)
+    REGISTRY.check_options([kind.name], options)
     return kind.train(kind.configure(options, preset=preset), Path(data), Path(out), resume=resume)
 
 

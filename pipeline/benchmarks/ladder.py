@@ -63,7 +63,7 @@ CONDITIONS = (
               window_starts="smoothed"),
     # What a researcher who knows the finger's tendons can go slack declares (the plant's slack, not its value):
     # does it move the fit toward the floor?
-    Condition("q_plant_slack", "noisy q only, the plant, its tendons' slack declared to sysid", "plant", "q",
+    Condition("q_plant_slack", f"noisy q only, the plant, its tendons' slack declared to {FIT}", "plant", "q",
               declared={FIT: {"slack": "flexor,extensor"}}),
 )
 EXACT, NOMINAL, PLANT, NOMINAL_SMOOTHED, PLANT_SMOOTHED, PLANT_SLACK = (c.name for c in CONDITIONS)
@@ -132,8 +132,7 @@ def free_column(cond: Condition, conditions: Sequence[Condition]) -> Condition |
 
 def _starts_windows(kind: str) -> bool:
     """A learner that takes no prior and whose training windows start where --window-starts says."""
-    return not REGISTRY[kind].takes_prior and "window_starts" in {f.name for f in
-                                                                  dataclasses.fields(REGISTRY[kind].options)}
+    return not REGISTRY[kind].takes_prior and "window_starts" in REGISTRY[kind].option_names()
 
 
 def _shared(protocol: Protocol, kinds: Sequence[str]) -> Protocol:
@@ -223,11 +222,11 @@ def _target(name: str, split: str, what: str, value: float | None, threshold: fl
     return Target(name, split, threshold, "value", value=_finite(value), details=details)
 
 
-def _residual_vs_sysid(cells: Mapping[str, Any], cond: Condition, split: str) -> Target:
+def _residual_vs_fit(cells: Mapping[str, Any], cond: Condition, split: str) -> Target:
     """The residual never worse than its prior, in one column."""
     here = cells[cond.name][split]
     ran = here[RESIDUAL] is not None and here[FIT] is not None
-    return _target(f"residual_vs_sysid {cond.name}", split, f"residual over sysid alone, {cond.label}",
+    return _target(f"{RESIDUAL}_vs_{FIT} {cond.name}", split, f"{RESIDUAL} over {FIT} alone, {cond.label}",
                    _ratio(here[RESIDUAL].median, here[FIT].median) if ran else None, 1.0, ran)
 
 
@@ -235,27 +234,27 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
             fit_errors: Mapping[str, float],
             smoother_floors: Mapping[str, Mapping[str, float | None]] | None = None) -> list[Target]:
     """The ladder's targets (noise sigma_q as the datasets were made), each judged on its number."""
-    out = [_target("sysid_parameters", "train", "sysid on the nominal model from noisy q: the worst fitted "
+    out = [_target(f"{FIT}_parameters", "train", f"{FIT} on the nominal model from noisy q: the worst fitted "
                    "parameter's error (%)", max(fit_errors.values()) if fit_errors else None, 2.0,
                    cells[NOMINAL]["test"][FIT] is not None)]
     median = lambda c: None if c is None else c.median  # noqa: E731
     structured = [k for k in LADDER_KINDS if REGISTRY[k].structured]  # judged against the plain ones
     for split in JUDGED_SPLITS:
         exact, nominal, plant = cells[EXACT][split], cells[NOMINAL][split], cells[PLANT][split]
-        out.append(_target("sysid_vs_floor", split, "sysid on the nominal model from noisy q over MuJoCo from the "
+        out.append(_target(f"{FIT}_vs_floor", split, f"{FIT} on the nominal model from noisy q over MuJoCo from the "
                            "same estimated state", _ratio(median(nominal[FIT]), floors[NOMINAL][split]), 3.0,
                            nominal[FIT] is not None))
         ran = plant[RESIDUAL] is not None and plant[FIT] is not None
         floor, fit, res = floors[PLANT][split], median(plant[FIT]), median(plant[RESIDUAL])
         gap = None if None in (floor, fit, res) else _ratio(res - floor, fit - floor)
-        out.append(_target("residual_closes_the_gap", split, "residual on the plant: its excess over the floor over "
-                           "sysid's", gap, 0.5, ran))
-        out.append(_target("residual_vs_floor", split, "residual on the plant over MuJoCo with the plant itself, "
+        out.append(_target(f"{RESIDUAL}_closes_the_gap", split, f"{RESIDUAL} on the plant: its excess over the "
+                           f"floor over {FIT}'s", gap, 0.5, ran))
+        out.append(_target(f"{RESIDUAL}_vs_floor", split, f"{RESIDUAL} on the plant over MuJoCo with the plant itself, "
                            "from the same start estimator", _ratio(res, floor), 1.5, ran))
         for cond in (c for c in CONDITIONS if c.window_starts is None and c.declared is None):
-            out.append(_residual_vs_sysid(cells, cond, split))
+            out.append(_residual_vs_fit(cells, cond, split))
         declared = cells[PLANT_SLACK][split][FIT] if PLANT_SLACK in cells else None
-        out.append(_target("declared_slack_vs_floor", split, "sysid on the plant with its tendons' slack declared "
+        out.append(_target("declared_slack_vs_floor", split, f"{FIT} on the plant with its tendons' slack declared "
                            "over MuJoCo with the plant itself, from the same start estimator",
                            _ratio(median(declared), floors[PLANT][split]), 1.2, declared is not None))
         for cond in (NOMINAL, PLANT):
@@ -263,7 +262,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
             out.append(_target(f"start_estimate_floor {cond}", split, "MuJoCo's floor from the start each model "
                                "estimates over the observed prefix over the floor from the smoother's",
                                _ratio(floors[cond][split], smoother), 0.5, smoother is not None))
-        out.append(_target("residual_vs_plain", split, "residual on the plant over the best plain learner",
+        out.append(_target(f"{RESIDUAL}_vs_plain", split, f"{RESIDUAL} on the plant over the best plain learner",
                            None if plant[RESIDUAL] is None else plant[RESIDUAL].ratio, 0.2,
                            plant[RESIDUAL] is not None))
         # A kind given the MJCF is exact on exact labels of its own model (a fit of zero error): no ratio to take.
@@ -306,7 +305,7 @@ def run_data_ladder(data: Path, prior: Path, out: Path, protocol: Protocol, *,
     and whether the residual beats its prior there; the targets made for the nominal finger and its plant
     need their datasets and do not apply."""
     def judged(cells, floors, smoother, fitter, out):
-        return {}, [_residual_vs_sysid(cells, cond, split) for split in JUDGED_SPLITS for cond in DATA_CONDITIONS
+        return {}, [_residual_vs_fit(cells, cond, split) for split in JUDGED_SPLITS for cond in DATA_CONDITIONS
                     if cond.window_starts is None]
 
     with Dataset(Path(data)) as ds:

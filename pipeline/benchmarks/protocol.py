@@ -56,9 +56,9 @@ class Protocol:
     options passed on to every run are ``TrainConfig``'s own (``option_from``), with the protocol's defaults.
     """
 
-    # The kinds that need nothing beyond the data; those that start from a prior MJCF need one (the ladder's).
-    learners: tuple[str, ...] = option(tuple(k for k, kind in REGISTRY.items() if not kind.takes_prior),
-                                       help="the learners, comma-separated (sysid and residual with --prior)")
+    # The kinds benchmarked by default (Kind.benchmarked): not those that need a prior MJCF (the ladder's).
+    learners: tuple[str, ...] = option(REGISTRY.where(lambda kind: kind.benchmarked),
+                                       help="the learners, comma-separated (those that take a prior with --prior)")
     seeds: int = option(3, help="seeds per learner at its chosen setting")
     lr_factors: tuple[float, ...] = option((1 / 3, 1.0, 3.0), help="the search: the kind's default learning rate "
                                                                     "times these")
@@ -118,7 +118,7 @@ class Protocol:
             raise ValueError(f"judged_on: unknown target set(s) {unknown}: expected some of "
                              f"{list(BENCHMARK_TARGET_SETS)}")
         for name, fields in self.overrides:  # refused here, not in a worker halfway through the search
-            REGISTRY[name].check_options(dict(fields))
+            REGISTRY.check_options([REGISTRY[name].name], dict(fields))
         for name, setting in self.settings:
             if name not in REGISTRY or not REGISTRY[name].tunable:
                 raise ValueError(f"settings: {name!r} is not a learner with a learning rate to search")

@@ -84,7 +84,7 @@ def data_rates(model: Model, cfg: plan.DataConfig, *, workers: Sequence[int] = (
 
 
 def write_rate(model: Model, cfg: plan.DataConfig) -> Written:
-    """``dataset.write`` (the streaming writer) timed on a whole dataset already simulated."""
+    """``pipeline.data.writer.write`` (the streaming writer) timed on a whole dataset already simulated."""
     splits, p = simulate.generate(model, cfg)
     raw = sum(a.nbytes for arrays in splits.values() for a in arrays.values())
     with tempfile.TemporaryDirectory() as tmp:

@@ -23,7 +23,7 @@ from pipeline.execution.progress import Countdown
 from pipeline.files import atomic_write_text
 from pipeline.kinds import REGISTRY
 from pipeline.records.codec import Record
-from pipeline.records.run import RUN_JSON, RunRecord, read_run
+from pipeline.records.run import RunRecord, read_run
 from pipeline.runs.kind import Kind, RunFailed
 from pipeline.runs.options import OBSERVED
 from pipeline.runs.writer import finished
@@ -44,16 +44,26 @@ class Job:
     options: Mapping[str, Any]
 
 
+def already_trained(job: Job) -> RunRecord | None:
+    """The record of the finished run of the job's key in its folder; None where there is none, or another's (or
+    where the key cannot be made: a prior not there yet, which the training refuses in its own words)."""
+    kind = REGISTRY[job.kind]
+    try:
+        key = kind.key(kind.configure(job.options), sha256(job.data))
+    except (ValueError, OSError):
+        return None
+    return finished(job.out, key)
+
+
 def train_job(job: Job) -> RunRecord:
     """Trains one run unless its folder holds the finished run of its key; returns its record (in a worker
     process). A folder whose run has another key (other options, another dataset or code) is trained again."""
-    kind = REGISTRY[job.kind]
-    config = kind.configure(job.options)
-    done = finished(job.out, kind.key(config, sha256(job.data)))
+    done = already_trained(job)
     if done is not None:
         return done
+    kind = REGISTRY[job.kind]
     try:
-        return kind.train(config, job.data, job.out)
+        return kind.train(kind.configure(job.options), job.data, job.out)
     except RunFailed:  # its record says why, and it competes as infinitely wrong
         return read_run(job.out)
 
@@ -171,7 +181,7 @@ def countdown(say: Callable[[str], None] | None, what: str, jobs: Sequence[Job],
     """A progress line per finished job of the batch (none without ``say``); the runs already there count as done."""
     if say is None:
         return None
-    return Countdown(say, what, expected or [0.0] * len(jobs), already=[(j.out / RUN_JSON).is_file() for j in jobs],
+    return Countdown(say, what, expected or [0.0] * len(jobs), already=[already_trained(j) is not None for j in jobs],
                      then=then)
 
 

@@ -139,10 +139,10 @@ def sweep_targets(record: SweepRecord) -> list[Target]:
 
 
 def wins(record: SweepRecord, split: str = "test") -> dict[str, list[tuple[int, float]]]:
-    """{learner not of the plain family: [(trajectories, ratio to the best plain median)] where it beats it}."""
+    """{learner not a plain reference: [(trajectories, ratio to the best plain median)] where it beats it}."""
     out: dict[str, list[tuple[int, float]]] = {}
-    for kind, m in record.models.items():
-        if m.family == "plain":
+    for kind in record.models:
+        if kind in having("reference"):
             continue
         out[kind] = []
         for index, size in enumerate(record.sizes):
@@ -183,7 +183,7 @@ def figure(record: SweepRecord, path: Path) -> None:
             med = [math.nan if s.median is None else s.median for s in spreads]
             lo = [math.nan if s.min is None else s.min for s in spreads]
             hi = [math.nan if s.max is None else s.max for s in spreads]
-            style = "--" if m.family == "plain" else "-"
+            style = "--" if kind in having("reference") else "-"
             (line,) = ax.plot(ks, med, style, marker="o", label=kind)
             ax.fill_between(ks, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set(xscale="log", yscale="log", xlabel="training trajectories", title=f"{record.dataset}: {split}")

@@ -233,7 +233,9 @@ def _bench(args: argparse.Namespace) -> int:
     for spec in args.model or model_names():
         model = load(spec)
         n = args.trajectories or BENCH_TRAJECTORIES.get(model.name, 40)
-        cfg = plan.DataConfig(trajectories=n, **given(args, plan.DataConfig))
+        # DataConfig's --rollout-threads only: --trajectories is bench's own
+        threads = {k: v for k, v in given(args, plan.DataConfig).items() if k == "threads"}
+        cfg = plan.DataConfig(trajectories=n, **threads)
         print(bench.data_throughput(model, cfg).line() + f" | {bench.load()}", flush=True)
     for spec in args.model or model_names():
         model = load(spec)

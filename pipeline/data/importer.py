@@ -60,7 +60,7 @@ SPLIT_FRACTIONS = (0.6, 0.15, 0.15, 0.1)  # train, val, test, test_ood of the tr
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}  # the timestamps' unit, in s
 RECORDED_NOISE = "recorded: the sensors' own noise, unknown to the file (evaluate estimates it)"
-MAX_INTERVAL_S = 1.0  # a log's median stamp interval beyond this is in other units than s (ms, us)
+MAX_INTERVAL_S = 0.2  # a median stamp interval this long (5 Hz) or longer: stamps in other units than s (ms, us)
 KIND = "logged"  # every imported trajectory's excitation kind: what drove it is the user's, not the simulator's
 
 
@@ -278,7 +278,7 @@ def record_interval(mj: mujoco.MjModel, logs: Sequence[Log], rate: float | None)
     if intervals.size == 0:
         raise LogError(f"{logs[0].path}: one sample per episode gives no interval: give --rate")
     median = float(np.median(intervals))
-    if median > MAX_INTERVAL_S:
+    if median >= MAX_INTERVAL_S:
         raise LogError(f"the median interval between the logs' stamps is {median:g} s, which no encoder log has: "
                        f"timestamps in ms or us? give their unit: --time-unit ms")
     every = max(1, round(median / step))

@@ -153,7 +153,10 @@ def read_log(path: Path, *, time_column: str | None = None, time_scale: float = 
     path = Path(path)
     fmt = source_format(path)
     if fmt == "lerobot":
-        return _lerobot(path, time_scale)
+        if time_scale != 1.0:
+            raise LogError(f"{path}: a LeRobot folder's timestamps are in s: --time-unit is a CSV, Parquet or .npz "
+                           f"log's")
+        return _lerobot(path)
     if path.stat().st_size == 0:
         raise LogError(f"{path}: the file is empty")
     table = {"csv": _csv, "parquet": _parquet, "npz": _npz}[fmt](path)
@@ -327,7 +330,7 @@ def _lerobot_columns(path: Path, table, signals: list[str], names: dict[str, lis
     return columns
 
 
-def _lerobot(path: Path, time_scale: float = 1.0) -> Log:
+def _lerobot(path: Path) -> Log:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -352,7 +355,7 @@ def _lerobot(path: Path, time_scale: float = 1.0) -> Log:
         at = np.flatnonzero(episode_index == e)
         at = at[np.argsort(frame_index[at], kind="stable")]
         episodes.append(_episode(path, int(e), rows[at], {k: v[at] for k, v in columns.items()}, "timestamp",
-                                 frames=frame_index[at], time_scale=time_scale))
+                                 frames=frame_index[at]))
     digests = {str(f.relative_to(path)): sha256(f) for f in [info_path, *files]}
     import hashlib
 

@@ -274,8 +274,8 @@ def _ratio(value: float | None, best: float | None) -> float | None:
 
 def benchmark_summary(results: BenchmarkResults, *, horizon: str = f"{REFERENCE_HORIZON_S:g}s") -> str:
     """The benchmark's block for one dataset: every learner's median q RMSE at ``horizon`` over its
-    seeds (with their range), and its ratio to the best plain learner's (accel included) and to the
-    best of nn and node."""
+    seeds (with their range), and its ratio to the best plain learner's (the second-order references included) and
+    to the best of the first-order ones (``targets.first_order``)."""
     proto, models = results.protocol, results.models
     # Every time in the docs says what it was measured on; an older record does not say.
     where = ("" if results.machine is None else f"; {duration(results.seconds)} on {results.machine.describe()}, "
@@ -391,8 +391,9 @@ def benchmark_targets_summary(results: Sequence[BenchmarkResults]) -> str:
     names) as README lines."""
     from pipeline.evaluation.targets import benchmark_targets
 
-    lines = ["Targets (median over seeds; ratios at 5 s against the best plain learner, accel included, and in "
-             "brackets against the best of nn and node):", ""]
+    second = ", ".join(k for k in having("reference") if k not in first_order())  # the references of second order
+    lines = [f"Targets (median over seeds; ratios at {REFERENCE_HORIZON_S:g} s against the best plain learner, "
+             f"{second} included, and in brackets against the best of {' and '.join(first_order())}):", ""]
     for t in benchmark_targets(results):
         d = t.details
         where = ", ".join(str(x) for x in (d.get("dataset"), t.split) if x)

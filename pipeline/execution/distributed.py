@@ -7,7 +7,7 @@ are; this module only supplies the two pieces they accept from outside:
 
 - ``ray_chunks``: a chunk source for ``data.generate_file``. The plan is drawn once in the driver;
   each task simulates a contiguous piece of one split with ``simulate.simulate`` on one thread;
-  the driver writes the pieces strictly in plan order into the same atomic ``dataset.Writer``.
+  the driver writes the pieces strictly in plan order into the same atomic ``pipeline.data.writer.Writer``.
   Every trajectory starts with a cold warm start, so the arrays are bit for bit those of the
   in-process backend under the same config.
 - ``ray_map``: a mapper for ``benchmark.run_dataset``: each training run (or seed folder's

@@ -164,7 +164,6 @@ class Kind(abc.ABC):
         given: what it is given beside the data (the knowledge ladder's rung: nothing, energy structure, ...).
         reference: a candidate for the best plain reference every structured model is judged against.
         structured: a model with physical structure, judged against the best plain reference.
-        baseline: a reference row (holding still, say): never the best plain learner, never judged itself.
         first_order: a first-order plain network (a second reference beside the best plain learner).
         paper_baseline: the reference paper's baseline, which its protocol's targets and the step timings compare with.
         energy_judged: its own energy is judged on conservative data (a conservative Hamiltonian network).
@@ -191,7 +190,6 @@ class Kind(abc.ABC):
     given: ClassVar[str] = "nothing"
     reference: ClassVar[bool] = False
     structured: ClassVar[bool] = False
-    baseline: ClassVar[bool] = False
     first_order: ClassVar[bool] = False
     paper_baseline: ClassVar[bool] = False
     energy_judged: ClassVar[bool] = False
@@ -319,7 +317,8 @@ class Registry(Mapping[str, Kind]):
         return self.where(lambda k: option in k.option_names())
 
     def check_options(self, names: Sequence[str], options: Mapping[str, Any]) -> None:
-        """Refuses, in one line, an option that one of the kinds ``names`` does not take, naming those that do.
+        """Refuses, in one line, an option that one of the kinds ``names`` does not take: naming those that do, or,
+        where no kind does (a misspelt name), the options the refusing kind takes.
 
         Raises:
             ValueError: the first such option.
@@ -328,9 +327,10 @@ class Registry(Mapping[str, Kind]):
             refusing = [n for n in names if option not in self[n].option_names()]
             if refusing:
                 takers = self.takers(option)
-                taken = f"taken by {', '.join(takers)}" if takers else "taken by no kind"
-                raise ValueError(f"{_flag(option)} is {taken}, not by {', '.join(refusing)}"
-                                 + (": train them one by one" if len(names) > 1 and takers else ""))
+                if not takers:
+                    self[refusing[0]].check_options({option: None})  # raises, with the options it takes
+                raise ValueError(f"{_flag(option)} is taken by {', '.join(takers)}, not by {', '.join(refusing)}"
+                                 + (": train them one by one" if len(names) > 1 else ""))
 
     @contextlib.contextmanager
     def including(self, *kinds: Kind) -> Iterator[Registry]:

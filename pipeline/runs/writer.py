@@ -6,7 +6,8 @@ says why); everything a finished run leaves (``checkpoint.pt``, ``last.pt``, the
 removed before a fresh run writes anything, so that nothing of an earlier run outlives it.
 
 A run's key (``run_key``) is the sha256 of what determines it: its kind, the dataset's sha256, its options as
-resolved (the seed among them) and the code that trains it (``code_version``). run.json records it, so that a
+resolved (the seed among them) and the code that trains it (``code_version``: not the evaluation's, the replay's,
+the benchmarks' or the command line's). run.json records it, so that a
 benchmark that needs the same run again finds it finished, and one that finds another key trains again.
 """
 
@@ -26,13 +27,21 @@ from pipeline.runs.checkpoint import CHECKPOINT, LAST, save_checkpoint
 from pipeline.runs.curves import CURVES, Curves
 
 PACKAGE = Path(__file__).resolve().parent.parent
+# The code a run's training can execute: the stages up to the kinds (tests/test_layers.py's order) and the shipped
+# models. The evaluation, the replay, the benchmarks and the command line read runs or hand them options (which the
+# key holds) without changing how one trains, so that an edit there retrains nothing.
+TRAINING_CODE = ("__init__.py", "codepaths.py", "files.py", "options.py", "records", "sim", "execution", "data",
+                 "learners", "runs", "training", "kinds")
 
 
 @functools.cache
 def code_version() -> str:
-    """The sha256 of the package's code and shipped models (every ``.py`` and ``.xml`` under it, by path)."""
+    """The sha256 of the code a run's training executes (``TRAINING_CODE``: every ``.py`` and ``.xml`` under it, by
+    path)."""
     h = hashlib.sha256()
-    for path in sorted(p for p in PACKAGE.rglob("*") if p.suffix in (".py", ".xml") and "__pycache__" not in p.parts):
+    files = (p for part in TRAINING_CODE for p in ([PACKAGE / part] if part.endswith(".py") else
+                                                    (PACKAGE / part).rglob("*")))
+    for path in sorted(p for p in files if p.suffix in (".py", ".xml") and "__pycache__" not in p.parts):
         h.update(str(path.relative_to(PACKAGE)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()

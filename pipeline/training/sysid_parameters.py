@@ -236,9 +236,10 @@ def _tendon_parameters(spec: mujoco.MjSpec, mj: mujoco.MjModel, cfg: SysidConfig
     f = cfg.bound_factor
     lengths = tendon_lengths(mj, q) if cfg.slack else None
     for tendon in spec.tendons:
+        tid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_TENDON, tendon.name)  # the compiled model's, not the spec's
         if tendon.name in cfg.slack:
             out += _slack(mj, tendon.name, lengths, cfg)
-        if mj.tendon_stiffness[tendon.id] > 0 or mj.tendon_damping[tendon.id] > 0:
+        if mj.tendon_stiffness[tid] > 0 or mj.tendon_damping[tid] > 0:
             for attribute in ("stiffness", "damping"):
                 if attribute == "stiffness" and tendon.name in cfg.slack:
                     continue
@@ -246,7 +247,7 @@ def _tendon_parameters(spec: mujoco.MjSpec, mj: mujoco.MjModel, cfg: SysidConfig
                 if prior <= 0:
                     held.append(HeldParameter(f"{tendon.name}.{attribute}", prior, "zero in the prior"))
                     continue
-                if tendon.id in within:
+                if tid in within:
                     held.append(HeldParameter(f"{tendon.name}.{attribute}", prior,
                                               "couples a joint to the one it follows: their leader's value "
                                               "absorbs it"))

@@ -1,8 +1,9 @@
 """``hold``: every joint held where it starts, a kind as a new one is added (docs/development.md, "How to add a
 kind"): its config, its loaded run and its ``Kind``, in one file, joined to a registry by one line.
 
-It learns nothing: its run folder records its validation error, and its rollout is its start, held. A reference
-row, never the best plain learner and never judged itself (``baseline``).
+It learns nothing: its run folder records its validation error, and its rollout is its start, held. Neither a
+candidate for the best plain reference (``reference``) nor a structured model (``structured``), it is a row of
+its own in every table, judged by no target.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ class HoldPredictor(Predictor):
 class Hold(Kind):
     name = "hold"
     family = "baseline"
-    baseline = True
     deterministic = True
     tunable = False
     multi_step = False
