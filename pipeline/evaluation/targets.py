@@ -123,7 +123,8 @@ def _ratio_target(results: EvaluationResults, name: str, split: str, horizon_s: 
 
 
 def _energy_target(split: str, rec: SplitResults, hnns: Sequence[str], plain: Sequence[str]) -> Target:
-    """hnn's relative energy error at the longest horizon (about 100 periods), with the plain models' beside it."""
+    """The energy-judged kind's relative energy error at the longest horizon (about 100 periods), with the plain
+    models' beside it."""
     horizon = max(rec.horizons, key=lambda h: h.seconds)
     base = dict(name="hnn_energy_conservation", split=split, threshold=CONSERVATIVE_ENERGY_TARGET,
                 measure="energy_error")
@@ -253,7 +254,7 @@ def _hnn_energy(rec: BenchmarkResults) -> list[Target]:
 
 
 def _hnn_energy_vs_plain(rec: BenchmarkResults) -> list[Target]:
-    """hnn's energy error after the whole trajectory over the best plain learner's."""
+    """The energy-judged kind's energy error after the whole trajectory over the best plain learner's."""
     energy = only("energy_judged")
     base = dict(name="hnn_vs_plain_mass_spring", split="test", threshold=HNN_ENERGY_RATIO, measure="ratio")
     details: dict[str, Any] = {"dataset": rec.dataset, "model": energy}
