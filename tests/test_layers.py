@@ -22,7 +22,7 @@ STAGES = [
              {"simulate"}, {"floors", "stepping"}]),
     ("execution", [{"local", "distributed", "progress"}]),  # where batches of jobs run, and their progress lines
     # logs are read, imported, and written as a logger would (which the LeRobot export reuses)
-    ("data", [{"schema", "sensors"}, {"writer"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"},
+    ("data", [{"schema"}, {"sensors"}, {"writer"}, {"dataset"}, {"generate", "windows", "check", "logs"}, {"importer"},
               {"logger", "lerobot_stats"}, {"export"}]),
     ("learners", [{"learners"}]),  # pure torch: checked on its own below
     # run folders: written by training, read after

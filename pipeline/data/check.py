@@ -27,6 +27,7 @@ import numpy as np
 
 from pipeline.data import schema, sensors
 from pipeline.data.dataset import OBSERVED_ARRAYS, SPLIT_ARRAYS, Dataset, DatasetError
+from pipeline.data.schema import Q_OBS_IND
 from pipeline.sim import constraints
 from pipeline.sim.mechanics import Mechanics
 from pipeline.sim.models import ModelError, actuator_names, from_xml, joint_names
@@ -105,7 +106,7 @@ def _check_split(ds: Dataset, mj: mujoco.MjModel, red: constraints.Reduction, sp
     steps = len(time)
     if steps < 1 or not np.allclose(np.diff(time), ds.dt, rtol=1e-9, atol=0):
         raise _fail(ds, f"{split}/time is not spaced by record_dt {ds.dt}")
-    observed_only = [k for k in OBSERVED_ARRAYS if k != "q_obs_ind" or not red.is_trivial]
+    observed_only = [k for k in OBSERVED_ARRAYS if k != Q_OBS_IND or not red.is_trivial]
     if ds.observation_only:
         expected = observed_only
         extra = [k for k in ds.arrays_in[split] if k not in expected]

@@ -35,7 +35,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from pipeline.data.schema import SCHEMA_VERSION, DatasetError
+from pipeline.data.schema import CTRL_OBS, Q_OBS, Q_OBS_IND, SCHEMA_VERSION, DatasetError
 from pipeline.data.writer import write as write  # the in-memory writer, where the reader's callers look for it
 from pipeline.records.run import Coordinates, TrainedOn
 from pipeline.sim.plan import SPLITS, DataConfig
@@ -52,7 +52,7 @@ COORDINATES = ("auto", "independent", "full")
 # The ``truth`` root attribute: what the file says of the simulator's exact arrays.
 TRUTH_SIMULATED, TRUTH_NONE = "simulated", "none"
 # What an observation-only file holds per split: the observations, and the times and provenance of its records.
-OBSERVED_ARRAYS = ("q_obs", "q_obs_ind", "ctrl_obs")
+OBSERVED_ARRAYS = (Q_OBS, Q_OBS_IND, CTRL_OBS)
 
 
 class Dataset:
@@ -317,7 +317,7 @@ def coordinates(ds: Dataset, choice: str = "auto") -> Coordinates:
     if choice not in COORDINATES:
         raise ValueError(f"unknown coordinates {choice!r}: expected one of {COORDINATES}")
     have = ds.arrays_in[ds.splits[0]]
-    reduced = ("q_obs_ind" if ds.observation_only else "p_ind") in have
+    reduced = (Q_OBS_IND if ds.observation_only else "p_ind") in have
     if choice == "independent" and not reduced:
         raise DatasetError(f"{ds.path} has no independent coordinates (no joint equality): use --coordinates full")
     system = "independent" if choice == "independent" or (choice == "auto" and reduced) else "full"

@@ -35,6 +35,7 @@ import numpy as np
 from pipeline.data import lerobot_stats, logger
 from pipeline.data.dataset import Dataset, DatasetError
 from pipeline.data.logger import LoggerStyle
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.files import atomic_dir
 
 CODEBASE_VERSION = "v3.0"
@@ -264,7 +265,7 @@ def observed_features(ds: Dataset, style: LoggerStyle, dtype: str = "float32") -
     """The feature table of an export with the truth stripped: ``observation.state`` the observed angles,
     ``action`` the observed controls, each column named as its joint or actuator, in the style's units."""
     first = next(logger.episodes(ds, dataclasses.replace(style, trajectories=1)))
-    joints, actuators = ds.describe("q_obs")["names"], ds.describe("ctrl_obs")["names"]
+    joints, actuators = ds.describe(Q_OBS)["names"], ds.describe(CTRL_OBS)["names"]
     out = {feature: {"dtype": dtype, "shape": [len(names)], "names": list(names),
                      "units": [first.units[n] for n in names]}
            for feature, names in (("observation.state", joints), ("action", actuators))}
@@ -273,7 +274,7 @@ def observed_features(ds: Dataset, style: LoggerStyle, dtype: str = "float32") -
 
 def _logged_frames(ds: Dataset, style: LoggerStyle):
     """(split, index, {feature: (T, dim)}, stamps) of every trajectory as its logger writes it."""
-    joints, actuators = ds.describe("q_obs")["names"], ds.describe("ctrl_obs")["names"]
+    joints, actuators = ds.describe(Q_OBS)["names"], ds.describe(CTRL_OBS)["names"]
     for e in logger.episodes(ds, style):
         yield e.split, e.index, {"observation.state": np.stack([e.columns[j] for j in joints], -1),
                                  "action": np.stack([e.columns[a] for a in actuators], -1)}, e.time

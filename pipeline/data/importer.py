@@ -47,6 +47,7 @@ import numpy as np
 from pipeline.data import sensors
 from pipeline.data.dataset import TRUTH_NONE
 from pipeline.data.logs import Episode, Log, LogError, log_sources, read_log
+from pipeline.data.schema import CTRL_OBS, Q_OBS, Q_OBS_IND
 from pipeline.data.writer import Header, Writer, check_output, text_sha256
 from pipeline.options import option
 from pipeline.sim import constraints
@@ -485,7 +486,7 @@ def _write(out: Path, model: Model, xml: str, cfg: ImportConfig, done: _Resample
         for split, indices in splits.items():
             for k, i in enumerate(indices):
                 q = trajectories[i].q[None]
-                arrays = {"q_obs": q, "ctrl_obs": trajectories[i].ctrl[None]}
+                arrays = {Q_OBS: q, CTRL_OBS: trajectories[i].ctrl[None]}
                 if not red.is_trivial:
-                    arrays["q_obs_ind"] = q[..., mj.jnt_qposadr[red.independent]]
+                    arrays[Q_OBS_IND] = q[..., mj.jnt_qposadr[red.independent]]
                 w.put(split, k, k + 1, arrays)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.files import atomic_path
 from pipeline.options import option
 
@@ -80,23 +81,23 @@ def episodes(ds: Dataset, style: LoggerStyle) -> Iterator[LoggedEpisode]:
     """
     style.check(ds.dt)
     have = ds.arrays_in[ds.splits[0]]
-    if "q_obs" not in have or "ctrl_obs" not in have:
+    if Q_OBS not in have or CTRL_OBS not in have:
         raise DatasetError(f"{ds.path} has no observations (q_obs, ctrl_obs): make it with pipeline data --noise "
                            f"q=SIGMA")
-    joints, q_units = ds.describe("q_obs")["names"], ds.describe("q_obs")["units"]
-    actuators, u_units = ds.describe("ctrl_obs")["names"], ds.describe("ctrl_obs")["units"]
+    joints, q_units = ds.describe(Q_OBS)["names"], ds.describe(Q_OBS)["units"]
+    actuators, u_units = ds.describe(CTRL_OBS)["names"], ds.describe(CTRL_OBS)["units"]
     units = {j: (style.units if u == "rad" else u) for j, u in zip(joints, q_units, strict=True)}
     units |= {a: u for a, u in zip(actuators, u_units, strict=True)}
     scale = np.array([UNITS[style.units] if u == "rad" else 1.0 for u in q_units])
     for split in ds.splits:
         n = ds.trajectories(split) if not style.trajectories else min(style.trajectories, ds.trajectories(split))
-        a = ds.read(split, ["q_obs", "ctrl_obs"], trajectories=slice(0, n))
+        a = ds.read(split, [Q_OBS, CTRL_OBS], trajectories=slice(0, n))
         t = ds.time(split)
         for i in range(n):
             rng = np.random.default_rng([style.seed, _STREAM, ds.splits.index(split), i])
             stamps = t + rng.uniform(-style.jitter, style.jitter, len(t)) if style.jitter else t.copy()
-            columns = {j: a["q_obs"][i, :, k] * scale[k] for k, j in enumerate(joints)}
-            columns |= {u: a["ctrl_obs"][i, :, k] for k, u in enumerate(actuators)}
+            columns = {j: a[Q_OBS][i, :, k] * scale[k] for k, j in enumerate(joints)}
+            columns |= {u: a[CTRL_OBS][i, :, k] for k, u in enumerate(actuators)}
             yield LoggedEpisode(split=split, index=i, span=float(t[-1]), time=stamps, columns=columns, units=units)
 
 

@@ -17,6 +17,10 @@ from pipeline.sim import constraints
 from pipeline.sim.models import actuator_names, joint_names
 from pipeline.sim.simulate import STATE_SPEC, state_layout
 
+# What a real finger's sensors give, stored beside the exact arrays (``pipeline.data.sensors``): each joint's encoder
+# angle, the independent joints' columns of it, the controls as observed.
+Q_OBS, Q_OBS_IND, CTRL_OBS = "q_obs", "q_obs_ind", "ctrl_obs"
+
 SCHEMA_VERSION = 2  # the layout of docs/data.md that ``pipeline.data.writer`` writes and ``dataset.Dataset`` reads
 
 
@@ -34,7 +38,7 @@ _DOF_UNITS = {
     "force": ("N m", "N"),  # a generalised force; also dp/dt
 }
 _QUANTITY = {
-    "q": "position", "q_obs": "position", "qdot": "velocity", "qacc": "acceleration", "p": "momentum", "pdot": "force",
+    "q": "position", Q_OBS: "position", "qdot": "velocity", "qacc": "acceleration", "p": "momentum", "pdot": "force",
     "qfrc_passive": "force", "qfrc_actuator": "force", "qfrc_bias": "force", "qfrc_constraint": "force",
 }
 SCALAR_UNITS = {"energy_kinetic": "J", "energy_potential": "J", "time": "s"}
@@ -98,7 +102,7 @@ def describe(mj: mujoco.MjModel, key: str, red: constraints.Reduction | None = N
                 "layout": json.dumps(state_layout(mj, STATE_SPEC))}
     if key in SCALAR_UNITS:
         return {"units": SCALAR_UNITS[key]}
-    if key in ("ctrl", "ctrl_obs"):
+    if key in ("ctrl", CTRL_OBS):
         return {"units": control_units(mj), "names": actuator_names(mj)}
     base = key.removesuffix("_ind")
     if base not in _QUANTITY:

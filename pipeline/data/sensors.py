@@ -21,10 +21,11 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from pipeline.data.schema import CTRL_OBS, Q_OBS, Q_OBS_IND
 from pipeline.sim.plan import NOISE_KEYS, SPLITS, DataConfig
 
 # What each observation array is of.
-OBSERVATIONS = {"q_obs": "q", "q_obs_ind": "q_ind", "ctrl_obs": "ctrl"}
+OBSERVATIONS = {Q_OBS: "q", Q_OBS_IND: "q_ind", CTRL_OBS: "ctrl"}
 _STREAM = 0x5E5  # keeps the sensors' streams apart from any other use of the seed
 
 
@@ -63,9 +64,9 @@ def observe(cfg: DataConfig, split: str, first: int, arrays: Mapping[str, np.nda
         rng = np.random.default_rng([cfg.seed, _STREAM, SPLITS.index(split), first + i])
         q_obs[i] = quantise(q[i] + sigma_q * rng.standard_normal(q[i].shape), cfg.encoder_resolution)
         ctrl_obs[i] = ctrl[i] + sigma_u * rng.standard_normal(ctrl[i].shape)
-    out = {"q_obs": q_obs, "ctrl_obs": ctrl_obs}
+    out = {Q_OBS: q_obs, CTRL_OBS: ctrl_obs}
     if independent is not None:
-        out["q_obs_ind"] = q_obs[..., np.asarray(independent)]
+        out[Q_OBS_IND] = q_obs[..., np.asarray(independent)]
     return out
 
 

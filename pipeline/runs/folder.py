@@ -17,6 +17,7 @@ import numpy as np
 
 from pipeline.data import sensors
 from pipeline.data.dataset import Coordinates, Dataset, coordinates, sha256
+from pipeline.data.schema import CTRL_OBS, Q_OBS, Q_OBS_IND
 from pipeline.records.run import RUN_JSON, RunRecord, read_run
 from pipeline.runs import estimate
 from pipeline.runs.checkpoint import CHECKPOINT, check_dimensions, read_checkpoint
@@ -250,15 +251,15 @@ class RunsFolder:
         estimates it); q' is the smoother's (``sensors.smoothed_states``), p MuJoCo's M(q) q' of the observed q
         and that q', their rates its differences; the energies MuJoCo's at those states; the controls as
         observed."""
-        q_key = "q_obs_ind" if self.coordinates.reduced else "q_obs"
-        a = self.ds.read(split, list(dict.fromkeys(["q_obs", q_key, "ctrl_obs"])), trajectories=indices)
+        q_key = Q_OBS_IND if self.coordinates.reduced else Q_OBS
+        a = self.ds.read(split, list(dict.fromkeys([Q_OBS, q_key, CTRL_OBS])), trajectories=indices)
         dt = self.ds.dt
         q, v = a[q_key], sensors.smoothed_states(a[q_key], dt)[1]
-        v_all = v if q_key == "q_obs" else sensors.smoothed_states(a["q_obs"], dt)[1]
+        v_all = v if q_key == Q_OBS else sensors.smoothed_states(a[Q_OBS], dt)[1]
         p = self.frame.momenta(q, v)
-        motion = self.mechanics.motion(q, p, a["ctrl_obs"])
+        motion = self.mechanics.motion(q, p, a[CTRL_OBS])
         qk, pk, qdk, pdk = self.coordinates.keys()
-        out = {qk: q, pk: p, qdk: v, pdk: np.gradient(p, dt, axis=1), "ctrl": a["ctrl_obs"], "q": a["q_obs"],
+        out = {qk: q, pk: p, qdk: v, pdk: np.gradient(p, dt, axis=1), "ctrl": a[CTRL_OBS], "q": a[Q_OBS],
                "qdot": v_all, "energy_kinetic": motion.kinetic,
                "energy_potential": motion.potential}
         return {k: v[:, self.start_record:] for k, v in out.items()}
@@ -275,22 +276,22 @@ class RunsFolder:
         """The smoother's states at ``start_record`` from the observed angles up to it, in every joint's
         coordinates and the folder's, with the observed controls from there on, and the observed prefix."""
         t0 = self.start_record
-        q_key = "q_obs_ind" if self.coordinates.reduced else "q_obs"
-        missing = [k for k in (q_key, "ctrl_obs") if k not in self.ds.arrays_in[self.ds.splits[0]]]
+        q_key = Q_OBS_IND if self.coordinates.reduced else Q_OBS
+        missing = [k for k in (q_key, CTRL_OBS) if k not in self.ds.arrays_in[self.ds.splits[0]]]
         if missing:
             raise ValueError(f"{self.ds.path} has no {missing[0]}: the runs trained on observations")
-        parts = [self.ds.read(split, list(dict.fromkeys(["q_obs", q_key, "ctrl_obs"])),
+        parts = [self.ds.read(split, list(dict.fromkeys([Q_OBS, q_key, CTRL_OBS])),
                               trajectories=np.asarray(idx), samples=slice(0, t0 + steps + 1))
                  for split, idx in selection.items()]
         joined = {k: np.concatenate([a[k] for a in parts]) for k in parts[0]}
         window = slice(t0 + 1 - sensors.STATE_WINDOW, t0 + 1)
-        qpos, qvel = sensors.estimate_state(joined["q_obs"][:, window], self.ds.dt, at=sensors.STATE_WINDOW - 1)
+        qpos, qvel = sensors.estimate_state(joined[Q_OBS][:, window], self.ds.dt, at=sensors.STATE_WINDOW - 1)
         estimate_at = sensors.estimate_state(joined[q_key][:, window], self.ds.dt, at=sensors.STATE_WINDOW - 1)
         first = slice(0, sensors.STATE_WINDOW)  # the prefix fit's first guess: the smoother at its first record
-        prefix = RolloutStart(qpos=sensors.estimate_state(joined["q_obs"][:, first], self.ds.dt)[0],
-                       qvel=sensors.estimate_state(joined["q_obs"][:, first], self.ds.dt)[1], arrays={},
-                       estimate=sensors.estimate_state(joined[q_key][:, first], self.ds.dt), ctrl=joined["ctrl_obs"])
-        return RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=estimate_at, ctrl=joined["ctrl_obs"][:, t0:],
+        prefix = RolloutStart(qpos=sensors.estimate_state(joined[Q_OBS][:, first], self.ds.dt)[0],
+                       qvel=sensors.estimate_state(joined[Q_OBS][:, first], self.ds.dt)[1], arrays={},
+                       estimate=sensors.estimate_state(joined[q_key][:, first], self.ds.dt), ctrl=joined[CTRL_OBS])
+        return RolloutStart(qpos=qpos, qvel=qvel, arrays={}, estimate=estimate_at, ctrl=joined[CTRL_OBS][:, t0:],
                      prefix=prefix, observed=joined[q_key][:, : t0 + 1])
 
     def _full(self, guess: RolloutStart, q: np.ndarray, v: np.ndarray,

@@ -14,6 +14,7 @@ import dataclasses
 import math
 from typing import Any
 
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.options import option
 from pipeline.records.run import OBSERVATION_MODES
 
@@ -102,7 +103,7 @@ class RunOptions:
     def reads(self) -> list[str]:
         """The dataset arrays a run of these options is trained on: the observed angles and controls, or the exact
         q, q' and controls."""
-        return ["q_obs", "ctrl_obs"] if self.observed else ["q", "qdot", "ctrl"]
+        return [Q_OBS, CTRL_OBS] if self.observed else ["q", "qdot", "ctrl"]
 
     @property
     def free_starts(self) -> bool:

@@ -11,6 +11,7 @@ import numpy as np
 
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.runs import estimate
 from pipeline.runs.options import OBSERVED
 
@@ -29,8 +30,8 @@ def mujoco_val_rmse(roll: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndar
     n = min(trajectories, ds.trajectories("val"))
     steps = max(1, round(horizon_s / ds.dt))
     if observations == OBSERVED:
-        a = ds.read("val", ["q_obs", "ctrl_obs"], trajectories=slice(0, n))
-        target, ctrl = a["q_obs"], a["ctrl_obs"]
+        a = ds.read("val", [Q_OBS, CTRL_OBS], trajectories=slice(0, n))
+        target, ctrl = a[Q_OBS], a[CTRL_OBS]
         t0 = min(estimate.prefix_records(ds.dt), target.shape[1] - 2)
         q0, v0 = sensors.estimate_state(target[:, : sensors.STATE_WINDOW], ds.dt)
         prefix = ctrl[:, : t0 + 1]

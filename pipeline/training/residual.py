@@ -27,6 +27,7 @@ from torch import nn
 
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.learners.config import ACTIVATION_NAMES
 from pipeline.learners.mlp import mlp
 from pipeline.options import option, option_from
@@ -204,7 +205,7 @@ def _starts(mj: mujoco.MjModel, ds: Dataset, cfg: ResidualConfig, windows: Windo
         q0, v0 = constraints.project(mj, constraints.reduction(mj), arrays["q"][t, s], arrays["qdot"][t, s])
         return np.concatenate([q0, v0], axis=-1)
     span = s[:, None] + np.arange(windows.length + 1)
-    target, u = arrays["q_obs"][t[:, None], span], ctrl[t[:, None], span]
+    target, u = arrays[Q_OBS][t[:, None], span], ctrl[t[:, None], span]
     q0, v0 = sensors.estimate_state(target[:, : sensors.STATE_WINDOW], ds.dt)
     layout = simulate.state_layout(mj)
 
@@ -237,7 +238,7 @@ def _prepare(prior: Prior, ds: Dataset, cfg: ResidualConfig, records: stepping.M
     keys = cfg.reads
     count = min(cfg.train_trajectories or ds.trajectories("train"), ds.trajectories("train"))
     arrays = ds.read("train", keys, trajectories=slice(0, count))
-    target, ctrl = (arrays["q_obs"], arrays["ctrl_obs"]) if cfg.observed else (arrays["q"], arrays["ctrl"])
+    target, ctrl = (arrays[Q_OBS], arrays[CTRL_OBS]) if cfg.observed else (arrays["q"], arrays["ctrl"])
     length = max(1, round(cfg.window_s / ds.dt))
     windows = grid(len(target), target.shape[1], length, int(ds.attrs["record_every"]))
     x0 = _starts(mj, ds, cfg, windows, arrays, ctrl)

@@ -15,6 +15,7 @@ import torch
 from pipeline import learners
 from pipeline.data import sensors
 from pipeline.data.dataset import Coordinates, Dataset, DatasetError
+from pipeline.data.schema import CTRL_OBS, Q_OBS, Q_OBS_IND
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,12 +49,12 @@ def observed_split(ds: Dataset, split: str, q_key: str, dtype: torch.dtype, devi
                    trajectories: slice | None = None) -> Trajectories:
     """A split as its sensors saw it: the observed angles ``q_key`` and controls, and the states estimated
     from them. Nothing else of the file is read."""
-    a = ds.read(split, [q_key, "ctrl_obs"], trajectories=trajectories)
+    a = ds.read(split, [q_key, CTRL_OBS], trajectories=trajectories)
     q_hat, qd_hat = sensors.smoothed_states(a[q_key], ds.dt)
     qdd_hat = np.gradient(qd_hat, ds.dt, axis=1)
     tensor = lambda v: torch.as_tensor(v, dtype=dtype, device=device)  # noqa: E731
     return Trajectories(x=tensor(np.concatenate([q_hat, qd_hat], -1)),
-                        xdot=tensor(np.concatenate([qd_hat, qdd_hat], -1)), u=tensor(a["ctrl_obs"]),
+                        xdot=tensor(np.concatenate([qd_hat, qdd_hat], -1)), u=tensor(a[CTRL_OBS]),
                         q_obs=tensor(a[q_key]))
 
 
@@ -63,7 +64,7 @@ def observed_key(ds: Dataset, coords: Coordinates) -> str:
     Raises:
         DatasetError: a file without observations.
     """
-    key = "q_obs_ind" if coords.reduced else "q_obs"
+    key = Q_OBS_IND if coords.reduced else Q_OBS
     if key not in ds.arrays_in[ds.splits[0]]:
         raise DatasetError(f"{ds.path} has no observations ({key}): make it with pipeline data --noise q=SIGMA")
     return key

@@ -12,6 +12,7 @@ import torch
 
 from pipeline import learners
 from pipeline.data.dataset import Dataset, DatasetError, coordinate_keys, coordinates
+from pipeline.data.schema import CTRL_OBS
 from pipeline.records.run import Init, TrainedOn
 from pipeline.sim.models import couplings as model_couplings
 from pipeline.sim.models import from_xml, joint_names
@@ -50,7 +51,7 @@ def load_data(cfg: TrainConfig, data_path: Path, device: str, dtype: torch.dtype
         q_key = observed_key(ds, coords)
         train = observed_split(ds, "train", q_key, dtype, device, trajectories=subset)
         val = observed_split(ds, "val", q_key, dtype, device, trajectories=val_subset)
-        keys = (q_key, "ctrl_obs")
+        keys = (q_key, CTRL_OBS)
     else:  # exact labels: refused in one line by a file of recorded logs, which has none
         keys = coordinate_keys(ds, cfg.coordinates, state)
         train = (paper_split(ds, dtype, device) if cfg.paper_table

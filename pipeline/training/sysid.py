@@ -37,6 +37,7 @@ import numpy as np
 
 from pipeline.data import sensors
 from pipeline.data.dataset import Dataset, DatasetError
+from pipeline.data.schema import CTRL_OBS, Q_OBS
 from pipeline.records.run import FittedParameter, HeldParameter
 from pipeline.runs.prior import Prior, from_text
 from pipeline.sim import constraints, simulate
@@ -88,7 +89,7 @@ class _Observed:
 
 
 def _observed(ds: Dataset, cfg: SysidConfig, mj: mujoco.MjModel) -> _Observed:
-    key, u_key = ("q_obs", "ctrl_obs") if cfg.observed else ("q", "ctrl")
+    key, u_key = (Q_OBS, CTRL_OBS) if cfg.observed else ("q", "ctrl")
     if key not in ds.arrays_in[cfg.split]:
         raise DatasetError(f"{ds.path} has no observations ({key}): make it with pipeline data --noise q=SIGMA")
     n = min(cfg.trajectories, ds.trajectories(cfg.split))
