@@ -40,6 +40,22 @@ def test_a_kind_in_one_file_trains_evaluates_and_replays_through_the_command_lin
     assert (tmp_path / "hold.rrd").stat().st_size > 0
 
 
+def test_a_kind_in_one_file_is_benchmarked_beside_the_others(joint_h5, tmp_path):
+    from pipeline.benchmarks.benchmark import run_dataset
+    from pipeline.benchmarks.protocol import Protocol
+
+    with REGISTRY.including(Hold()):
+        protocol = Protocol(learners=("nn", "hold"), seeds=2, lr_factors=(1.0,), rollout_steps=0, search_epochs=1,
+                            epochs=1, steps_per_epoch=3, patience=1, horizons_s=(0.5,), workers=1,
+                            evaluate_kwargs=(("max_trajectories", 2),), judged_on=())
+        record = run_dataset(joint_h5, tmp_path / "joint", protocol)
+    hold = record.models["hold"]
+    assert hold.family == "baseline" and hold.setting == "default" and not hold.search  # nothing to search
+    spread = hold.q_rmse["test"]["0.5s"]
+    assert spread.min == spread.max == spread.median > 0  # one deterministic run in both seed folders
+    assert read_run(tmp_path / "joint" / "seed1" / "hold").key == read_run(tmp_path / "joint" / "seed0" / "hold").key
+
+
 def test_a_run_compiles_its_prior_once(noisy_joint, tmp_path, monkeypatch):
     """The prior's text is read, checked and compiled once (``runs.prior.Prior``), and that one model is what the
     fit and its validation use."""
