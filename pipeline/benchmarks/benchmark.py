@@ -72,9 +72,9 @@ def _copy_to_seeds(root: Path, name: str, seeds: int) -> None:
     for s in range(1, seeds):
         target = root / f"seed{s}" / name
         if finished(target, key) is None:
-            (target / RUN_JSON).unlink(missing_ok=True)  # no copy looks finished before it is whole
-            shutil.copytree(root / "seed0" / name, target, dirs_exist_ok=True, ignore=shutil.ignore_patterns(RUN_JSON))
-            shutil.copy2(root / "seed0" / name / RUN_JSON, target / RUN_JSON)
+            shutil.rmtree(target, ignore_errors=True)  # nothing of an older run outlives the copy
+            shutil.copytree(root / "seed0" / name, target, ignore=shutil.ignore_patterns(RUN_JSON))
+            shutil.copy2(root / "seed0" / name / RUN_JSON, target / RUN_JSON)  # last: no copy looks finished early
 
 
 def fit_priors(data: Path, root: Path, protocol: Protocol, *, mapper: Mapper = local_map) -> dict[str, str | None]:
