@@ -238,7 +238,7 @@ def targets(cells: Mapping[str, Any], floors: Mapping[str, Mapping[str, float | 
                    "parameter's error (%)", max(fit_errors.values()) if fit_errors else None, 2.0,
                    cells[NOMINAL]["test"][FIT] is not None)]
     median = lambda c: None if c is None else c.median  # noqa: E731
-    structured = [k for k in LADDER_KINDS if REGISTRY[k].structured]  # judged against the plain ones
+    structured = [k for k in LADDER_KINDS if REGISTRY[k].physics_informed]  # judged against the plain ones
     for split in JUDGED_SPLITS:
         exact, nominal, plant = cells[EXACT][split], cells[NOMINAL][split], cells[PLANT][split]
         out.append(_target(f"{FIT}_vs_floor", split, f"{FIT} on the nominal model from noisy q over MuJoCo from the "

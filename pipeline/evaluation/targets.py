@@ -6,7 +6,7 @@ run.json, the dataset and the benchmark's protocol, never from a folder, dataset
 
 An evaluation (``targets``):
 
-- ``hamiltonian_vs_plain`` (test, test_ood): the best structured model's (the kinds whose ``structured``
+- ``hamiltonian_vs_plain`` (test, test_ood): the best structured model's (the kinds whose ``physics_informed``
   trait is set) median q RMSE at ``REFERENCE_HORIZON_S`` over the best plain model's (``reference``),
   at most ``TARGET_RATIO``;
 - ``paper_hamiltonian_vs_nn`` (paper preset only): the same against the paper's baseline
@@ -47,8 +47,9 @@ CONSERVATIVE_ENERGY_TARGET = 1e-3  # hnn's relative energy error after the whole
 
 
 def having(trait: str) -> tuple[str, ...]:
-    """The registered kinds with a trait (``Kind``'s attributes: ``reference``, ``structured``, ``paper_baseline``,
-    ``energy_judged``, ``identifies``, ...), in the registry's order: who each target is about is the kinds' data."""
+    """The registered kinds with a trait (``Kind``'s attributes: ``reference``, ``physics_informed``,
+    ``paper_baseline``, ``energy_judged``, ``identifies``, ...), in the registry's order: who each target is about is
+    the kinds' data."""
     from pipeline.kinds import REGISTRY
 
     return REGISTRY.where(lambda k: bool(getattr(k, trait)))
@@ -62,7 +63,7 @@ def only(trait: str) -> str | None:
 def learned_energies() -> tuple[str, ...]:
     """The structured kinds that identify no physical parameters: energies learned with none handed them."""
     identifying = set(having("identifies"))
-    return tuple(k for k in having("structured") if k not in identifying)
+    return tuple(k for k in having("physics_informed") if k not in identifying)
 
 
 def step_references() -> dict[str, str]:
@@ -150,7 +151,7 @@ def targets(results: EvaluationResults) -> list[Target]:
     on its own target); the accuracy target is the damped, actuated models'.
     """
     models, protocol = results.models, results.protocol
-    structured = [n for n, m in models.items() if m.kind in having("structured")]
+    structured = [n for n, m in models.items() if m.kind in having("physics_informed")]
     plain = [n for n, m in models.items() if m.kind in having("reference")]
     baseline = only("paper_baseline")
     nn = [n for n, m in models.items() if m.kind == baseline]

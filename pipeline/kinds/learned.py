@@ -98,12 +98,12 @@ class Learned(Kind):
         cls: the learner class (its own metadata: family, learning rates, the options it uses).
         given: what it is given beside the data.
         traits: what else the stages ask of it (``Kind``'s attributes of the same names: ``reference``,
-            ``structured``, ``first_order``, ``paper_baseline``, ``vs_plain``, ...).
+            ``physics_informed``, ``first_order``, ``paper_baseline``, ``vs_plain``, ...).
     """
 
     options = TrainConfig
 
-    TRAITS = frozenset({"reference", "structured", "first_order", "paper_baseline", "energy_judged", "identifies",
+    TRAITS = frozenset({"reference", "physics_informed", "first_order", "paper_baseline", "energy_judged", "identifies",
                         "step_reference", "vs_plain"})
 
     def __init__(self, cls: type[learners.Learner], *, given: str, **traits: Any):
@@ -163,11 +163,11 @@ LEARNED = (
     # the plain field learner, integrated as every field learner is: the multi-step steps' reference
     Learned(NeuralODE, given=NOTHING, reference=True, first_order=True, step_reference=("multi_step",)),
     Learned(Accel, given=NOTHING, reference=True),
-    Learned(HNN, given=ENERGY, structured=True, energy_judged=True),
-    Learned(PHNN, given=ENERGY, structured=True, vs_plain=(Threshold("phnn_vs_plain", "test", 2.0),)),
-    Learned(Structured, given=ENERGY, structured=True,
+    Learned(HNN, given=ENERGY, physics_informed=True, energy_judged=True),
+    Learned(PHNN, given=ENERGY, physics_informed=True, vs_plain=(Threshold("phnn_vs_plain", "test", 2.0),)),
+    Learned(Structured, given=ENERGY, physics_informed=True,
             vs_plain=(Threshold("structured_vs_plain", "test", 1.0),
                       Threshold("structured_vs_plain", "test_ood", 0.5))),
-    Learned(Physical, given=TOPOLOGY, structured=True, identifies=True,
+    Learned(Physical, given=TOPOLOGY, physics_informed=True, identifies=True,
             vs_plain=(Threshold("physical_vs_plain", "test", 0.2), Threshold("physical_vs_plain", "test_ood", 0.2))),
 )

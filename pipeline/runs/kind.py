@@ -163,7 +163,7 @@ class Kind(abc.ABC):
             the order the registry first meets each family. Families are open: a new kind may bring its own.
         given: what it is given beside the data (the knowledge ladder's rung: nothing, energy structure, ...).
         reference: a candidate for the best plain reference every structured model is judged against.
-        structured: a model with physical structure, judged against the best plain reference.
+        physics_informed: a model with physical structure, judged against the best plain reference.
         first_order: a first-order plain network (a second reference beside the best plain learner).
         paper_baseline: the reference paper's baseline, which its protocol's targets and the step timings compare with.
         energy_judged: its own energy is judged on conservative data (a conservative Hamiltonian network).
@@ -189,7 +189,7 @@ class Kind(abc.ABC):
     family: ClassVar[str]
     given: ClassVar[str] = "nothing"
     reference: ClassVar[bool] = False
-    structured: ClassVar[bool] = False
+    physics_informed: ClassVar[bool] = False
     first_order: ClassVar[bool] = False
     paper_baseline: ClassVar[bool] = False
     energy_judged: ClassVar[bool] = False

@@ -2,8 +2,8 @@
 kind"): its config, its loaded run and its ``Kind``, in one file, joined to a registry by one line.
 
 It learns nothing: its run folder records its validation error, and its rollout is its start, held. Neither a
-candidate for the best plain reference (``reference``) nor a structured model (``structured``), it is a row of
-its own in every table, judged by no target.
+candidate for the best plain reference (``reference``) nor a physics-informed model (``physics_informed``), it is
+a row of its own in every table, judged by no target.
 """
 
 from __future__ import annotations
